@@ -1,0 +1,134 @@
+//! `demcal bench`: speed of whole engine steps on a bonded random bar under a small
+//! tensile load (bonds, contacts, neighbour search and integration all included).
+
+use crate::dem::{BondParams, Bonds, ContactParams, Particles, SimParams, Simulation};
+use crate::specimen::module::Module;
+use crate::specimen::packing::{pack, PackSpec};
+use glam::DVec3;
+use serde::Serialize;
+use std::sync::Arc;
+use std::time::Instant;
+
+/// What to benchmark.
+#[derive(Clone, Debug)]
+pub struct BenchSpec {
+    /// Spheres in the bar.
+    pub particles: usize,
+    /// Steps to time.
+    pub steps: u64,
+    /// Worker threads (None: all cores).
+    pub threads: Option<usize>,
+    /// Packing seed.
+    pub seed: u64,
+    /// Reuse this packed module instead of packing a new bar.
+    pub module: Option<Module>,
+}
+
+/// Measured speed.
+#[derive(Clone, Debug, Serialize)]
+pub struct BenchReport {
+    /// Spheres.
+    pub particles: usize,
+    /// Intact bonds at the start.
+    pub bonds: usize,
+    /// Contact candidates at the end.
+    pub contacts: usize,
+    /// Worker threads.
+    pub threads: usize,
+    /// Steps timed.
+    pub steps: u64,
+    /// Wall time of the timed steps, s.
+    pub seconds: f64,
+    /// Particles × steps / s.
+    pub particle_steps_per_s: f64,
+    /// Bonds × steps / s.
+    pub bond_updates_per_s: f64,
+    /// Time step, s.
+    pub time_step_s: f64,
+    /// Contact-list rebuilds during the timed steps.
+    pub rebuilds: u64,
+    /// Time to pack and bond the bar, s (not part of `seconds`).
+    pub setup_seconds: f64,
+    /// Peak resident memory of the process, bytes (packing included).
+    pub peak_rss_bytes: Option<u64>,
+    /// Engine arrays per particle, bytes (particles, bonds, contacts, incidence).
+    pub engine_bytes_per_particle: f64,
+}
+
+/// Pack, bond and load a bar, then time `steps` steps.
+pub fn run(spec: &BenchSpec) -> Result<BenchReport, String> {
+    let threads = spec.threads.unwrap_or_else(rayon::current_num_threads).max(1);
+    let pool = Arc::new(rayon::ThreadPoolBuilder::new().num_threads(threads).build().map_err(|e| e.to_string())?);
+    let setup = Instant::now();
+    let (positions, radii) = match &spec.module {
+        Some(m) => (m.positions.clone(), m.radii.clone()),
+        None => {
+            let p = pool
+                .install(|| {
+                    pack(&PackSpec {
+                        particles: spec.particles,
+                        mean_radius: 5e-4,
+                        seed: spec.seed,
+                        aspect: [1.0, 1.0, 3.0],
+                        ..PackSpec::default()
+                    })
+                })
+                .map_err(|e| e.to_string())?;
+            (p.positions, p.radii)
+        }
+    };
+    let particles = Particles::from_spheres(&positions, &radii, 7850.0);
+    let bond = BondParams {
+        max_strain: 0.02,
+        ..BondParams::default()
+    };
+    let bonds = pool.install(|| Bonds::within_search_radius(&particles, &bond, 1.2));
+    let n_bonds = bonds.len();
+    let params = SimParams {
+        bond,
+        contact: Some(ContactParams::default()),
+        ..SimParams::default()
+    };
+    let (lo, hi) = crate::util::bounding_box(&positions);
+    let length = hi.z - lo.z;
+    let mut sim = Simulation::new(particles, bonds, vec![], params).with_pool(pool);
+    let clamp = 0.05 * length;
+    for i in 0..sim.particles.len() {
+        let z = sim.particles.position[i].z;
+        if z < lo.z + clamp {
+            sim.set_group(i, 1);
+        } else if z > hi.z - clamp {
+            sim.set_group(i, 2);
+        }
+    }
+    sim.recompute_time_step();
+    // Pull to a strain of 1e-4 over the timed steps: small, elastic, but everything moves.
+    let speed = 1e-4 * length / (spec.steps.max(1) as f64 * sim.dt());
+    sim.set_group_velocity(2, DVec3::new(0.0, 0.0, speed));
+    let setup_seconds = setup.elapsed().as_secs_f64();
+    let rebuilds_before = sim.rebuild_count();
+    let start = Instant::now();
+    sim.run(spec.steps).map_err(|e| e.to_string())?;
+    let seconds = start.elapsed().as_secs_f64();
+    let n = sim.particles.len();
+    let bytes = n * Particles::BYTES_PER_PARTICLE
+        + sim.bonds.len() * Bonds::BYTES_PER_BOND
+        + sim.contacts.len() * (8 + 8 + 24 + 1 + 24 + 24 + 8)
+        + 2 * 4 * n
+        + 24 * n;
+    Ok(BenchReport {
+        particles: n,
+        bonds: n_bonds,
+        contacts: sim.contacts.len(),
+        threads,
+        steps: spec.steps,
+        seconds,
+        particle_steps_per_s: n as f64 * spec.steps as f64 / seconds,
+        bond_updates_per_s: n_bonds as f64 * spec.steps as f64 / seconds,
+        time_step_s: sim.dt(),
+        rebuilds: sim.rebuild_count() - rebuilds_before,
+        setup_seconds,
+        peak_rss_bytes: crate::util::peak_rss_bytes(),
+        engine_bytes_per_particle: bytes as f64 / n as f64,
+    })
+}

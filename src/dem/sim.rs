@@ -1,0 +1,489 @@
+//! The simulation: state, one explicit step, divergence detection.
+//!
+//! A step is four passes, each parallel and free of shared writes:
+//! bonds (force per bond slot) → contacts (force per contact slot) → walls (per particle) →
+//! particles (gather in fixed incidence order, then leapfrog). No atomics, no locks, no
+//! order-dependent reductions: the state after any number of steps is bit-identical for any
+//! number of threads.
+
+use super::bonds::{self, bond_pass, BondLaw, Bonds};
+use super::contacts::{self, contact_pass, ContactLawConsts, Contacts};
+use super::params::SimParams;
+use super::particles::{Group, Particles, FREE};
+use super::timestep::{self, TimeStepReport};
+use super::walls::{wall_pass, Wall, WallContact};
+use glam::DVec3;
+use rayon::prelude::*;
+use std::sync::Arc;
+
+/// Why a run was stopped as diverged.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum Divergence {
+    /// A position or velocity became NaN or infinite.
+    #[error("particle {particle} has a non-finite position or velocity")]
+    NonFinite {
+        /// Particle id.
+        particle: usize,
+    },
+    /// A particle left the domain box.
+    #[error("particle {particle} left the domain at {position:?} m")]
+    Escaped {
+        /// Particle id.
+        particle: usize,
+        /// Its position, m.
+        position: [f64; 3],
+    },
+    /// A particle moved faster than the allowed speed (runaway energy).
+    #[error("particle {particle} reached {speed:.3e} m/s, above the limit {limit:.3e} m/s")]
+    Runaway {
+        /// Particle id.
+        particle: usize,
+        /// Its speed, m/s.
+        speed: f64,
+        /// The limit, m/s.
+        limit: f64,
+    },
+}
+
+/// A run that blew up, with the step it happened in.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("simulation diverged in step {step}: {reason}")]
+pub struct Diverged {
+    /// Step index.
+    pub step: u64,
+    /// What went wrong.
+    pub reason: Divergence,
+}
+
+/// Mechanical energy at a synchronised time (velocities averaged over the two half steps).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Energy {
+    /// Step whose positions it belongs to.
+    pub step: u64,
+    /// Translational plus rotational kinetic energy of the free particles, J.
+    pub kinetic: f64,
+    /// Elastic energy of bonds, contacts and walls, J.
+    pub potential: f64,
+}
+
+impl Energy {
+    /// Kinetic plus potential, J.
+    pub fn total(&self) -> f64 {
+        self.kinetic + self.potential
+    }
+}
+
+/// What one step did.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StepInfo {
+    /// Bonds broken in this step.
+    pub bonds_broken: usize,
+    /// Whether the contact list was rebuilt at the start of this step.
+    pub rebuilt: bool,
+}
+
+/// A bonded-sphere DEM simulation.
+pub struct Simulation {
+    /// Particle state.
+    pub particles: Particles,
+    /// Bond store.
+    pub bonds: Bonds,
+    /// Contact candidates.
+    pub contacts: Contacts,
+    walls: Vec<Wall>,
+    wall_state: Vec<WallContact>,
+    wall_force: Vec<DVec3>,
+    wall_torque: Vec<DVec3>,
+    params: SimParams,
+    group_velocity: Vec<DVec3>,
+    time_step: TimeStepReport,
+    step: u64,
+    time: f64,
+    skin: f64,
+    reference_position: Vec<DVec3>,
+    neighbours_dirty: bool,
+    rebuilds: u64,
+    track_energy: bool,
+    energy: Option<Energy>,
+    pool: Option<Arc<rayon::ThreadPool>>,
+}
+
+const PARTICLE_CHUNK: usize = 1024;
+
+#[derive(Clone, Copy, Default)]
+struct ParticlePass {
+    max_disp2: f64,
+    kinetic: f64,
+    bad: Option<(usize, u8)>,
+}
+
+impl Simulation {
+    /// Set up a simulation. Masses are scaled by `params.mass_scale` here, the contact list is
+    /// built, and the time step is computed from the stability bound.
+    pub fn new(mut particles: Particles, mut bonds: Bonds, walls: Vec<Wall>, params: SimParams) -> Self {
+        let n = particles.len();
+        if params.mass_scale != 1.0 {
+            for m in particles.mass.iter_mut() {
+                *m *= params.mass_scale;
+            }
+            for i in particles.inertia.iter_mut() {
+                *i *= params.mass_scale;
+            }
+            bonds.refresh_damping(&particles, &params.bond);
+        }
+        if bonds.incidence.offsets.len() != n + 1 {
+            bonds.rebuild_incidence(n);
+        }
+        let skin = params.skin_ratio * particles.mean_radius();
+        let nw = walls.len();
+        let groups = particles.group.iter().copied().max().unwrap_or(0) as usize + 1;
+        let mut sim = Self {
+            contacts: Contacts::default(),
+            wall_state: vec![WallContact::default(); n * nw],
+            wall_force: if nw > 0 { vec![DVec3::ZERO; n] } else { Vec::new() },
+            wall_torque: if nw > 0 { vec![DVec3::ZERO; n] } else { Vec::new() },
+            walls,
+            group_velocity: vec![DVec3::ZERO; groups],
+            time_step: TimeStepReport {
+                omega_max: 0.0,
+                critical_s: 0.0,
+                safety_factor: 0.0,
+                time_step_s: 0.0,
+                damping_ratio: 0.0,
+                limited_by: "",
+                method: "",
+            },
+            step: 0,
+            time: 0.0,
+            skin,
+            reference_position: particles.position.clone(),
+            neighbours_dirty: true,
+            rebuilds: 0,
+            track_energy: false,
+            energy: None,
+            pool: None,
+            particles,
+            bonds,
+            params,
+        };
+        sim.rebuild_contacts();
+        sim.recompute_time_step();
+        sim
+    }
+
+    /// Run all passes on this pool instead of rayon's global one.
+    pub fn with_pool(mut self, pool: Arc<rayon::ThreadPool>) -> Self {
+        self.pool = Some(pool);
+        self
+    }
+
+    /// Recompute the time step from the stability bound for the current bonds, contacts,
+    /// walls and motion groups (kinematic particles carry no degrees of freedom).
+    pub fn recompute_time_step(&mut self) -> &TimeStepReport {
+        let report = self.install(|s| timestep::compute(&s.particles, &s.bonds, &s.contacts, &s.walls, &s.params));
+        self.time_step = report;
+        &self.time_step
+    }
+
+    /// The time step in use and how it was chosen.
+    pub fn time_step(&self) -> &TimeStepReport {
+        &self.time_step
+    }
+
+    /// Use a fixed time step, s (for convergence studies and stability checks).
+    pub fn set_time_step(&mut self, dt: f64) {
+        self.time_step.time_step_s = dt;
+    }
+
+    /// Time step, s.
+    pub fn dt(&self) -> f64 {
+        self.time_step.time_step_s
+    }
+
+    /// Steps done.
+    pub fn step_count(&self) -> u64 {
+        self.step
+    }
+
+    /// Simulated time, s.
+    pub fn time(&self) -> f64 {
+        self.time
+    }
+
+    /// Engine parameters.
+    pub fn params(&self) -> &SimParams {
+        &self.params
+    }
+
+    /// Walls.
+    pub fn walls(&self) -> &[Wall] {
+        &self.walls
+    }
+
+    /// Set the velocity of wall `w`, m/s.
+    pub fn set_wall_velocity(&mut self, w: usize, velocity: DVec3) {
+        self.walls[w].velocity = velocity;
+    }
+
+    /// Contact state of particle `p` with wall `w`.
+    pub fn wall_contact(&self, p: usize, w: usize) -> &WallContact {
+        &self.wall_state[p * self.walls.len() + w]
+    }
+
+    /// Total force of the particles on wall `w` in the last step, N (deterministic sum).
+    pub fn wall_load(&self, w: usize) -> DVec3 {
+        let nw = self.walls.len();
+        -crate::util::det_sum_vec(self.particles.len(), |p| self.wall_state[p * nw + w].force)
+    }
+
+    /// Put particle `p` into motion group `g` (0 = free). Call
+    /// [`Simulation::recompute_time_step`] after changing groups.
+    pub fn set_group(&mut self, p: usize, g: Group) {
+        self.particles.group[p] = g;
+        if g as usize >= self.group_velocity.len() {
+            self.group_velocity.resize(g as usize + 1, DVec3::ZERO);
+        }
+    }
+
+    /// Prescribe the velocity of kinematic group `g`, m/s.
+    pub fn set_group_velocity(&mut self, g: Group, v: DVec3) {
+        assert!(g != FREE, "group 0 is free");
+        if g as usize >= self.group_velocity.len() {
+            self.group_velocity.resize(g as usize + 1, DVec3::ZERO);
+        }
+        self.group_velocity[g as usize] = v;
+    }
+
+    /// Track kinetic and potential energy in every step (a little extra work per step).
+    pub fn track_energy(&mut self, on: bool) {
+        self.track_energy = on;
+    }
+
+    /// Energy at the positions of the last step, when tracking is on.
+    pub fn energy(&self) -> Option<Energy> {
+        self.energy
+    }
+
+    /// Number of contact-list rebuilds so far.
+    pub fn rebuild_count(&self) -> u64 {
+        self.rebuilds
+    }
+
+    /// Verlet skin, m.
+    pub fn skin(&self) -> f64 {
+        self.skin
+    }
+
+    /// Append new unstrained bonds (re-bonding) between the given pairs.
+    pub fn add_bonds(&mut self, pairs: &[(usize, usize)]) {
+        for &(i, j) in pairs {
+            self.bonds.push(&self.particles, &self.params.bond, i, j);
+        }
+        self.bonds.rebuild_incidence(self.particles.len());
+        self.neighbours_dirty = true;
+    }
+
+    fn install<R: Send>(&mut self, f: impl FnOnce(&mut Self) -> R + Send) -> R {
+        match self.pool.clone() {
+            Some(pool) => pool.install(|| f(self)),
+            None => f(self),
+        }
+    }
+
+    fn rebuild_contacts(&mut self) {
+        let skin = self.skin;
+        self.install(|s| {
+            s.contacts.rebuild(&s.particles, &s.bonds, skin);
+            s.reference_position.clone_from(&s.particles.position);
+        });
+        self.neighbours_dirty = false;
+        self.rebuilds += 1;
+    }
+
+    /// Advance one time step.
+    pub fn step(&mut self) -> Result<StepInfo, Diverged> {
+        let mut info = StepInfo::default();
+        if self.neighbours_dirty {
+            self.rebuild_contacts();
+            info.rebuilt = true;
+        }
+        let dt = self.dt();
+        let step = self.step;
+        let track = self.track_energy;
+        let bond_law = BondLaw::new(&self.params.bond, dt);
+        let contact_law = self.params.contact.as_ref().map(|c| ContactLawConsts::new(c, dt));
+        let pass = self.install(|s| {
+            let bond_result = bond_pass(&mut s.bonds, &s.particles, &bond_law, step.min(u32::MAX as u64 - 1) as u32, track);
+            let mut potential = bond_result.potential_energy;
+            if let Some(law) = &contact_law {
+                potential += contact_pass(&mut s.contacts, &s.particles, law, track);
+                if !s.walls.is_empty() {
+                    potential += wall_pass(
+                        &s.walls,
+                        &mut s.wall_state,
+                        &mut s.wall_force,
+                        &mut s.wall_torque,
+                        &s.particles,
+                        &law.for_wall(),
+                        track,
+                    );
+                }
+            }
+            let pp = s.particle_pass(dt, contact_law.is_some());
+            (bond_result.broken, potential, pp)
+        });
+        let (broken, potential, pp) = pass;
+        info.bonds_broken = broken;
+        if broken > 0 {
+            // Newly unbonded pairs must become contact candidates.
+            self.neighbours_dirty = true;
+        }
+        if pp.max_disp2 > 0.25 * self.skin * self.skin {
+            self.neighbours_dirty = true;
+        }
+        if track {
+            self.energy = Some(Energy {
+                step,
+                kinetic: pp.kinetic,
+                potential,
+            });
+        }
+        for wall in &mut self.walls {
+            wall.point += wall.velocity * dt;
+        }
+        self.step += 1;
+        self.time += dt;
+        if let Some((p, kind)) = pp.bad {
+            let reason = match kind {
+                0 => Divergence::NonFinite { particle: p },
+                1 => Divergence::Escaped {
+                    particle: p,
+                    position: self.particles.position[p].to_array(),
+                },
+                _ => Divergence::Runaway {
+                    particle: p,
+                    speed: self.particles.velocity[p].length(),
+                    limit: self.params.max_speed,
+                },
+            };
+            return Err(Diverged { step, reason });
+        }
+        Ok(info)
+    }
+
+    /// Run `n` steps, stopping at the first divergence.
+    pub fn run(&mut self, n: u64) -> Result<usize, Diverged> {
+        let mut broken = 0;
+        for _ in 0..n {
+            broken += self.step()?.bonds_broken;
+        }
+        Ok(broken)
+    }
+
+    /// Gather forces per particle in fixed order and integrate (leapfrog; kinematic groups
+    /// move with their prescribed velocity).
+    fn particle_pass(&mut self, dt: f64, with_contacts: bool) -> ParticlePass {
+        let p = &mut self.particles;
+        let bonds = &self.bonds;
+        let contacts = &self.contacts;
+        let wall_force = &self.wall_force;
+        let wall_torque = &self.wall_torque;
+        let walls = !wall_force.is_empty() && with_contacts;
+        let reference = &self.reference_position;
+        let group_velocity = &self.group_velocity;
+        let gravity = self.params.gravity / self.params.mass_scale;
+        let alpha = self.params.local_damping;
+        let domain = self.params.domain;
+        let max_speed2 = self.params.max_speed * self.params.max_speed;
+        let track = self.track_energy;
+        let (radius, mass, inertia, group) = (&p.radius, &p.mass, &p.inertia, &p.group);
+        let partial: Vec<ParticlePass> = p
+            .position
+            .par_chunks_mut(PARTICLE_CHUNK)
+            .zip(p.velocity.par_chunks_mut(PARTICLE_CHUNK))
+            .zip(p.angular_velocity.par_chunks_mut(PARTICLE_CHUNK))
+            .zip(p.force.par_chunks_mut(PARTICLE_CHUNK))
+            .zip(p.torque.par_chunks_mut(PARTICLE_CHUNK))
+            .enumerate()
+            .map(|(ch, ((((x, v), w), f_out), t_out))| {
+                let mut out = ParticlePass::default();
+                for k in 0..x.len() {
+                    let i = ch * PARTICLE_CHUNK + k;
+                    let r = radius[i];
+                    let (mut f, mut t) = bonds::gather(bonds, i, r);
+                    if with_contacts {
+                        let (fc, tc) = contacts::gather(contacts, i, r);
+                        f += fc;
+                        t += tc;
+                    }
+                    if walls {
+                        f += wall_force[i];
+                        t += wall_torque[i];
+                    }
+                    let m = mass[i];
+                    f += m * gravity;
+                    f_out[k] = f;
+                    t_out[k] = t;
+                    let g = group[i];
+                    if g == FREE {
+                        if alpha > 0.0 {
+                            f -= alpha * f.abs() * v[k].signum_or_zero();
+                            t -= alpha * t.abs() * w[k].signum_or_zero();
+                        }
+                        let v_old = v[k];
+                        let w_old = w[k];
+                        v[k] += f * (dt / m);
+                        w[k] += t * (dt / inertia[i]);
+                        if track {
+                            let vs = 0.5 * (v_old + v[k]);
+                            let ws = 0.5 * (w_old + w[k]);
+                            out.kinetic += 0.5 * m * vs.length_squared() + 0.5 * inertia[i] * ws.length_squared();
+                        }
+                    } else {
+                        v[k] = group_velocity[g as usize];
+                        w[k] = DVec3::ZERO;
+                    }
+                    x[k] += v[k] * dt;
+                    out.max_disp2 = out.max_disp2.max((x[k] - reference[i]).length_squared());
+                    if out.bad.is_none() {
+                        let speed2 = v[k].length_squared();
+                        if !(x[k].is_finite() && speed2.is_finite() && w[k].is_finite()) {
+                            out.bad = Some((i, 0));
+                        } else if domain.is_some_and(|(lo, hi)| x[k].cmplt(lo).any() || x[k].cmpgt(hi).any()) {
+                            out.bad = Some((i, 1));
+                        } else if speed2 > max_speed2 {
+                            out.bad = Some((i, 2));
+                        }
+                    }
+                }
+                out
+            })
+            .collect();
+        partial.into_iter().fold(ParticlePass::default(), |a, b| ParticlePass {
+            max_disp2: if a.max_disp2.is_nan() || b.max_disp2.is_nan() { f64::INFINITY } else { a.max_disp2.max(b.max_disp2) },
+            kinetic: a.kinetic + b.kinetic,
+            bad: a.bad.or(b.bad),
+        })
+    }
+}
+
+/// `signum` that is zero at zero (Cundall's damping must not act on a particle at rest).
+trait SignumOrZero {
+    fn signum_or_zero(self) -> Self;
+}
+
+impl SignumOrZero for DVec3 {
+    fn signum_or_zero(self) -> Self {
+        DVec3::new(sgn(self.x), sgn(self.y), sgn(self.z))
+    }
+}
+
+fn sgn(x: f64) -> f64 {
+    if x > 0.0 {
+        1.0
+    } else if x < 0.0 {
+        -1.0
+    } else {
+        0.0
+    }
+}

@@ -1,0 +1,10 @@
+//! demcal: calibration of bonded-sphere discrete element models of solid materials.
+//!
+//! Layers, each using only those listed before it: [`dem`] (the engine), [`specimen`]
+//! (packing, lattices, module files, cutting), and the command-line front end in `main.rs`.
+#![warn(missing_docs)]
+
+pub mod bench;
+pub mod dem;
+pub mod specimen;
+pub mod util;

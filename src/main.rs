@@ -1,0 +1,295 @@
+//! The `demcal` command line: parse, call the library, print.
+
+use clap::{Parser, Subcommand};
+use demcal::specimen::lattice::{cells_for, lattice_positions, LatticeKind};
+use demcal::specimen::module::Module;
+use demcal::specimen::packing::{pack, PackSpec};
+use demcal::specimen::shapes::{cut, Shape};
+use glam::DVec3;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(name = "demcal", version, about = "Calibrate bonded-sphere DEM models of solid materials")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Pack a box-shaped module of polydisperse spheres (or a regular lattice).
+    #[command(allow_negative_numbers = true, after_help = "Examples:\n  demcal pack --particles 20000 --mean-radius 5e-4 --spread 0.05 --seed 1 --out module.dem\n  demcal pack --particles 1000 --mean-radius 1e-3 --lattice sc --out sc.dem")]
+    Pack {
+        /// Number of spheres.
+        #[arg(long)]
+        particles: usize,
+        /// Mean radius, m.
+        #[arg(long)]
+        mean_radius: f64,
+        /// Uniform radius spread relative to the mean (0.05 = ±5 %; ignored for lattices).
+        #[arg(long, default_value_t = 0.05)]
+        spread: f64,
+        /// Random seed.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Regular lattice instead of a random packing.
+        #[arg(long)]
+        lattice: Option<String>,
+        /// Box side ratios x,y,z.
+        #[arg(long, default_value = "1,1,1")]
+        aspect: String,
+        /// Target solid fraction of the random packing.
+        #[arg(long, default_value_t = 0.625)]
+        fraction: f64,
+        /// Output module file.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Cut a standard specimen out of a module.
+    #[command(allow_negative_numbers = true, after_help = "Shapes: din50125-b, iso527-1a, iso527-5, sphere, shear-block, charpy, charpy-u.\nDimensions are metres, or millimetres for keys ending in _mm.\n\nExamples:\n  demcal cut module.dem --shape din50125-b --out bar.dem\n  demcal cut module.dem --shape sphere --dims radius_mm=10 --at 0.02,0.02,0.02 --out ball.dem\n  demcal cut module.dem --shape iso527-5 --rotate x:30 --out dogbone.dem")]
+    Cut {
+        /// Module file to cut from.
+        module: PathBuf,
+        /// Shape name.
+        #[arg(long)]
+        shape: String,
+        /// Dimensions, `key=value,…`.
+        #[arg(long, default_value = "")]
+        dims: String,
+        /// Centre of the cut in the module, `x,y,z` in m (default: the module's centre).
+        #[arg(long)]
+        at: Option<String>,
+        /// Rotate the module first, `axis:degrees` (repeatable).
+        #[arg(long)]
+        rotate: Vec<String>,
+        /// Output specimen file.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Print statistics of a module or specimen file.
+    #[command(after_help = "Example:\n  demcal info module.dem --json")]
+    Info {
+        /// Module file.
+        file: PathBuf,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Time engine steps on a bonded random bar under a small tensile load.
+    #[command(allow_negative_numbers = true, after_help = "Example:\n  demcal bench --particles 20000 --steps 500 --threads 2 --json")]
+    Bench {
+        /// Spheres in the bar.
+        #[arg(long)]
+        particles: usize,
+        /// Steps to time.
+        #[arg(long)]
+        steps: u64,
+        /// Worker threads (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Packing seed.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Use this packed module instead of packing a bar.
+        #[arg(long)]
+        module: Option<PathBuf>,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Calibrate micro-parameters against a target material.
+    #[command(after_help = "Example:\n  demcal calibrate --target targets/steel.json")]
+    Calibrate {
+        /// Target file (JSON).
+        #[arg(long)]
+        target: PathBuf,
+    },
+}
+
+/// An error for the user: exit code 2 for bad input, 1 for a failed run.
+struct Failure {
+    code: u8,
+    message: String,
+}
+
+fn bad(message: impl Into<String>) -> Failure {
+    Failure { code: 2, message: message.into() }
+}
+
+fn parse_vec3(arg: &str, s: &str) -> Result<DVec3, Failure> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|t| t.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| bad(format!("{arg}: expected three numbers x,y,z, got '{s}'")))?;
+    if v.len() != 3 || v.iter().any(|x| !x.is_finite()) {
+        return Err(bad(format!("{arg}: expected three finite numbers x,y,z, got '{s}'")));
+    }
+    Ok(DVec3::new(v[0], v[1], v[2]))
+}
+
+fn load(path: &std::path::Path) -> Result<Module, Failure> {
+    Module::load(path).map_err(|e| bad(e.to_string()))
+}
+
+fn run(cli: Cli) -> Result<(), Failure> {
+    match cli.command {
+        Command::Pack { particles, mean_radius, spread, seed, lattice, aspect, fraction, out } => {
+            if particles == 0 {
+                return Err(bad("--particles: must be at least 1"));
+            }
+            if !(mean_radius > 0.0 && mean_radius.is_finite()) {
+                return Err(bad(format!("--mean-radius: must be a positive length in m, got {mean_radius}")));
+            }
+            if !(0.0..1.0).contains(&spread) {
+                return Err(bad(format!("--spread: must be in [0, 1), got {spread}")));
+            }
+            let module = if let Some(kind) = lattice {
+                let kind: LatticeKind = kind.parse().map_err(|e: String| bad(format!("--lattice: {e}")))?;
+                let cells = cells_for(kind, particles);
+                let positions = lattice_positions(kind, cells, mean_radius);
+                let edge = match kind {
+                    LatticeKind::Sc => 2.0 * mean_radius,
+                    LatticeKind::Fcc => 2.0 * std::f64::consts::SQRT_2 * mean_radius,
+                };
+                let extent = DVec3::new(cells[0] as f64, cells[1] as f64, cells[2] as f64) * edge;
+                let n = positions.len();
+                Module::new(
+                    positions,
+                    vec![mean_radius; n],
+                    [DVec3::ZERO, extent],
+                    serde_json::json!({"lattice": kind, "cells": cells, "radius_m": mean_radius}),
+                )
+            } else {
+                let a = parse_vec3("--aspect", &aspect)?;
+                let spec = PackSpec {
+                    particles,
+                    mean_radius,
+                    spread,
+                    seed,
+                    aspect: a.to_array(),
+                    target_fraction: fraction,
+                    ..PackSpec::default()
+                };
+                spec.validate().map_err(|e| bad(format!("--{e}")))?;
+                let p = pack(&spec).map_err(|e| Failure { code: 1, message: e.to_string() })?;
+                Module::new(
+                    p.positions,
+                    p.radii,
+                    [DVec3::ZERO, p.box_size],
+                    serde_json::json!({"pack": spec, "fire_iterations": p.iterations, "stages": p.stages}),
+                )
+            };
+            module.save(&out).map_err(|e| Failure { code: 1, message: e.to_string() })?;
+            let s = module.stats();
+            println!(
+                "{}: {} spheres, interior solid fraction {:.4}, largest overlap {:.4} r̄",
+                out.display(),
+                s.particles,
+                s.solid_fraction,
+                s.max_overlap_ratio
+            );
+        }
+        Command::Cut { module, shape, dims, at, rotate, out } => {
+            let mut m = load(&module)?;
+            let mut parsed = Vec::new();
+            for item in dims.split(',').map(str::trim).filter(|s| !s.is_empty()) {
+                let (k, v) = item.split_once('=').ok_or_else(|| bad(format!("--dims: expected key=value, got '{item}'")))?;
+                let v: f64 = v.trim().parse().map_err(|_| bad(format!("--dims: '{k}' needs a number, got '{v}'")))?;
+                parsed.push((k.trim().to_string(), v));
+            }
+            let shape = Shape::from_name(&shape, &parsed).map_err(|e| bad(format!("--{e}")))?;
+            for r in &rotate {
+                let (axis, deg) = r.split_once(':').ok_or_else(|| bad(format!("--rotate: expected axis:degrees, got '{r}'")))?;
+                let deg: f64 = deg.parse().map_err(|_| bad(format!("--rotate: '{deg}' is not a number of degrees")))?;
+                let axis = axis.chars().next().filter(|_| axis.len() == 1).unwrap_or('?');
+                m.rotate(axis, deg).map_err(|e| bad(format!("--{e}")))?;
+            }
+            let at = match at {
+                Some(s) => parse_vec3("--at", &s)?,
+                None => m.centre(),
+            };
+            let specimen = cut(&m, &shape, at).map_err(|e| bad(format!("--shape: {e}")))?;
+            specimen.save(&out).map_err(|e| Failure { code: 1, message: e.to_string() })?;
+            println!("{}: {} spheres cut as {}", out.display(), specimen.len(), shape.name());
+        }
+        Command::Info { file, json } => {
+            let m = load(&file)?;
+            let s = m.stats();
+            if json {
+                println!("{}", serde_json::to_string_pretty(&s).expect("stats serialise"));
+            } else {
+                println!("file             {}", file.display());
+                println!("particles        {}", s.particles);
+                println!("mean radius      {:.6e} m (min {:.6e}, max {:.6e})", s.mean_radius, s.min_radius, s.max_radius);
+                println!("solid fraction   {:.4} (interior, 2 r̄ from the faces)", s.solid_fraction);
+                println!("max overlap      {:.5} r̄", s.max_overlap_ratio);
+                println!("coordination     {:.3}", s.coordination);
+                println!("bounds           {:?} .. {:?} m", s.bounds[0], s.bounds[1]);
+                println!("history          {}", if s.history.is_empty() { "-".to_string() } else { s.history.join("; ") });
+            }
+        }
+        Command::Bench { particles, steps, threads, seed, module, json } => {
+            if particles < 2 {
+                return Err(bad("--particles: must be at least 2"));
+            }
+            if steps == 0 {
+                return Err(bad("--steps: must be at least 1"));
+            }
+            if threads == Some(0) {
+                return Err(bad("--threads: must be at least 1"));
+            }
+            let module = module.as_deref().map(load).transpose()?;
+            let report = demcal::bench::run(&demcal::bench::BenchSpec { particles, steps, threads, seed, module })
+                .map_err(|e| Failure { code: 1, message: e })?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&report).expect("report serialises"));
+            } else {
+                println!(
+                    "{} particles, {} bonds, {} threads: {} steps in {:.3} s = {:.3e} particle-steps/s, {:.3e} bond updates/s (dt {:.3e} s, peak RSS {:.1} MiB)",
+                    report.particles,
+                    report.bonds,
+                    report.threads,
+                    report.steps,
+                    report.seconds,
+                    report.particle_steps_per_s,
+                    report.bond_updates_per_s,
+                    report.time_step_s,
+                    report.peak_rss_bytes.unwrap_or(0) as f64 / 1048576.0
+                );
+            }
+        }
+        Command::Calibrate { target } => {
+            std::fs::metadata(&target).map_err(|e| bad(format!("--target: {}: {e}", target.display())))?;
+            println!("demcal {}: calibration is not there yet; the engine, packing, cutting and `demcal bench` are.", env!("CARGO_PKG_VERSION"));
+            println!("target {} was found; run `demcal --help` for what works now.", target.display());
+        }
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            use clap::error::ErrorKind;
+            if matches!(e.kind(), ErrorKind::DisplayHelp | ErrorKind::DisplayVersion | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand) {
+                let _ = e.print();
+                return ExitCode::SUCCESS;
+            }
+            let text = e.to_string();
+            let first = text.lines().next().unwrap_or("invalid arguments").trim_start_matches("error: ");
+            eprintln!("demcal: {first}");
+            return ExitCode::from(2);
+        }
+    };
+    tracing_subscriber::fmt().with_env_filter(tracing_subscriber::EnvFilter::from_default_env()).with_writer(std::io::stderr).init();
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(f) => {
+            eprintln!("demcal: {}", f.message);
+            ExitCode::from(f.code)
+        }
+    }
+}

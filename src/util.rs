@@ -1,0 +1,187 @@
+//! Small deterministic helpers shared by every layer: a seeded random number generator,
+//! reductions whose result does not depend on the number of threads, and Morton ordering.
+
+use glam::DVec3;
+use rayon::prelude::*;
+
+/// Fixed chunk length of the deterministic reductions. The partition into chunks depends only
+/// on the input length, never on the thread pool, so the sums are bit-identical for any number
+/// of threads.
+pub const REDUCTION_CHUNK: usize = 4096;
+
+/// Sum `f(i)` for `i in 0..n`, bit-identically for any thread count (fixed chunks, each summed
+/// in order, chunk sums added in order).
+pub fn det_sum<F>(n: usize, f: F) -> f64
+where
+    F: Fn(usize) -> f64 + Sync,
+{
+    let chunks = n.div_ceil(REDUCTION_CHUNK);
+    let partial: Vec<f64> = (0..chunks)
+        .into_par_iter()
+        .map(|c| {
+            let end = ((c + 1) * REDUCTION_CHUNK).min(n);
+            (c * REDUCTION_CHUNK..end).map(&f).fold(0.0, |a, b| a + b)
+        })
+        .collect();
+    partial.into_iter().fold(0.0, |a, b| a + b)
+}
+
+/// Vector version of [`det_sum`].
+pub fn det_sum_vec<F>(n: usize, f: F) -> DVec3
+where
+    F: Fn(usize) -> DVec3 + Sync,
+{
+    let chunks = n.div_ceil(REDUCTION_CHUNK);
+    let partial: Vec<DVec3> = (0..chunks)
+        .into_par_iter()
+        .map(|c| {
+            let end = ((c + 1) * REDUCTION_CHUNK).min(n);
+            (c * REDUCTION_CHUNK..end).map(&f).fold(DVec3::ZERO, |a, b| a + b)
+        })
+        .collect();
+    partial.into_iter().fold(DVec3::ZERO, |a, b| a + b)
+}
+
+/// Largest `f(i)` (max is exact and order-independent, so any split is deterministic).
+pub fn par_max<F>(n: usize, f: F) -> f64
+where
+    F: Fn(usize) -> f64 + Sync + Send,
+{
+    (0..n)
+        .into_par_iter()
+        .with_min_len(1024)
+        .map(f)
+        .reduce(|| f64::NEG_INFINITY, f64::max)
+}
+
+/// Axis-aligned bounding box of points, `(min, max)`.
+pub fn bounding_box(points: &[DVec3]) -> (DVec3, DVec3) {
+    points
+        .par_iter()
+        .with_min_len(1024)
+        .fold(
+            || (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY)),
+            |(lo, hi), p| (lo.min(*p), hi.max(*p)),
+        )
+        .reduce(
+            || (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY)),
+            |(a, b), (c, d)| (a.min(c), b.max(d)),
+        )
+}
+
+/// SplitMix64 followed by xoshiro256**: small, fast, reproducible on every platform.
+#[derive(Clone, Debug)]
+pub struct Rng {
+    s: [u64; 4],
+}
+
+impl Rng {
+    /// Generator seeded from one 64-bit seed.
+    pub fn new(seed: u64) -> Self {
+        let mut z = seed;
+        let mut next = || {
+            z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut x = z;
+            x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            x ^ (x >> 31)
+        };
+        Self {
+            s: [next(), next(), next(), next()],
+        }
+    }
+
+    /// Next raw 64-bit value.
+    pub fn next_u64(&mut self) -> u64 {
+        let result = self.s[1].wrapping_mul(5).rotate_left(7).wrapping_mul(9);
+        let t = self.s[1] << 17;
+        self.s[2] ^= self.s[0];
+        self.s[3] ^= self.s[1];
+        self.s[1] ^= self.s[2];
+        self.s[0] ^= self.s[3];
+        self.s[2] ^= t;
+        self.s[3] = self.s[3].rotate_left(45);
+        result
+    }
+
+    /// Uniform in [0, 1).
+    pub fn uniform(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+    }
+
+    /// Uniform in [lo, hi).
+    pub fn range(&mut self, lo: f64, hi: f64) -> f64 {
+        lo + (hi - lo) * self.uniform()
+    }
+
+    /// Standard normal deviate (Box–Muller).
+    pub fn normal(&mut self) -> f64 {
+        let u1 = 1.0 - self.uniform();
+        let u2 = self.uniform();
+        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    }
+}
+
+/// Spread the lower 21 bits of `v` so that two zero bits separate each.
+fn spread_bits(v: u64) -> u64 {
+    let mut x = v & 0x1f_ffff;
+    x = (x | (x << 32)) & 0x1f_0000_0000_ffff;
+    x = (x | (x << 16)) & 0x1f_0000_ff00_00ff;
+    x = (x | (x << 8)) & 0x100f_00f0_0f00_f00f;
+    x = (x | (x << 4)) & 0x10c3_0c30_c30c_30c3;
+    x = (x | (x << 2)) & 0x1249_2492_4924_9249;
+    x
+}
+
+/// Morton (Z-order) code of a point on a grid of cell size `cell` anchored at `origin`.
+pub fn morton_code(p: DVec3, origin: DVec3, cell: f64) -> u64 {
+    let q = ((p - origin) / cell).max(DVec3::ZERO);
+    let (x, y, z) = (q.x as u64, q.y as u64, q.z as u64);
+    spread_bits(x) | (spread_bits(y) << 1) | (spread_bits(z) << 2)
+}
+
+/// Permutation that sorts `points` along the Z-order curve (ties by index, so it is stable).
+pub fn morton_order(points: &[DVec3], cell: f64) -> Vec<usize> {
+    let (lo, _) = bounding_box(points);
+    let mut keyed: Vec<(u64, usize)> = points
+        .iter()
+        .enumerate()
+        .map(|(i, p)| (morton_code(*p, lo, cell), i))
+        .collect();
+    keyed.sort_unstable();
+    keyed.into_iter().map(|(_, i)| i).collect()
+}
+
+/// Peak resident memory of this process in bytes (Linux `VmHWM`), if known.
+pub fn peak_rss_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    status
+        .lines()
+        .find(|l| l.starts_with("VmHWM:"))
+        .and_then(|l| l.split_whitespace().nth(1))
+        .and_then(|kb| kb.parse::<u64>().ok())
+        .map(|kb| kb * 1024)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn det_sum_is_independent_of_pool_size() {
+        let f = |i: usize| ((i as f64) * 0.37).sin() * 1e-3 + 1e7 * ((i % 7) as f64);
+        let n = 100_003;
+        let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+        let two = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+        let a = one.install(|| det_sum(n, f));
+        let b = two.install(|| det_sum(n, f));
+        assert_eq!(a.to_bits(), b.to_bits());
+    }
+
+    #[test]
+    fn morton_orders_neighbouring_cells_together() {
+        assert_eq!(spread_bits(0b11), 0b1001);
+        let o = DVec3::ZERO;
+        assert!(morton_code(DVec3::new(0.5, 0.5, 0.5), o, 1.0) < morton_code(DVec3::new(1.5, 0.0, 0.0), o, 1.0));
+    }
+}

@@ -1,0 +1,30 @@
+//! Helpers shared by the integration tests.
+#![allow(dead_code)]
+
+use demcal::dem::{BondParams, Bonds, ContactParams, Particles, SimParams, Simulation, Wall};
+use glam::DVec3;
+use std::sync::Arc;
+
+/// Density of steel, kg/m³.
+pub const STEEL: f64 = 7850.0;
+
+/// A rayon pool of `n` threads.
+pub fn pool(n: usize) -> Arc<rayon::ThreadPool> {
+    Arc::new(rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap())
+}
+
+/// Simulation of free spheres without bonds.
+pub fn unbonded(positions: &[DVec3], radii: &[f64], contact: ContactParams, walls: Vec<Wall>) -> Simulation {
+    let particles = Particles::from_spheres(positions, radii, STEEL);
+    let params = SimParams {
+        contact: Some(contact),
+        bond: BondParams::default(),
+        ..SimParams::default()
+    };
+    Simulation::new(particles, Bonds::default(), walls, params)
+}
+
+/// Relative difference `|a − b| / |b|`.
+pub fn rel(a: f64, b: f64) -> f64 {
+    ((a - b) / b).abs()
+}
