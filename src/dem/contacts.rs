@@ -2,8 +2,8 @@
 //! contact law (linear spring-dashpot or Hertz–Mindlin, with a Cundall–Strack tangential
 //! spring capped by Coulomb friction), and the per-step force kernel.
 
-use super::bonds::{bond_area, effective_mass, Bonds};
-use super::incidence::{Incidence, INDEX, SECOND};
+use super::bonds::{bond_area, effective_mass, Bonds, PairForce};
+use super::incidence::Incidence;
 use super::neighbours::search_pairs;
 use super::params::{ContactLaw, ContactParams};
 use super::particles::Particles;
@@ -23,10 +23,8 @@ pub struct Contacts {
     pub tangential: Vec<DVec3>,
     /// Whether the contact was sliding in the last step.
     pub slipping: Vec<bool>,
-    /// Force of the last step on `pairs[c][0]`, N.
-    pub force: Vec<DVec3>,
-    /// `n × F_t` of the last step, N; torque on member `p` is `−r_p` times this.
-    pub moment_axis: Vec<DVec3>,
+    /// Forces of the last step.
+    pub output: Vec<PairForce>,
     /// Per-particle incidence.
     pub incidence: Incidence,
 }
@@ -44,7 +42,7 @@ impl Contacts {
 
     /// Number of pairs touching in the last step (non-zero force).
     pub fn active_count(&self) -> usize {
-        self.force.iter().filter(|f| **f != DVec3::ZERO).count()
+        self.output.iter().filter(|f| f.force != DVec3::ZERO).count()
     }
 
     /// Rebuild the candidate list from current positions, carrying tangential history of
@@ -58,7 +56,7 @@ impl Contacts {
                 if bonds.is_intact(b) {
                     return None;
                 }
-                reference = reference.min(bonds.rest_length[b]);
+                reference = reference.min(bonds.springs[b].rest_length);
             }
             let cut = reference + skin;
             (d2 < cut * cut).then_some(reference)
@@ -68,8 +66,7 @@ impl Contacts {
             reference: Vec::with_capacity(found.len()),
             tangential: Vec::with_capacity(found.len()),
             slipping: Vec::with_capacity(found.len()),
-            force: vec![DVec3::ZERO; found.len()],
-            moment_axis: vec![DVec3::ZERO; found.len()],
+            output: vec![PairForce::default(); found.len()],
             incidence: Incidence::default(),
         };
         let mut old = 0;
@@ -227,16 +224,15 @@ pub(crate) fn contact_pass(contacts: &mut Contacts, particles: &Particles, law: 
     let pairs = &contacts.pairs;
     let reference = &contacts.reference;
     let partial: Vec<f64> = contacts
-        .force
+        .output
         .par_chunks_mut(CONTACT_CHUNK)
-        .zip(contacts.moment_axis.par_chunks_mut(CONTACT_CHUNK))
         .zip(contacts.tangential.par_chunks_mut(CONTACT_CHUNK))
         .zip(contacts.slipping.par_chunks_mut(CONTACT_CHUNK))
         .enumerate()
-        .map(|(ch, (((force, moment), xi), slip))| {
+        .map(|(ch, ((out, xi), slip))| {
             let base = ch * CONTACT_CHUNK;
             let mut e = 0.0;
-            for k in 0..force.len() {
+            for k in 0..out.len() {
                 let c = base + k;
                 let [i, j] = pairs[c].map(|v| v as usize);
                 let dx = pos[i] - pos[j];
@@ -244,8 +240,7 @@ pub(crate) fn contact_pass(contacts: &mut Contacts, particles: &Particles, law: 
                 let r0 = reference[c];
                 if d2 >= r0 * r0 {
                     // Separated: the tangential spring forgets its history.
-                    force[k] = DVec3::ZERO;
-                    moment[k] = DVec3::ZERO;
+                    out[k] = PairForce::default();
                     xi[k] = DVec3::ZERO;
                     slip[k] = false;
                     continue;
@@ -266,8 +261,10 @@ pub(crate) fn contact_pass(contacts: &mut Contacts, particles: &Particles, law: 
                     &mut xi[k],
                     &mut slip[k],
                 );
-                force[k] = f.total;
-                moment[k] = n.cross(f.tangential);
+                out[k] = PairForce {
+                    force: f.total,
+                    moment_axis: n.cross(f.tangential),
+                };
                 if energy {
                     e += f.energy;
                 }
@@ -276,20 +273,6 @@ pub(crate) fn contact_pass(contacts: &mut Contacts, particles: &Particles, law: 
         })
         .collect();
     partial.into_iter().fold(0.0, |a, b| a + b)
-}
-
-/// Sum of contact forces and torques on particle `p`.
-#[inline]
-pub(crate) fn gather(contacts: &Contacts, p: usize, radius: f64) -> (DVec3, DVec3) {
-    let mut f = DVec3::ZERO;
-    let mut m = DVec3::ZERO;
-    for &e in contacts.incidence.row(p) {
-        let c = (e & INDEX) as usize;
-        let sign = if e & SECOND != 0 { -1.0 } else { 1.0 };
-        f += sign * contacts.force[c];
-        m += contacts.moment_axis[c];
-    }
-    (f, -radius * m)
 }
 
 /// Linear contact stiffness of a pair (used by the time-step bound), N/m.

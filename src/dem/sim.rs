@@ -7,7 +7,7 @@
 //! number of threads.
 
 use super::bonds::{self, bond_pass, BondLaw, Bonds};
-use super::contacts::{self, contact_pass, ContactLawConsts, Contacts};
+use super::contacts::{contact_pass, ContactLawConsts, Contacts};
 use super::params::SimParams;
 use super::particles::{Group, Particles, FREE};
 use super::timestep::{self, TimeStepReport};
@@ -129,7 +129,7 @@ impl Simulation {
             for i in particles.inertia.iter_mut() {
                 *i *= params.mass_scale;
             }
-            bonds.refresh_damping(&particles, &params.bond);
+            bonds.refresh_constants(&particles, &params.bond);
         }
         if bonds.incidence.offsets.len() != n + 1 {
             bonds.rebuild_incidence(n);
@@ -410,9 +410,9 @@ impl Simulation {
                 for k in 0..x.len() {
                     let i = ch * PARTICLE_CHUNK + k;
                     let r = radius[i];
-                    let (mut f, mut t) = bonds::gather(bonds, i, r);
+                    let (mut f, mut t) = bonds::gather(&bonds.incidence, &bonds.output, i, r);
                     if with_contacts {
-                        let (fc, tc) = contacts::gather(contacts, i, r);
+                        let (fc, tc) = bonds::gather(&contacts.incidence, &contacts.output, i, r);
                         f += fc;
                         t += tc;
                     }

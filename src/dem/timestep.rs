@@ -8,12 +8,14 @@
 //! as they would with block norms). For a simple cubic lattice with normal springs the bound
 //! is exact (4k/m, the zig-zag mode).
 
-use super::bonds::{bond_area, Bonds};
+use super::bonds::Bonds;
+use super::incidence::{INDEX, SECOND};
 use super::contacts::{linear_pair_stiffness, ContactLawConsts, Contacts};
 use super::params::{ContactLaw, SimParams};
 use super::particles::{Particles, FREE};
 use super::walls::Wall;
 use glam::{DMat3, DVec3};
+use rayon::prelude::*;
 use serde::Serialize;
 
 /// How the time step was chosen.
@@ -44,133 +46,113 @@ fn abs_row_sums(m: &DMat3) -> DVec3 {
     DVec3::new(t.x_axis.abs().element_sum(), t.y_axis.abs().element_sum(), t.z_axis.abs().element_sum())
 }
 
-/// Per-particle accumulators: the 6×6 diagonal block (summed before taking magnitudes) and
-/// the absolute row sums of the off-diagonal blocks.
-#[derive(Clone, Copy, Default)]
-struct Rows {
-    uu: DMat3,
-    ut: DMat3,
-    tt: DMat3,
-    off_u: DVec3,
-    off_t: DVec3,
+/// A spring seen from particle `p`: direction `n` from the partner to `p`, normal and shear
+/// stiffness, and the partner (None for a wall).
+struct Spring {
+    n: DVec3,
+    kn: f64,
+    ks: f64,
+    partner: Option<usize>,
 }
 
-struct Assembler<'a> {
-    p: &'a Particles,
-    rows: Vec<Rows>,
-}
-
-impl Assembler<'_> {
-    fn free(&self, i: usize) -> bool {
-        self.p.group[i] == FREE
-    }
-
-    /// A spring of normal stiffness `kn` and shear stiffness `ks` along `n` between `i` and
-    /// `j` (or a rigid wall when `j` is None).
-    fn spring(&mut self, i: usize, j: Option<usize>, n: DVec3, kn: f64, ks: f64) {
+/// Gershgorin bound of the rows of free particle `p`: (translational, rotational) ω².
+/// Blocks of `K = Bᵀ S B` with `Δ = u_p − u_q + r_p N θ_p + r_q N θ_q`, `N = [n]×`,
+/// `S = k_n nnᵀ + k_s (I − nnᵀ)`, mass-normalised.
+fn row_bound(p: &Particles, i: usize, springs: impl Iterator<Item = Spring>) -> (f64, f64) {
+    let (m, inertia, r) = (p.mass[i], p.inertia[i], p.radius[i]);
+    let (mut uu, mut ut, mut tt) = (DMat3::ZERO, DMat3::ZERO, DMat3::ZERO);
+    let (mut off_u, mut off_t) = (DVec3::ZERO, DVec3::ZERO);
+    for s in springs {
+        let n = s.n;
         let nn = DMat3::from_cols(n * n.x, n * n.y, n * n.z);
         let proj = DMat3::IDENTITY - nn;
-        let s = nn * kn + proj * ks;
+        let stiff = nn * s.kn + proj * s.ks;
         let cross = cross_matrix(n);
-        let p = self.p;
-        let members: [(usize, f64); 2] = [(i, 1.0), (j.unwrap_or(usize::MAX), -1.0)];
-        for (a, (me, sign)) in members.iter().enumerate() {
-            let me = *me;
-            if me == usize::MAX || !self.free(me) {
-                continue;
-            }
-            let (m, inertia, r) = (p.mass[me], p.inertia[me], p.radius[me]);
-            let row = &mut self.rows[me];
-            row.uu += s * (1.0 / m);
-            row.ut += cross * (sign * r * ks / (m * inertia).sqrt());
-            row.tt += proj * (r * r * ks / inertia);
-            if let Some(other) = if a == 0 { j } else { Some(i) } {
-                if p.group[other] != FREE {
-                    continue;
-                }
-                let (mo, io, ro) = (p.mass[other], p.inertia[other], p.radius[other]);
-                row.off_u += abs_row_sums(&s) / (m * mo).sqrt() + abs_row_sums(&cross) * (ro * ks / (m * io).sqrt());
-                row.off_t += abs_row_sums(&cross) * (r * ks / (inertia * mo).sqrt())
-                    + abs_row_sums(&proj) * (r * ro * ks / (inertia * io).sqrt());
-            }
+        uu += stiff * (1.0 / m);
+        ut += cross * (r * s.ks / (m * inertia).sqrt());
+        tt += proj * (r * r * s.ks / inertia);
+        // Kinematic partners carry no degrees of freedom: no off-diagonal block.
+        if let Some(q) = s.partner.filter(|&q| p.group[q] == FREE) {
+            let (mq, iq, rq) = (p.mass[q], p.inertia[q], p.radius[q]);
+            off_u += abs_row_sums(&stiff) / (m * mq).sqrt() + abs_row_sums(&cross) * (rq * s.ks / (m * iq).sqrt());
+            off_t += abs_row_sums(&cross) * (r * s.ks / (inertia * mq).sqrt()) + abs_row_sums(&proj) * (r * rq * s.ks / (inertia * iq).sqrt());
         }
     }
+    let u = abs_row_sums(&uu) + abs_row_sums(&ut) + off_u;
+    let t = abs_row_sums(&tt) + abs_row_sums(&ut.transpose()) + off_t;
+    (u.max_element(), t.max_element())
 }
 
 /// Bound ω_max over bonds, contact candidates (as if all touching) and walls, and derive the
 /// step.
 pub fn compute(particles: &Particles, bonds: &Bonds, contacts: &Contacts, walls: &[Wall], params: &SimParams) -> TimeStepReport {
-    let mut asm = Assembler {
-        p: particles,
-        rows: vec![Rows::default(); particles.len()],
-    };
     let bp = &params.bond;
     let bond_kn_factor = bp.compression_ratio.max(1.0);
-    for b in 0..bonds.len() {
-        if !bonds.is_intact(b) {
-            continue;
-        }
-        let [i, j] = bonds.pairs[b].map(|v| v as usize);
-        let dx = particles.position[i] - particles.position[j];
-        let n = dx.normalize_or(DVec3::Z);
-        let kt = bp.micro_modulus * bond_area(particles.radius[i], particles.radius[j]) / bonds.rest_length[b];
-        asm.spring(i, Some(j), n, kt * bond_kn_factor, kt * bp.shear_ratio);
-    }
     let mut zeta = bp.damping_ratio;
-    if let Some(cp) = &params.contact {
+    let contact = params.contact.as_ref();
+    if let Some(cp) = contact {
         zeta = zeta.max(cp.damping_ratio);
-        let law = ContactLawConsts::new(cp, 0.0);
-        let wall_law = law.for_wall();
-        let pair_stiffness = |ri: f64, rj: f64| -> (f64, f64) {
-            match cp.law {
-                ContactLaw::Linear { modulus, tangential_ratio } => {
-                    let k = linear_pair_stiffness(modulus, ri, rj);
-                    (k, k * tangential_ratio)
-                }
-                ContactLaw::Hertz { .. } => {
-                    let r_eff = ri * rj / (ri + rj);
-                    law.stiffness(params.hertz_reference_overlap * r_eff, r_eff, 0.0, 0.0)
-                }
-            }
-        };
-        let wall_stiffness = |r: f64| -> (f64, f64) {
-            match cp.law {
-                ContactLaw::Linear { modulus, tangential_ratio } => {
-                    let k = modulus * std::f64::consts::PI * r;
-                    (k, k * tangential_ratio)
-                }
-                ContactLaw::Hertz { .. } => wall_law.stiffness(params.hertz_reference_overlap * r, r, 0.0, 0.0),
-            }
-        };
-        for c in 0..contacts.len() {
-            let [i, j] = contacts.pairs[c].map(|v| v as usize);
-            let n = (particles.position[i] - particles.position[j]).normalize_or(DVec3::Z);
-            let (kn, kt) = pair_stiffness(particles.radius[i], particles.radius[j]);
-            asm.spring(i, Some(j), n, kn, kt);
-        }
-        // Any particle may reach a wall (a falling sphere, a moving hammer): conservatively
-        // every particle gets every wall's stiffness.
-        for wall in walls {
-            for i in 0..particles.len() {
-                let (kn, kt) = wall_stiffness(particles.radius[i]);
-                asm.spring(i, None, wall.normal, kn, kt);
-            }
-        }
     }
-    let mut omega2: f64 = 0.0;
-    let mut limited_by = "translational";
-    for row in &asm.rows {
-        let u = abs_row_sums(&row.uu) + abs_row_sums(&row.ut) + row.off_u;
-        let t = abs_row_sums(&row.tt) + abs_row_sums(&row.ut.transpose()) + row.off_t;
-        if u.max_element() > omega2 {
-            omega2 = u.max_element();
-            limited_by = "translational";
+    let law = contact.map(|cp| ContactLawConsts::new(cp, 0.0));
+    let pair_stiffness = |ri: f64, rj: f64| -> (f64, f64) {
+        match (contact.map(|c| &c.law), &law) {
+            (Some(ContactLaw::Linear { modulus, tangential_ratio }), _) => {
+                let k = linear_pair_stiffness(*modulus, ri, rj);
+                (k, k * tangential_ratio)
+            }
+            (Some(ContactLaw::Hertz { .. }), Some(l)) => {
+                let r_eff = ri * rj / (ri + rj);
+                l.stiffness(params.hertz_reference_overlap * r_eff, r_eff, 0.0, 0.0)
+            }
+            _ => (0.0, 0.0),
         }
-        if t.max_element() > omega2 {
-            omega2 = t.max_element();
-            limited_by = "rotational";
+    };
+    let wall_stiffness = |r: f64| -> (f64, f64) {
+        match (contact.map(|c| &c.law), &law) {
+            (Some(ContactLaw::Linear { modulus, tangential_ratio }), _) => {
+                let k = modulus * std::f64::consts::PI * r;
+                (k, k * tangential_ratio)
+            }
+            (Some(ContactLaw::Hertz { .. }), Some(l)) => l.for_wall().stiffness(params.hertz_reference_overlap * r, r, 0.0, 0.0),
+            _ => (0.0, 0.0),
         }
-    }
+    };
+    let x = &particles.position;
+    let (omega2, rotational) = (0..particles.len())
+        .into_par_iter()
+        .with_min_len(512)
+        .filter(|&i| particles.group[i] == FREE)
+        .map(|i| {
+            let other = |e: u32, pair: [usize; 2]| if e & SECOND != 0 { pair[0] } else { pair[1] };
+            let bond_springs = bonds.incidence.row(i).iter().filter_map(|&e| {
+                let b = (e & INDEX) as usize;
+                if !bonds.is_intact(b) {
+                    return None;
+                }
+                let q = other(e, bonds.pair(b));
+                let kt = bonds.springs[b].stiffness;
+                Some(Spring { n: (x[i] - x[q]).normalize_or(DVec3::Z), kn: kt * bond_kn_factor, ks: kt * bp.shear_ratio, partner: Some(q) })
+            });
+            let contact_springs = contacts.incidence.row(i).iter().filter(|_| contact.is_some()).map(|&e| {
+                let c = (e & INDEX) as usize;
+                let q = other(e, contacts.pairs[c].map(|v| v as usize));
+                let (kn, ks) = pair_stiffness(particles.radius[i], particles.radius[q]);
+                Spring { n: (x[i] - x[q]).normalize_or(DVec3::Z), kn, ks, partner: Some(q) }
+            });
+            // Any particle may reach a wall (a falling sphere, a moving hammer):
+            // conservatively every particle gets every wall's stiffness.
+            let wall_springs = walls.iter().filter(|_| contact.is_some()).map(|w| {
+                let (kn, ks) = wall_stiffness(particles.radius[i]);
+                Spring { n: w.normal, kn, ks, partner: None }
+            });
+            let (u, t) = row_bound(particles, i, bond_springs.chain(contact_springs).chain(wall_springs));
+            if t > u {
+                (t, true)
+            } else {
+                (u, false)
+            }
+        })
+        .reduce(|| (0.0, false), |a, b| if b.0 > a.0 || (b.0 == a.0 && b.1) { b } else { a });
     let omega_max = omega2.sqrt();
     let critical = if omega_max > 0.0 {
         2.0 / omega_max * ((1.0 + zeta * zeta).sqrt() - zeta)
@@ -184,8 +166,7 @@ pub fn compute(particles: &Particles, bonds: &Bonds, contacts: &Contacts, walls:
         safety_factor: params.safety_factor,
         time_step_s: time_step,
         damping_ratio: zeta,
-        limited_by,
+        limited_by: if rotational { "rotational" } else { "translational" },
         method: "Gershgorin row sums of M^-1/2 K M^-1/2 (translation + rotation)",
     }
 }
-
