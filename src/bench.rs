@@ -53,6 +53,8 @@ pub struct BenchReport {
     pub peak_rss_bytes: Option<u64>,
     /// Engine arrays per particle, bytes (particles, bonds, contacts, incidence).
     pub engine_bytes_per_particle: f64,
+    /// Where the time went, s per pass.
+    pub pass_seconds: crate::dem::PassTimes,
 }
 
 /// Pack, bond and load a bar, then time `steps` steps.
@@ -107,6 +109,7 @@ pub fn run(spec: &BenchSpec) -> Result<BenchReport, String> {
     sim.set_group_velocity(2, DVec3::new(0.0, 0.0, speed));
     let setup_seconds = setup.elapsed().as_secs_f64();
     let rebuilds_before = sim.rebuild_count();
+    let times_before = sim.pass_times();
     let start = Instant::now();
     sim.run(spec.steps).map_err(|e| e.to_string())?;
     let seconds = start.elapsed().as_secs_f64();
@@ -130,5 +133,15 @@ pub fn run(spec: &BenchSpec) -> Result<BenchReport, String> {
         setup_seconds,
         peak_rss_bytes: crate::util::peak_rss_bytes(),
         engine_bytes_per_particle: bytes as f64 / n as f64,
+        pass_seconds: {
+            let (a, b) = (sim.pass_times(), times_before);
+            crate::dem::PassTimes {
+                neighbour_search: a.neighbour_search - b.neighbour_search,
+                bonds: a.bonds - b.bonds,
+                contacts: a.contacts - b.contacts,
+                walls: a.walls - b.walls,
+                particles: a.particles - b.particles,
+            }
+        },
     })
 }

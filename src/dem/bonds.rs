@@ -24,8 +24,6 @@ pub struct BondSpring {
     pub pair: [u32; 2],
     /// Rest length `L0`, m: the centre distance when the bond was made.
     pub rest_length: f64,
-    /// Tension spring stiffness `k_t = E_b A / L0`, N/m.
-    pub stiffness: f64,
     /// Normal dashpot coefficient for the tension spring, N·s/m.
     pub damping: f64,
 }
@@ -39,7 +37,20 @@ pub struct PairForce {
     pub moment_axis: DVec3,
 }
 
+/// A piece of the bond pass: bonds `bonds`, and, for the sorted prefix, the particles whose
+/// first-member bonds all lie in it (their sums are accumulated in the pass itself).
+#[derive(Clone, Debug, Default)]
+struct Chunk {
+    bonds: std::ops::Range<usize>,
+    particles: std::ops::Range<usize>,
+}
+
 /// All bonds, as parallel arrays indexed by bond id.
+///
+/// Bonds made at the start are sorted by pair (`within_search_radius`); for that sorted
+/// prefix the force on each pair's first particle is summed during the bond pass, chunk by
+/// chunk along particle boundaries, so the gather reads each such bond's slot once instead of
+/// twice. Bonds added later (re-bonding) are gathered through the incidence lists.
 #[derive(Clone, Debug, Default)]
 pub struct Bonds {
     /// Constants per bond.
@@ -50,8 +61,16 @@ pub struct Bonds {
     pub broken_step: Vec<u32>,
     /// Forces of the last step.
     pub output: Vec<PairForce>,
-    /// Per-particle incidence, rebuilt when bonds are added.
+    /// Per-particle incidence of the slots the gather reads (every second member, and
+    /// both members of bonds outside the sorted prefix).
     pub incidence: Incidence,
+    /// Length of the sorted prefix.
+    sorted_len: usize,
+    /// `first_offsets[p]..first_offsets[p + 1]`: prefix bonds whose first member is `p`.
+    first_offsets: Vec<u32>,
+    /// Per-particle sums of prefix bonds on their first member, written by the bond pass.
+    first_sum: Vec<PairForce>,
+    chunks: Vec<Chunk>,
 }
 
 /// Cross-section `A = π r̄²` of a bond between radii `ri` and `rj`, m².
@@ -98,16 +117,23 @@ impl Bonds {
     /// Bond id joining particles `i` and `j`, if any (O(degree)). Where a pair was bonded
     /// more than once, the newest bond is returned.
     pub fn find(&self, i: usize, j: usize) -> Option<usize> {
-        if self.incidence.offsets.len() <= i.max(j) + 1 {
+        let (a, c) = if i < j { (i, j) } else { (j, i) };
+        if self.incidence.offsets.len() <= c + 1 {
             return None;
         }
-        let (a, c) = if i < j { (i, j) } else { (j, i) };
+        // Every bond has an incidence entry at its second member.
         self.incidence
-            .row(a)
+            .row(c)
             .iter()
             .rev()
             .map(|e| (e & INDEX) as usize)
             .find(|&b| self.springs[b].pair == [a as u32, c as u32])
+    }
+
+    /// Ids of all bonds of particle `p`, intact or broken.
+    pub fn of_particle(&self, p: usize) -> impl Iterator<Item = usize> + '_ {
+        let first = self.first_offsets[p] as usize..self.first_offsets[p + 1] as usize;
+        first.chain(self.incidence.row(p).iter().map(|e| (e & INDEX) as usize))
     }
 
     /// Append a new, unstrained bond between `i` and `j` at their current distance and
@@ -119,7 +145,6 @@ impl Bonds {
         let mut spring = BondSpring {
             pair: [a as u32, c as u32],
             rest_length: d,
-            stiffness: 0.0,
             damping: 0.0,
         };
         set_constants(&mut spring, particles, params);
@@ -130,10 +155,71 @@ impl Bonds {
         self.len() - 1
     }
 
-    /// Rebuild the per-particle incidence after bonds were added.
+    /// Rebuild the per-particle incidence and the pass chunks after bonds were added.
     pub fn rebuild_incidence(&mut self, n_particles: usize) {
-        let pairs: Vec<[u32; 2]> = self.springs.iter().map(|s| s.pair).collect();
-        self.incidence = Incidence::build(n_particles, &pairs);
+        let m = self.springs.len();
+        let mut sorted_len = 0;
+        while sorted_len < m && (sorted_len == 0 || self.springs[sorted_len - 1].pair < self.springs[sorted_len].pair) {
+            sorted_len += 1;
+        }
+        self.sorted_len = sorted_len;
+        let mut first_offsets = vec![0u32; n_particles + 1];
+        for s in &self.springs[..sorted_len] {
+            first_offsets[s.pair[0] as usize + 1] += 1;
+        }
+        for p in 0..n_particles {
+            first_offsets[p + 1] += first_offsets[p];
+        }
+        // Gathered entries: every second member; both members outside the prefix.
+        let mut count = vec![0u32; n_particles + 1];
+        for (b, s) in self.springs.iter().enumerate() {
+            count[s.pair[1] as usize + 1] += 1;
+            if b >= sorted_len {
+                count[s.pair[0] as usize + 1] += 1;
+            }
+        }
+        for p in 0..n_particles {
+            count[p + 1] += count[p];
+        }
+        let offsets = count.clone();
+        let mut fill = count;
+        let mut entries = vec![0u32; offsets[n_particles] as usize];
+        for (b, s) in self.springs.iter().enumerate() {
+            if b >= sorted_len {
+                let a = s.pair[0] as usize;
+                entries[fill[a] as usize] = b as u32;
+                fill[a] += 1;
+            }
+            let c = s.pair[1] as usize;
+            entries[fill[c] as usize] = b as u32 | super::incidence::SECOND;
+            fill[c] += 1;
+        }
+        self.incidence = Incidence { offsets, entries };
+        // Chunks of about BOND_CHUNK bonds ending on particle boundaries.
+        let mut chunks = Vec::new();
+        let (mut p0, mut b0) = (0usize, 0usize);
+        for p in 0..n_particles {
+            let end = first_offsets[p + 1] as usize;
+            if end - b0 >= BOND_CHUNK || p + 1 == n_particles {
+                chunks.push(Chunk { bonds: b0..end, particles: p0..p + 1 });
+                p0 = p + 1;
+                b0 = end;
+            }
+        }
+        let mut b = sorted_len;
+        while b < m {
+            let end = (b + BOND_CHUNK).min(m);
+            chunks.push(Chunk { bonds: b..end, particles: n_particles..n_particles });
+            b = end;
+        }
+        self.first_offsets = first_offsets;
+        self.first_sum = vec![PairForce::default(); n_particles];
+        self.chunks = chunks;
+    }
+
+    /// Whether the incidence matches `n_particles` particles and every bond.
+    pub(crate) fn is_indexed(&self, n_particles: usize) -> bool {
+        self.first_offsets.len() == n_particles + 1 && self.first_offsets[n_particles] as usize == self.sorted_len && self.chunks.iter().map(|c| c.bonds.len()).sum::<usize>() == self.len()
     }
 
     /// Recompute every stiffness and dashpot coefficient (after masses or the micro-modulus
@@ -157,20 +243,20 @@ impl Bonds {
     }
 
     /// Bytes held per bond by these arrays (incidence included).
-    pub const BYTES_PER_BOND: usize = 32 + 24 + 4 + 48 + 8;
+    pub const BYTES_PER_BOND: usize = 24 + 24 + 4 + 48 + 4;
 }
 
 fn set_constants(s: &mut BondSpring, particles: &Particles, params: &BondParams) {
     let [i, j] = s.pair.map(|v| v as usize);
     let k = params.micro_modulus * bond_area(particles.radius[i], particles.radius[j]) / s.rest_length;
     let m = effective_mass(particles.mass[i], particles.mass[j]);
-    s.stiffness = k;
     s.damping = 2.0 * params.damping_ratio * (k * m).sqrt();
 }
 
 /// Constants of the bond law shared by every bond in one step.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct BondLaw {
+    pub micro_modulus_pi: f64,
     pub compression_ratio: f64,
     pub compression_damping_factor: f64,
     pub shear_ratio: f64,
@@ -184,6 +270,7 @@ pub(crate) struct BondLaw {
 impl BondLaw {
     pub fn new(p: &BondParams, dt: f64) -> Self {
         Self {
+            micro_modulus_pi: p.micro_modulus * PI,
             compression_ratio: p.compression_ratio,
             compression_damping_factor: p.compression_ratio.sqrt(),
             shear_ratio: p.shear_ratio,
@@ -227,13 +314,25 @@ pub(crate) fn bond_pass(bonds: &mut Bonds, particles: &Particles, law: &BondLaw,
         step,
         energy,
     };
-    let partial: Vec<BondPassResult> = bonds
-        .output
-        .par_chunks_mut(BOND_CHUNK)
-        .zip(bonds.springs.par_chunks(BOND_CHUNK))
-        .zip(bonds.shear_displacement.par_chunks_mut(BOND_CHUNK))
-        .zip(bonds.broken_step.par_chunks_mut(BOND_CHUNK))
-        .map(|(((out, springs), shear), broken)| bond_chunk(out, springs, shear, broken, &ctx))
+    // Split every array along the chunk boundaries into disjoint mutable pieces.
+    let mut work = Vec::with_capacity(bonds.chunks.len());
+    let (mut out, mut shear, mut broken, mut sums) =
+        (&mut bonds.output[..], &mut bonds.shear_displacement[..], &mut bonds.broken_step[..], &mut bonds.first_sum[..]);
+    for c in &bonds.chunks {
+        let nb = c.bonds.len();
+        let (o, rest) = std::mem::take(&mut out).split_at_mut(nb);
+        out = rest;
+        let (u, rest) = std::mem::take(&mut shear).split_at_mut(nb);
+        shear = rest;
+        let (st, rest) = std::mem::take(&mut broken).split_at_mut(nb);
+        broken = rest;
+        let (sm, rest) = std::mem::take(&mut sums).split_at_mut(c.particles.len());
+        sums = rest;
+        work.push((o, &bonds.springs[c.bonds.clone()], u, st, sm, c.particles.start));
+    }
+    let partial: Vec<BondPassResult> = work
+        .into_par_iter()
+        .map(|(o, springs, u, st, sm, p0)| bond_chunk(o, springs, u, st, sm, p0, &ctx))
         .collect();
     partial.into_iter().fold(BondPassResult::default(), |a, b| BondPassResult {
         broken: a.broken + b.broken,
@@ -273,7 +372,8 @@ fn bond_law(s: [&BondSpring; 2], u0: [DVec3; 2], ctx: &BondCtx) -> TwoBonds {
     let v_rel = V2::gather(vel[i0], vel[i1]) - V2::gather(vel[j0], vel[j1]) - spin.cross(n);
     let vn = v_rel.dot(n);
     let v_t = v_rel - n.scale(vn);
-    let k_t = F2::new(s[0].stiffness, s[1].stiffness);
+    let rm = (ri + rj) * F2::splat(0.5);
+    let k_t = F2::splat(law.micro_modulus_pi) * rm * rm * l0.recip();
     let gamma = F2::new(s[0].damping, s[1].damping);
     // Tension or compression spring ("Zugfeder" / "Druckfeder").
     let k_n = stretch.select_negative(k_t * F2::splat(law.compression_ratio), k_t);
@@ -289,7 +389,6 @@ fn bond_law(s: [&BondSpring; 2], u0: [DVec3; 2], ctx: &BondCtx) -> TwoBonds {
     let mut failed = [0, 1].map(|k| stretch.0[k] > law.max_strain * l0.0[k]);
     if law.check_shear {
         let f2 = f_shear.dot(f_shear);
-        let rm = (ri + rj) * F2::splat(0.5);
         for k in 0..2 {
             let limit = law.shear_strength_pi * rm.0[k] * rm.0[k];
             failed[k] |= f2.0[k] > limit * limit;
@@ -305,27 +404,60 @@ fn bond_law(s: [&BondSpring; 2], u0: [DVec3; 2], ctx: &BondCtx) -> TwoBonds {
     }
 }
 
+/// Write lane `lane` of `r` into slot `k`.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn store(
+    k: usize,
+    lane: usize,
+    r: &TwoBonds,
+    out: &mut [PairForce],
+    springs: &[BondSpring],
+    shear: &mut [DVec3],
+    broken: &mut [u32],
+    first_sum: &mut [PairForce],
+    first_particle: usize,
+    ctx: &BondCtx,
+    result: &mut BondPassResult,
+) {
+    if r.failed[lane] {
+        broken[k] = ctx.step;
+        out[k] = PairForce::default();
+        shear[k] = DVec3::ZERO;
+        result.broken += 1;
+    } else {
+        let slot = PairForce {
+            force: r.force.lane(lane),
+            moment_axis: r.moment_axis.lane(lane),
+        };
+        out[k] = slot;
+        // Prefix chunks own their first members' sums (bonds in pair order).
+        if !first_sum.is_empty() {
+            let s = &mut first_sum[springs[k].pair[0] as usize - first_particle];
+            s.force += slot.force;
+            s.moment_axis += slot.moment_axis;
+        }
+        shear[k] = r.shear.lane(lane);
+        if ctx.energy {
+            result.potential_energy += r.energy.0[lane];
+        }
+    }
+}
+
 /// The bond law for one chunk of bonds, two at a time (kept out of line so profiles name it).
 #[inline(never)]
-fn bond_chunk(out: &mut [PairForce], springs: &[BondSpring], shear: &mut [DVec3], broken: &mut [u32], ctx: &BondCtx) -> BondPassResult {
+#[allow(clippy::too_many_arguments)]
+fn bond_chunk(
+    out: &mut [PairForce],
+    springs: &[BondSpring],
+    shear: &mut [DVec3],
+    broken: &mut [u32],
+    first_sum: &mut [PairForce],
+    first_particle: usize,
+    ctx: &BondCtx,
+) -> BondPassResult {
     let mut result = BondPassResult::default();
-    let mut store = |k: usize, lane: usize, r: &TwoBonds, out: &mut [PairForce], shear: &mut [DVec3], broken: &mut [u32]| {
-        if r.failed[lane] {
-            broken[k] = ctx.step;
-            out[k] = PairForce::default();
-            shear[k] = DVec3::ZERO;
-            result.broken += 1;
-        } else {
-            out[k] = PairForce {
-                force: r.force.lane(lane),
-                moment_axis: r.moment_axis.lane(lane),
-            };
-            shear[k] = r.shear.lane(lane);
-            if ctx.energy {
-                result.potential_energy += r.energy.0[lane];
-            }
-        }
-    };
+    first_sum.fill(PairForce::default());
     // Four bonds per round, as two independent lane pairs: the square root and division at
     // the head of each pair are long-latency, and two chains in flight hide them.
     let len = out.len();
@@ -349,15 +481,15 @@ fn bond_chunk(out: &mut [PairForce], springs: &[BondSpring], shear: &mut [DVec3]
         let (d, pad_d) = (d.unwrap_or(c), d.is_none());
         let first = bond_law([&springs[a], &springs[b]], [shear[a], shear[b]], ctx);
         let second = bond_law([&springs[c], &springs[d]], [shear[c], shear[d]], ctx);
-        store(a, 0, &first, out, shear, broken);
+        store(a, 0, &first, out, springs, shear, broken, first_sum, first_particle, ctx, &mut result);
         if !pad_b {
-            store(b, 1, &first, out, shear, broken);
+            store(b, 1, &first, out, springs, shear, broken, first_sum, first_particle, ctx, &mut result);
         }
         if !pad_c {
-            store(c, 0, &second, out, shear, broken);
+            store(c, 0, &second, out, springs, shear, broken, first_sum, first_particle, ctx, &mut result);
         }
         if !pad_d {
-            store(d, 1, &second, out, shear, broken);
+            store(d, 1, &second, out, springs, shear, broken, first_sum, first_particle, ctx, &mut result);
         }
         if pad_b || pad_c || pad_d {
             break;
@@ -366,11 +498,12 @@ fn bond_chunk(out: &mut [PairForce], springs: &[BondSpring], shear: &mut [DVec3]
     result
 }
 
-/// Sum of the forces and torques in `output` on particle `p` (fixed incidence order).
-#[inline]
-pub(crate) fn gather(incidence: &Incidence, output: &[PairForce], p: usize, radius: f64) -> (DVec3, DVec3) {
-    let mut f = DVec3::ZERO;
-    let mut m = DVec3::ZERO;
+/// Sum of the forces and torques in `output` on particle `p` over the entries of
+/// `incidence`, in their fixed order, starting from `start` (the pass's own sums).
+#[inline(always)]
+pub(crate) fn gather(incidence: &Incidence, output: &[PairForce], start: PairForce, p: usize, radius: f64) -> (DVec3, DVec3) {
+    let mut f = start.force;
+    let mut m = start.moment_axis;
     for &e in incidence.row(p) {
         let slot = &output[(e & INDEX) as usize];
         // ±1 from the top bit, without a (badly predicted) branch.
@@ -379,4 +512,10 @@ pub(crate) fn gather(incidence: &Incidence, output: &[PairForce], p: usize, radi
         m += slot.moment_axis;
     }
     (f, -radius * m)
+}
+
+/// Bond force and torque on particle `p` from the last step.
+#[inline(always)]
+pub(crate) fn bond_load(bonds: &Bonds, p: usize, radius: f64) -> (DVec3, DVec3) {
+    gather(&bonds.incidence, &bonds.output, bonds.first_sum[p], p, radius)
 }

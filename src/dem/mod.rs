@@ -16,6 +16,6 @@ pub use bonds::{Bonds, INTACT};
 pub use contacts::Contacts;
 pub use params::{BondParams, ContactLaw, ContactParams, SimParams};
 pub use particles::{Group, Particles, FREE};
-pub use sim::{Diverged, Divergence, Energy, Simulation, StepInfo};
+pub use sim::{Diverged, Divergence, Energy, PassTimes, Simulation, StepInfo};
 pub use timestep::TimeStepReport;
 pub use walls::{Wall, WallContact};

@@ -1,4 +1,5 @@
-//! Particles in structure-of-arrays form.
+//! Particles in structure-of-arrays form. Forces are not stored per particle: each
+//! interaction keeps its own force slot, and `Simulation::net_load` sums them on demand.
 
 use glam::DVec3;
 
@@ -19,10 +20,6 @@ pub struct Particles {
     pub velocity: Vec<DVec3>,
     /// Angular velocities, rad/s.
     pub angular_velocity: Vec<DVec3>,
-    /// Total force of the last step, N.
-    pub force: Vec<DVec3>,
-    /// Total torque of the last step, N·m.
-    pub torque: Vec<DVec3>,
     /// Radii, m.
     pub radius: Vec<f64>,
     /// Inertial masses, kg.
@@ -51,8 +48,6 @@ impl Particles {
             position: positions.to_vec(),
             velocity: vec![DVec3::ZERO; n],
             angular_velocity: vec![DVec3::ZERO; n],
-            force: vec![DVec3::ZERO; n],
-            torque: vec![DVec3::ZERO; n],
             radius: radii.to_vec(),
             mass,
             inertia,
@@ -87,8 +82,6 @@ impl Particles {
         apply(&mut self.position, order);
         apply(&mut self.velocity, order);
         apply(&mut self.angular_velocity, order);
-        apply(&mut self.force, order);
-        apply(&mut self.torque, order);
         apply(&mut self.radius, order);
         apply(&mut self.mass, order);
         apply(&mut self.inertia, order);
@@ -96,5 +89,5 @@ impl Particles {
     }
 
     /// Bytes held per particle by these arrays.
-    pub const BYTES_PER_PARTICLE: usize = 5 * 24 + 3 * 8 + 2;
+    pub const BYTES_PER_PARTICLE: usize = 3 * 24 + 3 * 8 + 2;
 }

@@ -6,7 +6,7 @@
 //! order-dependent reductions: the state after any number of steps is bit-identical for any
 //! number of threads.
 
-use super::bonds::{self, bond_pass, BondLaw, Bonds};
+use super::bonds::{self, bond_pass, BondLaw, Bonds, PairForce};
 use super::contacts::{contact_pass, ContactLawConsts, Contacts};
 use super::params::SimParams;
 use super::particles::{Group, Particles, FREE};
@@ -106,6 +106,22 @@ pub struct Simulation {
     track_energy: bool,
     energy: Option<Energy>,
     pool: Option<Arc<rayon::ThreadPool>>,
+    timing: PassTimes,
+}
+
+/// Wall time spent in each pass of the step, s (for profiles; `demcal bench` reports it).
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct PassTimes {
+    /// Contact-list rebuilds.
+    pub neighbour_search: f64,
+    /// Bond forces.
+    pub bonds: f64,
+    /// Contact forces.
+    pub contacts: f64,
+    /// Wall contacts.
+    pub walls: f64,
+    /// Gather and integration.
+    pub particles: f64,
 }
 
 const PARTICLE_CHUNK: usize = 1024;
@@ -131,7 +147,7 @@ impl Simulation {
             }
             bonds.refresh_constants(&particles, &params.bond);
         }
-        if bonds.incidence.offsets.len() != n + 1 {
+        if !bonds.is_indexed(n) {
             bonds.rebuild_incidence(n);
         }
         let skin = params.skin_ratio * particles.mean_radius();
@@ -162,6 +178,7 @@ impl Simulation {
             track_energy: false,
             energy: None,
             pool: None,
+            timing: PassTimes::default(),
             particles,
             bonds,
             params,
@@ -264,6 +281,11 @@ impl Simulation {
         self.energy
     }
 
+    /// Time spent in each pass so far.
+    pub fn pass_times(&self) -> PassTimes {
+        self.timing
+    }
+
     /// Number of contact-list rebuilds so far.
     pub fn rebuild_count(&self) -> u64 {
         self.rebuilds
@@ -302,9 +324,30 @@ impl Simulation {
 
     /// Advance one time step.
     pub fn step(&mut self) -> Result<StepInfo, Diverged> {
+        self.install(|s| s.step_in_pool())
+    }
+
+    /// Run `n` steps, stopping at the first divergence; returns the bonds broken.
+    pub fn run(&mut self, n: u64) -> Result<usize, Diverged> {
+        self.install(|s| {
+            let mut broken = 0;
+            for _ in 0..n {
+                broken += s.step_in_pool()?.bonds_broken;
+            }
+            Ok(broken)
+        })
+    }
+
+    fn step_in_pool(&mut self) -> Result<StepInfo, Diverged> {
         let mut info = StepInfo::default();
         if self.neighbours_dirty {
-            self.rebuild_contacts();
+            let t = std::time::Instant::now();
+            let skin = self.skin;
+            self.contacts.rebuild(&self.particles, &self.bonds, skin);
+            self.reference_position.clone_from(&self.particles.position);
+            self.neighbours_dirty = false;
+            self.rebuilds += 1;
+            self.timing.neighbour_search += t.elapsed().as_secs_f64();
             info.rebuilt = true;
         }
         let dt = self.dt();
@@ -312,11 +355,17 @@ impl Simulation {
         let track = self.track_energy;
         let bond_law = BondLaw::new(&self.params.bond, dt);
         let contact_law = self.params.contact.as_ref().map(|c| ContactLawConsts::new(c, dt));
-        let pass = self.install(|s| {
+        let pass = {
+            let s = &mut *self;
+            let t0 = std::time::Instant::now();
             let bond_result = bond_pass(&mut s.bonds, &s.particles, &bond_law, step.min(u32::MAX as u64 - 1) as u32, track);
+            let t1 = std::time::Instant::now();
+            s.timing.bonds += (t1 - t0).as_secs_f64();
             let mut potential = bond_result.potential_energy;
             if let Some(law) = &contact_law {
                 potential += contact_pass(&mut s.contacts, &s.particles, law, track);
+                let t2 = std::time::Instant::now();
+                s.timing.contacts += (t2 - t1).as_secs_f64();
                 if !s.walls.is_empty() {
                     potential += wall_pass(
                         &s.walls,
@@ -329,9 +378,11 @@ impl Simulation {
                     );
                 }
             }
+            let t3 = std::time::Instant::now();
             let pp = s.particle_pass(dt, contact_law.is_some());
+            s.timing.particles += t3.elapsed().as_secs_f64();
             (bond_result.broken, potential, pp)
-        });
+        };
         let (broken, potential, pp) = pass;
         info.bonds_broken = broken;
         if broken > 0 {
@@ -371,13 +422,21 @@ impl Simulation {
         Ok(info)
     }
 
-    /// Run `n` steps, stopping at the first divergence.
-    pub fn run(&mut self, n: u64) -> Result<usize, Diverged> {
-        let mut broken = 0;
-        for _ in 0..n {
-            broken += self.step()?.bonds_broken;
+    /// Force and torque on particle `p` in the last step (bonds, contacts, walls and
+    /// gravity; before local damping), N and N·m.
+    pub fn net_load(&self, p: usize) -> (DVec3, DVec3) {
+        let r = self.particles.radius[p];
+        let (mut f, mut t) = bonds::bond_load(&self.bonds, p, r);
+        if self.params.contact.is_some() {
+            let (fc, tc) = bonds::gather(&self.contacts.incidence, &self.contacts.output, PairForce::default(), p, r);
+            f += fc;
+            t += tc;
+            if !self.walls.is_empty() {
+                f += self.wall_force[p];
+                t += self.wall_torque[p];
+            }
         }
-        Ok(broken)
+        (f + self.particles.mass[p] * self.params.gravity / self.params.mass_scale, t)
     }
 
     /// Gather forces per particle in fixed order and integrate (leapfrog; kinematic groups
@@ -402,17 +461,15 @@ impl Simulation {
             .par_chunks_mut(PARTICLE_CHUNK)
             .zip(p.velocity.par_chunks_mut(PARTICLE_CHUNK))
             .zip(p.angular_velocity.par_chunks_mut(PARTICLE_CHUNK))
-            .zip(p.force.par_chunks_mut(PARTICLE_CHUNK))
-            .zip(p.torque.par_chunks_mut(PARTICLE_CHUNK))
             .enumerate()
-            .map(|(ch, ((((x, v), w), f_out), t_out))| {
+            .map(|(ch, ((x, v), w))| {
                 let mut out = ParticlePass::default();
                 for k in 0..x.len() {
                     let i = ch * PARTICLE_CHUNK + k;
                     let r = radius[i];
-                    let (mut f, mut t) = bonds::gather(&bonds.incidence, &bonds.output, i, r);
+                    let (mut f, mut t) = bonds::bond_load(bonds, i, r);
                     if with_contacts {
-                        let (fc, tc) = bonds::gather(&contacts.incidence, &contacts.output, i, r);
+                        let (fc, tc) = bonds::gather(&contacts.incidence, &contacts.output, PairForce::default(), i, r);
                         f += fc;
                         t += tc;
                     }
@@ -422,8 +479,6 @@ impl Simulation {
                     }
                     let m = mass[i];
                     f += m * gravity;
-                    f_out[k] = f;
-                    t_out[k] = t;
                     let g = group[i];
                     if g == FREE {
                         if alpha > 0.0 {

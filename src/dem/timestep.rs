@@ -8,7 +8,7 @@
 //! as they would with block norms). For a simple cubic lattice with normal springs the bound
 //! is exact (4k/m, the zig-zag mode).
 
-use super::bonds::Bonds;
+use super::bonds::{bond_area, Bonds};
 use super::incidence::{INDEX, SECOND};
 use super::contacts::{linear_pair_stiffness, ContactLawConsts, Contacts};
 use super::params::{ContactLaw, SimParams};
@@ -124,13 +124,13 @@ pub fn compute(particles: &Particles, bonds: &Bonds, contacts: &Contacts, walls:
         .filter(|&i| particles.group[i] == FREE)
         .map(|i| {
             let other = |e: u32, pair: [usize; 2]| if e & SECOND != 0 { pair[0] } else { pair[1] };
-            let bond_springs = bonds.incidence.row(i).iter().filter_map(|&e| {
-                let b = (e & INDEX) as usize;
+            let bond_springs = bonds.of_particle(i).filter_map(|b| {
                 if !bonds.is_intact(b) {
                     return None;
                 }
-                let q = other(e, bonds.pair(b));
-                let kt = bonds.springs[b].stiffness;
+                let [a, c] = bonds.pair(b);
+                let q = if a == i { c } else { a };
+                let kt = bp.micro_modulus * bond_area(particles.radius[a], particles.radius[c]) / bonds.springs[b].rest_length;
                 Some(Spring { n: (x[i] - x[q]).normalize_or(DVec3::Z), kn: kt * bond_kn_factor, ks: kt * bp.shear_ratio, partner: Some(q) })
             });
             let contact_springs = contacts.incidence.row(i).iter().filter(|_| contact.is_some()).map(|&e| {
