@@ -59,8 +59,16 @@ pub struct BenchReport {
 
 /// Pack, bond and load a bar, then time `steps` steps.
 pub fn run(spec: &BenchSpec) -> Result<BenchReport, String> {
-    let threads = spec.threads.unwrap_or_else(rayon::current_num_threads).max(1);
-    let pool = Arc::new(rayon::ThreadPoolBuilder::new().num_threads(threads).build().map_err(|e| e.to_string())?);
+    let threads = spec
+        .threads
+        .unwrap_or_else(rayon::current_num_threads)
+        .max(1);
+    let pool = Arc::new(
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .map_err(|e| e.to_string())?,
+    );
     let setup = Instant::now();
     let (positions, radii) = match &spec.module {
         Some(m) => (m.positions.clone(), m.radii.clone()),

@@ -10,7 +10,11 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "demcal", version, about = "Calibrate bonded-sphere DEM models of solid materials")]
+#[command(
+    name = "demcal",
+    version,
+    about = "Calibrate bonded-sphere DEM models of solid materials"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -19,16 +23,18 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Pack a box-shaped module of polydisperse spheres (or a regular lattice).
-    #[command(allow_negative_numbers = true, after_help = "Examples:\n  demcal pack --particles 20000 --mean-radius 5e-4 --spread 0.05 --seed 1 --out module.dem\n  demcal pack --particles 1000 --mean-radius 1e-3 --lattice sc --out sc.dem")]
+    #[command(
+        after_help = "Examples:\n  demcal pack --particles 20000 --mean-radius 5e-4 --spread 0.05 --seed 1 --out module.dem\n  demcal pack --particles 1000 --mean-radius 1e-3 --lattice sc --out sc.dem"
+    )]
     Pack {
         /// Number of spheres.
         #[arg(long)]
         particles: usize,
         /// Mean radius, m.
-        #[arg(long)]
+        #[arg(long, allow_hyphen_values = true)]
         mean_radius: f64,
         /// Uniform radius spread relative to the mean (0.05 = ±5 %; ignored for lattices).
-        #[arg(long, default_value_t = 0.05)]
+        #[arg(long, default_value_t = 0.05, allow_hyphen_values = true)]
         spread: f64,
         /// Random seed.
         #[arg(long, default_value_t = 1)]
@@ -40,14 +46,16 @@ enum Command {
         #[arg(long, default_value = "1,1,1")]
         aspect: String,
         /// Target solid fraction of the random packing.
-        #[arg(long, default_value_t = 0.625)]
+        #[arg(long, default_value_t = 0.63, allow_hyphen_values = true)]
         fraction: f64,
         /// Output module file.
         #[arg(long)]
         out: PathBuf,
     },
     /// Cut a standard specimen out of a module.
-    #[command(allow_negative_numbers = true, after_help = "Shapes: din50125-b, iso527-1a, iso527-5, sphere, shear-block, charpy, charpy-u.\nDimensions are metres, or millimetres for keys ending in _mm.\n\nExamples:\n  demcal cut module.dem --shape din50125-b --out bar.dem\n  demcal cut module.dem --shape sphere --dims radius_mm=10 --at 0.02,0.02,0.02 --out ball.dem\n  demcal cut module.dem --shape iso527-5 --rotate x:30 --out dogbone.dem")]
+    #[command(
+        after_help = "Shapes: din50125-b, iso527-1a, iso527-5, sphere, shear-block, charpy, charpy-u.\nDimensions are metres, or millimetres for keys ending in _mm.\n\nExamples:\n  demcal cut module.dem --shape din50125-b --out bar.dem\n  demcal cut module.dem --shape sphere --dims radius_mm=10 --at 0.02,0.02,0.02 --out ball.dem\n  demcal cut module.dem --shape iso527-5 --rotate x:30 --out dogbone.dem"
+    )]
     Cut {
         /// Module file to cut from.
         module: PathBuf,
@@ -58,10 +66,10 @@ enum Command {
         #[arg(long, default_value = "")]
         dims: String,
         /// Centre of the cut in the module, `x,y,z` in m (default: the module's centre).
-        #[arg(long)]
+        #[arg(long, allow_hyphen_values = true)]
         at: Option<String>,
         /// Rotate the module first, `axis:degrees` (repeatable).
-        #[arg(long)]
+        #[arg(long, allow_hyphen_values = true)]
         rotate: Vec<String>,
         /// Output specimen file.
         #[arg(long)]
@@ -77,7 +85,9 @@ enum Command {
         json: bool,
     },
     /// Time engine steps on a bonded random bar under a small tensile load.
-    #[command(allow_negative_numbers = true, after_help = "Example:\n  demcal bench --particles 20000 --steps 500 --threads 2 --json")]
+    #[command(
+        after_help = "Example:\n  demcal bench --particles 20000 --steps 500 --threads 2 --json"
+    )]
     Bench {
         /// Spheres in the bar.
         #[arg(long)]
@@ -114,7 +124,10 @@ struct Failure {
 }
 
 fn bad(message: impl Into<String>) -> Failure {
-    Failure { code: 2, message: message.into() }
+    Failure {
+        code: 2,
+        message: message.into(),
+    }
 }
 
 fn parse_vec3(arg: &str, s: &str) -> Result<DVec3, Failure> {
@@ -124,7 +137,9 @@ fn parse_vec3(arg: &str, s: &str) -> Result<DVec3, Failure> {
         .collect::<Result<_, _>>()
         .map_err(|_| bad(format!("{arg}: expected three numbers x,y,z, got '{s}'")))?;
     if v.len() != 3 || v.iter().any(|x| !x.is_finite()) {
-        return Err(bad(format!("{arg}: expected three finite numbers x,y,z, got '{s}'")));
+        return Err(bad(format!(
+            "{arg}: expected three finite numbers x,y,z, got '{s}'"
+        )));
     }
     Ok(DVec3::new(v[0], v[1], v[2]))
 }
@@ -135,18 +150,31 @@ fn load(path: &std::path::Path) -> Result<Module, Failure> {
 
 fn run(cli: Cli) -> Result<(), Failure> {
     match cli.command {
-        Command::Pack { particles, mean_radius, spread, seed, lattice, aspect, fraction, out } => {
+        Command::Pack {
+            particles,
+            mean_radius,
+            spread,
+            seed,
+            lattice,
+            aspect,
+            fraction,
+            out,
+        } => {
             if particles == 0 {
                 return Err(bad("--particles: must be at least 1"));
             }
             if !(mean_radius > 0.0 && mean_radius.is_finite()) {
-                return Err(bad(format!("--mean-radius: must be a positive length in m, got {mean_radius}")));
+                return Err(bad(format!(
+                    "--mean-radius: must be a positive length in m, got {mean_radius}"
+                )));
             }
             if !(0.0..1.0).contains(&spread) {
                 return Err(bad(format!("--spread: must be in [0, 1), got {spread}")));
             }
             let module = if let Some(kind) = lattice {
-                let kind: LatticeKind = kind.parse().map_err(|e: String| bad(format!("--lattice: {e}")))?;
+                let kind: LatticeKind = kind
+                    .parse()
+                    .map_err(|e: String| bad(format!("--lattice: {e}")))?;
                 let cells = cells_for(kind, particles);
                 let positions = lattice_positions(kind, cells, mean_radius);
                 let edge = match kind {
@@ -173,7 +201,10 @@ fn run(cli: Cli) -> Result<(), Failure> {
                     ..PackSpec::default()
                 };
                 spec.validate().map_err(|e| bad(format!("--{e}")))?;
-                let p = pack(&spec).map_err(|e| Failure { code: 1, message: e.to_string() })?;
+                let p = pack(&spec).map_err(|e| Failure {
+                    code: 1,
+                    message: e.to_string(),
+                })?;
                 Module::new(
                     p.positions,
                     p.radii,
@@ -181,7 +212,10 @@ fn run(cli: Cli) -> Result<(), Failure> {
                     serde_json::json!({"pack": spec, "fire_iterations": p.iterations, "stages": p.stages}),
                 )
             };
-            module.save(&out).map_err(|e| Failure { code: 1, message: e.to_string() })?;
+            module.save(&out).map_err(|e| Failure {
+                code: 1,
+                message: e.to_string(),
+            })?;
             let s = module.stats();
             println!(
                 "{}: {} spheres, interior solid fraction {:.4}, largest overlap {:.4} r̄",
@@ -191,19 +225,39 @@ fn run(cli: Cli) -> Result<(), Failure> {
                 s.max_overlap_ratio
             );
         }
-        Command::Cut { module, shape, dims, at, rotate, out } => {
+        Command::Cut {
+            module,
+            shape,
+            dims,
+            at,
+            rotate,
+            out,
+        } => {
             let mut m = load(&module)?;
             let mut parsed = Vec::new();
             for item in dims.split(',').map(str::trim).filter(|s| !s.is_empty()) {
-                let (k, v) = item.split_once('=').ok_or_else(|| bad(format!("--dims: expected key=value, got '{item}'")))?;
-                let v: f64 = v.trim().parse().map_err(|_| bad(format!("--dims: '{k}' needs a number, got '{v}'")))?;
+                let (k, v) = item
+                    .split_once('=')
+                    .ok_or_else(|| bad(format!("--dims: expected key=value, got '{item}'")))?;
+                let v: f64 = v
+                    .trim()
+                    .parse()
+                    .map_err(|_| bad(format!("--dims: '{k}' needs a number, got '{v}'")))?;
                 parsed.push((k.trim().to_string(), v));
             }
             let shape = Shape::from_name(&shape, &parsed).map_err(|e| bad(format!("--{e}")))?;
             for r in &rotate {
-                let (axis, deg) = r.split_once(':').ok_or_else(|| bad(format!("--rotate: expected axis:degrees, got '{r}'")))?;
-                let deg: f64 = deg.parse().map_err(|_| bad(format!("--rotate: '{deg}' is not a number of degrees")))?;
-                let axis = axis.chars().next().filter(|_| axis.len() == 1).unwrap_or('?');
+                let (axis, deg) = r
+                    .split_once(':')
+                    .ok_or_else(|| bad(format!("--rotate: expected axis:degrees, got '{r}'")))?;
+                let deg: f64 = deg
+                    .parse()
+                    .map_err(|_| bad(format!("--rotate: '{deg}' is not a number of degrees")))?;
+                let axis = axis
+                    .chars()
+                    .next()
+                    .filter(|_| axis.len() == 1)
+                    .unwrap_or('?');
                 m.rotate(axis, deg).map_err(|e| bad(format!("--{e}")))?;
             }
             let at = match at {
@@ -211,26 +265,57 @@ fn run(cli: Cli) -> Result<(), Failure> {
                 None => m.centre(),
             };
             let specimen = cut(&m, &shape, at).map_err(|e| bad(format!("--shape: {e}")))?;
-            specimen.save(&out).map_err(|e| Failure { code: 1, message: e.to_string() })?;
-            println!("{}: {} spheres cut as {}", out.display(), specimen.len(), shape.name());
+            specimen.save(&out).map_err(|e| Failure {
+                code: 1,
+                message: e.to_string(),
+            })?;
+            println!(
+                "{}: {} spheres cut as {}",
+                out.display(),
+                specimen.len(),
+                shape.name()
+            );
         }
         Command::Info { file, json } => {
             let m = load(&file)?;
             let s = m.stats();
             if json {
-                println!("{}", serde_json::to_string_pretty(&s).expect("stats serialise"));
+                println!(
+                    "{}",
+                    serde_json::to_string_pretty(&s).expect("stats serialise")
+                );
             } else {
                 println!("file             {}", file.display());
                 println!("particles        {}", s.particles);
-                println!("mean radius      {:.6e} m (min {:.6e}, max {:.6e})", s.mean_radius, s.min_radius, s.max_radius);
-                println!("solid fraction   {:.4} (interior, 2 r̄ from the faces)", s.solid_fraction);
+                println!(
+                    "mean radius      {:.6e} m (min {:.6e}, max {:.6e})",
+                    s.mean_radius, s.min_radius, s.max_radius
+                );
+                println!(
+                    "solid fraction   {:.4} (interior, 2 r̄ from the faces)",
+                    s.solid_fraction
+                );
                 println!("max overlap      {:.5} r̄", s.max_overlap_ratio);
                 println!("coordination     {:.3}", s.coordination);
                 println!("bounds           {:?} .. {:?} m", s.bounds[0], s.bounds[1]);
-                println!("history          {}", if s.history.is_empty() { "-".to_string() } else { s.history.join("; ") });
+                println!(
+                    "history          {}",
+                    if s.history.is_empty() {
+                        "-".to_string()
+                    } else {
+                        s.history.join("; ")
+                    }
+                );
             }
         }
-        Command::Bench { particles, steps, threads, seed, module, json } => {
+        Command::Bench {
+            particles,
+            steps,
+            threads,
+            seed,
+            module,
+            json,
+        } => {
             if particles < 2 {
                 return Err(bad("--particles: must be at least 2"));
             }
@@ -241,10 +326,22 @@ fn run(cli: Cli) -> Result<(), Failure> {
                 return Err(bad("--threads: must be at least 1"));
             }
             let module = module.as_deref().map(load).transpose()?;
-            let report = demcal::bench::run(&demcal::bench::BenchSpec { particles, steps, threads, seed, module })
-                .map_err(|e| Failure { code: 1, message: e })?;
+            let report = demcal::bench::run(&demcal::bench::BenchSpec {
+                particles,
+                steps,
+                threads,
+                seed,
+                module,
+            })
+            .map_err(|e| Failure {
+                code: 1,
+                message: e,
+            })?;
             if json {
-                println!("{}", serde_json::to_string_pretty(&report).expect("report serialises"));
+                println!(
+                    "{}",
+                    serde_json::to_string_pretty(&report).expect("report serialises")
+                );
             } else {
                 println!(
                     "{} particles, {} bonds, {} threads: {} steps in {:.3} s = {:.3e} particle-steps/s, {:.3e} bond updates/s (dt {:.3e} s, peak RSS {:.1} MiB)",
@@ -261,9 +358,13 @@ fn run(cli: Cli) -> Result<(), Failure> {
             }
         }
         Command::Calibrate { target } => {
-            std::fs::metadata(&target).map_err(|e| bad(format!("--target: {}: {e}", target.display())))?;
+            std::fs::metadata(&target)
+                .map_err(|e| bad(format!("--target: {}: {e}", target.display())))?;
             println!("demcal {}: calibration is not there yet; the engine, packing, cutting and `demcal bench` are.", env!("CARGO_PKG_VERSION"));
-            println!("target {} was found; run `demcal --help` for what works now.", target.display());
+            println!(
+                "target {} was found; run `demcal --help` for what works now.",
+                target.display()
+            );
         }
     }
     Ok(())
@@ -274,17 +375,29 @@ fn main() -> ExitCode {
         Ok(cli) => cli,
         Err(e) => {
             use clap::error::ErrorKind;
-            if matches!(e.kind(), ErrorKind::DisplayHelp | ErrorKind::DisplayVersion | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand) {
+            if matches!(
+                e.kind(),
+                ErrorKind::DisplayHelp
+                    | ErrorKind::DisplayVersion
+                    | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand
+            ) {
                 let _ = e.print();
                 return ExitCode::SUCCESS;
             }
             let text = e.to_string();
-            let first = text.lines().next().unwrap_or("invalid arguments").trim_start_matches("error: ");
+            let first = text
+                .lines()
+                .next()
+                .unwrap_or("invalid arguments")
+                .trim_start_matches("error: ");
             eprintln!("demcal: {first}");
             return ExitCode::from(2);
         }
     };
-    tracing_subscriber::fmt().with_env_filter(tracing_subscriber::EnvFilter::from_default_env()).with_writer(std::io::stderr).init();
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .with_writer(std::io::stderr)
+        .init();
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(f) => {

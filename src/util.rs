@@ -36,7 +36,9 @@ where
         .into_par_iter()
         .map(|c| {
             let end = ((c + 1) * REDUCTION_CHUNK).min(n);
-            (c * REDUCTION_CHUNK..end).map(&f).fold(DVec3::ZERO, |a, b| a + b)
+            (c * REDUCTION_CHUNK..end)
+                .map(&f)
+                .fold(DVec3::ZERO, |a, b| a + b)
         })
         .collect();
     partial.into_iter().fold(DVec3::ZERO, |a, b| a + b)
@@ -171,8 +173,14 @@ mod tests {
     fn det_sum_is_independent_of_pool_size() {
         let f = |i: usize| ((i as f64) * 0.37).sin() * 1e-3 + 1e7 * ((i % 7) as f64);
         let n = 100_003;
-        let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
-        let two = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+        let one = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
+        let two = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
         let a = one.install(|| det_sum(n, f));
         let b = two.install(|| det_sum(n, f));
         assert_eq!(a.to_bits(), b.to_bits());
@@ -182,6 +190,9 @@ mod tests {
     fn morton_orders_neighbouring_cells_together() {
         assert_eq!(spread_bits(0b11), 0b1001);
         let o = DVec3::ZERO;
-        assert!(morton_code(DVec3::new(0.5, 0.5, 0.5), o, 1.0) < morton_code(DVec3::new(1.5, 0.0, 0.0), o, 1.0));
+        assert!(
+            morton_code(DVec3::new(0.5, 0.5, 0.5), o, 1.0)
+                < morton_code(DVec3::new(1.5, 0.0, 0.0), o, 1.0)
+        );
     }
 }

@@ -1,6 +1,18 @@
 //! One integration-test binary (links the crate once) with a module per layer.
 
+#[path = "suite/breakage.rs"]
+mod breakage;
+#[path = "suite/cli.rs"]
+mod cli;
 #[path = "suite/contact.rs"]
 mod contact;
+#[path = "suite/energy.rs"]
+mod energy;
+#[path = "suite/friction.rs"]
+mod friction;
+#[path = "suite/lattice.rs"]
+mod lattice;
+#[path = "suite/specimen.rs"]
+mod specimen;
 #[path = "suite/util.rs"]
 mod util;

@@ -138,8 +138,17 @@ impl Bonds {
 
     /// Append a new, unstrained bond between `i` and `j` at their current distance and
     /// return its id. Call [`Bonds::rebuild_incidence`] after a batch of additions.
-    pub fn push(&mut self, particles: &Particles, params: &BondParams, i: usize, j: usize) -> usize {
-        assert!(i != j && i.max(j) < particles.len(), "bond ({i}, {j}) does not join two particles");
+    pub fn push(
+        &mut self,
+        particles: &Particles,
+        params: &BondParams,
+        i: usize,
+        j: usize,
+    ) -> usize {
+        assert!(
+            i != j && i.max(j) < particles.len(),
+            "bond ({i}, {j}) does not join two particles"
+        );
         let (a, c) = if i < j { (i, j) } else { (j, i) };
         let d = (particles.position[a] - particles.position[c]).length();
         let mut spring = BondSpring {
@@ -159,7 +168,10 @@ impl Bonds {
     pub fn rebuild_incidence(&mut self, n_particles: usize) {
         let m = self.springs.len();
         let mut sorted_len = 0;
-        while sorted_len < m && (sorted_len == 0 || self.springs[sorted_len - 1].pair < self.springs[sorted_len].pair) {
+        while sorted_len < m
+            && (sorted_len == 0
+                || self.springs[sorted_len - 1].pair < self.springs[sorted_len].pair)
+        {
             sorted_len += 1;
         }
         self.sorted_len = sorted_len;
@@ -201,7 +213,10 @@ impl Bonds {
         for p in 0..n_particles {
             let end = first_offsets[p + 1] as usize;
             if end - b0 >= BOND_CHUNK || p + 1 == n_particles {
-                chunks.push(Chunk { bonds: b0..end, particles: p0..p + 1 });
+                chunks.push(Chunk {
+                    bonds: b0..end,
+                    particles: p0..p + 1,
+                });
                 p0 = p + 1;
                 b0 = end;
             }
@@ -209,7 +224,10 @@ impl Bonds {
         let mut b = sorted_len;
         while b < m {
             let end = (b + BOND_CHUNK).min(m);
-            chunks.push(Chunk { bonds: b..end, particles: n_particles..n_particles });
+            chunks.push(Chunk {
+                bonds: b..end,
+                particles: n_particles..n_particles,
+            });
             b = end;
         }
         self.first_offsets = first_offsets;
@@ -219,7 +237,9 @@ impl Bonds {
 
     /// Whether the incidence matches `n_particles` particles and every bond.
     pub(crate) fn is_indexed(&self, n_particles: usize) -> bool {
-        self.first_offsets.len() == n_particles + 1 && self.first_offsets[n_particles] as usize == self.sorted_len && self.chunks.iter().map(|c| c.bonds.len()).sum::<usize>() == self.len()
+        self.first_offsets.len() == n_particles + 1
+            && self.first_offsets[n_particles] as usize == self.sorted_len
+            && self.chunks.iter().map(|c| c.bonds.len()).sum::<usize>() == self.len()
     }
 
     /// Recompute every stiffness and dashpot coefficient (after masses or the micro-modulus
@@ -232,7 +252,11 @@ impl Bonds {
 
     /// Bond all pairs closer than `search_radius × (r_i + r_j)` (DESIGN "bond"): each bond's
     /// rest length is the distance at bonding, so the body is stress-free by construction.
-    pub fn within_search_radius(particles: &Particles, params: &BondParams, search_radius: f64) -> Self {
+    pub fn within_search_radius(
+        particles: &Particles,
+        params: &BondParams,
+        search_radius: f64,
+    ) -> Self {
         let pairs = super::neighbours::pairs_within(particles, |ri, rj| search_radius * (ri + rj));
         let mut bonds = Bonds::default();
         for [i, j] in pairs {
@@ -248,7 +272,8 @@ impl Bonds {
 
 fn set_constants(s: &mut BondSpring, particles: &Particles, params: &BondParams) {
     let [i, j] = s.pair.map(|v| v as usize);
-    let k = params.micro_modulus * bond_area(particles.radius[i], particles.radius[j]) / s.rest_length;
+    let k =
+        params.micro_modulus * bond_area(particles.radius[i], particles.radius[j]) / s.rest_length;
     let m = effective_mass(particles.mass[i], particles.mass[j]);
     s.damping = 2.0 * params.damping_ratio * (k * m).sqrt();
 }
@@ -304,7 +329,13 @@ struct BondCtx<'a> {
 
 /// Compute every intact bond's force into its own slot (parallel over bonds, no shared
 /// writes), updating shear displacements and marking breaks with `step`.
-pub(crate) fn bond_pass(bonds: &mut Bonds, particles: &Particles, law: &BondLaw, step: u32, energy: bool) -> BondPassResult {
+pub(crate) fn bond_pass(
+    bonds: &mut Bonds,
+    particles: &Particles,
+    law: &BondLaw,
+    step: u32,
+    energy: bool,
+) -> BondPassResult {
     let ctx = BondCtx {
         pos: &particles.position,
         vel: &particles.velocity,
@@ -316,8 +347,12 @@ pub(crate) fn bond_pass(bonds: &mut Bonds, particles: &Particles, law: &BondLaw,
     };
     // Split every array along the chunk boundaries into disjoint mutable pieces.
     let mut work = Vec::with_capacity(bonds.chunks.len());
-    let (mut out, mut shear, mut broken, mut sums) =
-        (&mut bonds.output[..], &mut bonds.shear_displacement[..], &mut bonds.broken_step[..], &mut bonds.first_sum[..]);
+    let (mut out, mut shear, mut broken, mut sums) = (
+        &mut bonds.output[..],
+        &mut bonds.shear_displacement[..],
+        &mut bonds.broken_step[..],
+        &mut bonds.first_sum[..],
+    );
     for c in &bonds.chunks {
         let nb = c.bonds.len();
         let (o, rest) = std::mem::take(&mut out).split_at_mut(nb);
@@ -328,16 +363,25 @@ pub(crate) fn bond_pass(bonds: &mut Bonds, particles: &Particles, law: &BondLaw,
         broken = rest;
         let (sm, rest) = std::mem::take(&mut sums).split_at_mut(c.particles.len());
         sums = rest;
-        work.push((o, &bonds.springs[c.bonds.clone()], u, st, sm, c.particles.start));
+        work.push((
+            o,
+            &bonds.springs[c.bonds.clone()],
+            u,
+            st,
+            sm,
+            c.particles.start,
+        ));
     }
     let partial: Vec<BondPassResult> = work
         .into_par_iter()
         .map(|(o, springs, u, st, sm, p0)| bond_chunk(o, springs, u, st, sm, p0, &ctx))
         .collect();
-    partial.into_iter().fold(BondPassResult::default(), |a, b| BondPassResult {
-        broken: a.broken + b.broken,
-        potential_energy: a.potential_energy + b.potential_energy,
-    })
+    partial
+        .into_iter()
+        .fold(BondPassResult::default(), |a, b| BondPassResult {
+            broken: a.broken + b.broken,
+            potential_energy: a.potential_energy + b.potential_energy,
+        })
 }
 
 /// Result of the bond law for two bonds side by side.
@@ -353,7 +397,14 @@ struct TwoBonds {
 /// The bond law (seed §4.1.2; DESIGN "Interaction laws") for two bonds at once.
 #[inline(always)]
 fn bond_law(s: [&BondSpring; 2], u0: [DVec3; 2], ctx: &BondCtx) -> TwoBonds {
-    let BondCtx { pos, vel, omega, rad, law, .. } = *ctx;
+    let BondCtx {
+        pos,
+        vel,
+        omega,
+        rad,
+        law,
+        ..
+    } = *ctx;
     let n_part = pos.len();
     let [i0, j0] = s[0].pair.map(|v| v as usize);
     let [i1, j1] = s[1].pair.map(|v| v as usize);
@@ -368,7 +419,8 @@ fn bond_law(s: [&BondSpring; 2], u0: [DVec3; 2], ctx: &BondCtx) -> TwoBonds {
     let stretch = d - l0;
     // Relative velocity of the contact points (seed eq. 2.21–2.22):
     // v_rel = v_i − v_j − (r_i ω_i + r_j ω_j) × n.
-    let spin = V2::gather(omega[i0], omega[i1]).scale(ri) + V2::gather(omega[j0], omega[j1]).scale(rj);
+    let spin =
+        V2::gather(omega[i0], omega[i1]).scale(ri) + V2::gather(omega[j0], omega[j1]).scale(rj);
     let v_rel = V2::gather(vel[i0], vel[i1]) - V2::gather(vel[j0], vel[j1]) - spin.cross(n);
     let vn = v_rel.dot(n);
     let v_t = v_rel - n.scale(vn);
@@ -389,9 +441,9 @@ fn bond_law(s: [&BondSpring; 2], u0: [DVec3; 2], ctx: &BondCtx) -> TwoBonds {
     let mut failed = [0, 1].map(|k| stretch.0[k] > law.max_strain * l0.0[k]);
     if law.check_shear {
         let f2 = f_shear.dot(f_shear);
-        for k in 0..2 {
+        for (k, fail) in failed.iter_mut().enumerate() {
             let limit = law.shear_strength_pi * rm.0[k] * rm.0[k];
-            failed[k] |= f2.0[k] > limit * limit;
+            *fail |= f2.0[k] > limit * limit;
         }
     }
     let half = F2::splat(0.5);
@@ -471,8 +523,7 @@ fn bond_chunk(
             *next - 1
         })
     };
-    loop {
-        let Some(a) = take(&mut next, broken) else { break };
+    while let Some(a) = take(&mut next, broken) {
         let b = take(&mut next, broken);
         let c = take(&mut next, broken);
         let d = take(&mut next, broken);
@@ -481,15 +532,63 @@ fn bond_chunk(
         let (d, pad_d) = (d.unwrap_or(c), d.is_none());
         let first = bond_law([&springs[a], &springs[b]], [shear[a], shear[b]], ctx);
         let second = bond_law([&springs[c], &springs[d]], [shear[c], shear[d]], ctx);
-        store(a, 0, &first, out, springs, shear, broken, first_sum, first_particle, ctx, &mut result);
+        store(
+            a,
+            0,
+            &first,
+            out,
+            springs,
+            shear,
+            broken,
+            first_sum,
+            first_particle,
+            ctx,
+            &mut result,
+        );
         if !pad_b {
-            store(b, 1, &first, out, springs, shear, broken, first_sum, first_particle, ctx, &mut result);
+            store(
+                b,
+                1,
+                &first,
+                out,
+                springs,
+                shear,
+                broken,
+                first_sum,
+                first_particle,
+                ctx,
+                &mut result,
+            );
         }
         if !pad_c {
-            store(c, 0, &second, out, springs, shear, broken, first_sum, first_particle, ctx, &mut result);
+            store(
+                c,
+                0,
+                &second,
+                out,
+                springs,
+                shear,
+                broken,
+                first_sum,
+                first_particle,
+                ctx,
+                &mut result,
+            );
         }
         if !pad_d {
-            store(d, 1, &second, out, springs, shear, broken, first_sum, first_particle, ctx, &mut result);
+            store(
+                d,
+                1,
+                &second,
+                out,
+                springs,
+                shear,
+                broken,
+                first_sum,
+                first_particle,
+                ctx,
+                &mut result,
+            );
         }
         if pad_b || pad_c || pad_d {
             break;
@@ -501,7 +600,13 @@ fn bond_chunk(
 /// Sum of the forces and torques in `output` on particle `p` over the entries of
 /// `incidence`, in their fixed order, starting from `start` (the pass's own sums).
 #[inline(always)]
-pub(crate) fn gather(incidence: &Incidence, output: &[PairForce], start: PairForce, p: usize, radius: f64) -> (DVec3, DVec3) {
+pub(crate) fn gather(
+    incidence: &Incidence,
+    output: &[PairForce],
+    start: PairForce,
+    p: usize,
+    radius: f64,
+) -> (DVec3, DVec3) {
     let mut f = start.force;
     let mut m = start.moment_axis;
     for &e in incidence.row(p) {
@@ -517,5 +622,11 @@ pub(crate) fn gather(incidence: &Incidence, output: &[PairForce], start: PairFor
 /// Bond force and torque on particle `p` from the last step.
 #[inline(always)]
 pub(crate) fn bond_load(bonds: &Bonds, p: usize, radius: f64) -> (DVec3, DVec3) {
-    gather(&bonds.incidence, &bonds.output, bonds.first_sum[p], p, radius)
+    gather(
+        &bonds.incidence,
+        &bonds.output,
+        bonds.first_sum[p],
+        p,
+        radius,
+    )
 }

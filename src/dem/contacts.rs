@@ -42,7 +42,10 @@ impl Contacts {
 
     /// Number of pairs touching in the last step (non-zero force).
     pub fn active_count(&self) -> usize {
-        self.output.iter().filter(|f| f.force != DVec3::ZERO).count()
+        self.output
+            .iter()
+            .filter(|f| f.force != DVec3::ZERO)
+            .count()
     }
 
     /// Rebuild the candidate list from current positions, carrying tangential history of
@@ -77,7 +80,11 @@ impl Contacts {
             let carried = old < self.pairs.len() && self.pairs[old] == pair;
             next.pairs.push(pair);
             next.reference.push(reference);
-            next.tangential.push(if carried { self.tangential[old] } else { DVec3::ZERO });
+            next.tangential.push(if carried {
+                self.tangential[old]
+            } else {
+                DVec3::ZERO
+            });
             next.slipping.push(carried && self.slipping[old]);
         }
         next.incidence = Incidence::build(particles.len(), &next.pairs);
@@ -103,12 +110,24 @@ pub(crate) struct ContactLawConsts {
 impl ContactLawConsts {
     pub fn new(p: &ContactParams, dt: f64) -> Self {
         let (hertz, linear_modulus_pi, tangential_ratio, e_star, g_star) = match p.law {
-            ContactLaw::Linear { modulus, tangential_ratio } => (false, modulus * PI, tangential_ratio, 0.0, 0.0),
-            ContactLaw::Hertz { youngs_modulus, poisson_ratio } => {
+            ContactLaw::Linear {
+                modulus,
+                tangential_ratio,
+            } => (false, modulus * PI, tangential_ratio, 0.0, 0.0),
+            ContactLaw::Hertz {
+                youngs_modulus,
+                poisson_ratio,
+            } => {
                 let nu = poisson_ratio;
                 let shear = youngs_modulus / (2.0 * (1.0 + nu));
                 // Two spheres of one material: 1/E* = 2 (1 − ν²)/E, 1/G* = 2 (2 − ν)/G.
-                (true, 0.0, 0.0, youngs_modulus / (2.0 * (1.0 - nu * nu)), shear / (2.0 * (2.0 - nu)))
+                (
+                    true,
+                    0.0,
+                    0.0,
+                    youngs_modulus / (2.0 * (1.0 - nu * nu)),
+                    shear / (2.0 * (2.0 - nu)),
+                )
             }
         };
         Self {
@@ -175,7 +194,11 @@ pub(crate) fn contact_force(
     slipping: &mut bool,
 ) -> ContactForce {
     let (k_n, k_t) = c.stiffness(delta, r_eff, r_mean, length);
-    let elastic = if c.hertz { 2.0 / 3.0 * k_n * delta } else { k_n * delta };
+    let elastic = if c.hertz {
+        2.0 / 3.0 * k_n * delta
+    } else {
+        k_n * delta
+    };
     let gamma_n = 2.0 * c.zeta * (k_n * m_eff).sqrt();
     let gamma_t = 2.0 * c.zeta * (k_t * m_eff).sqrt();
     let vn = v_rel.dot(n);
@@ -189,7 +212,11 @@ pub(crate) fn contact_force(
     if len2 > 0.0 {
         let proj = *xi - xi.dot(n) * n;
         let p2 = proj.length_squared();
-        *xi = if p2 > 0.0 { proj * (len2 / p2).sqrt() } else { DVec3::ZERO };
+        *xi = if p2 > 0.0 {
+            proj * (len2 / p2).sqrt()
+        } else {
+            DVec3::ZERO
+        };
     }
     *xi += v_t * c.dt;
     let mut f_t = -k_t * *xi - gamma_t * v_t;
@@ -204,7 +231,11 @@ pub(crate) fn contact_force(
     } else {
         *slipping = false;
     }
-    let energy = if c.hertz { 0.4 * elastic * delta } else { 0.5 * k_n * delta * delta } + 0.5 * k_t * xi.length_squared();
+    let energy = if c.hertz {
+        0.4 * elastic * delta
+    } else {
+        0.5 * k_n * delta * delta
+    } + 0.5 * k_t * xi.length_squared();
     ContactForce {
         total: f_n * n + f_t,
         tangential: f_t,
@@ -215,7 +246,12 @@ pub(crate) fn contact_force(
 const CONTACT_CHUNK: usize = 2048;
 
 /// Compute every candidate's contact force into its own slot; returns the elastic energy.
-pub(crate) fn contact_pass(contacts: &mut Contacts, particles: &Particles, law: &ContactLawConsts, energy: bool) -> f64 {
+pub(crate) fn contact_pass(
+    contacts: &mut Contacts,
+    particles: &Particles,
+    law: &ContactLawConsts,
+    energy: bool,
+) -> f64 {
     let pos = &particles.position;
     let vel = &particles.velocity;
     let omega = &particles.angular_velocity;

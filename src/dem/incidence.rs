@@ -22,7 +22,10 @@ pub struct Incidence {
 impl Incidence {
     /// Build from the pair list of `n` particles.
     pub fn build(n: usize, pairs: &[[u32; 2]]) -> Self {
-        assert!(pairs.len() < INDEX as usize, "too many interactions for 31-bit ids");
+        assert!(
+            pairs.len() < INDEX as usize,
+            "too many interactions for 31-bit ids"
+        );
         let mut count = vec![0u32; n + 1];
         for p in pairs {
             count[p[0] as usize + 1] += 1;

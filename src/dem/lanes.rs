@@ -95,7 +95,11 @@ impl V2 {
     }
     #[inline(always)]
     pub fn scale(self, s: F2) -> V2 {
-        V2 { x: self.x * s, y: self.y * s, z: self.z * s }
+        V2 {
+            x: self.x * s,
+            y: self.y * s,
+            z: self.z * s,
+        }
     }
 }
 
@@ -103,7 +107,11 @@ impl Add for V2 {
     type Output = V2;
     #[inline(always)]
     fn add(self, o: V2) -> V2 {
-        V2 { x: self.x + o.x, y: self.y + o.y, z: self.z + o.z }
+        V2 {
+            x: self.x + o.x,
+            y: self.y + o.y,
+            z: self.z + o.z,
+        }
     }
 }
 
@@ -111,7 +119,11 @@ impl Sub for V2 {
     type Output = V2;
     #[inline(always)]
     fn sub(self, o: V2) -> V2 {
-        V2 { x: self.x - o.x, y: self.y - o.y, z: self.z - o.z }
+        V2 {
+            x: self.x - o.x,
+            y: self.y - o.y,
+            z: self.z - o.z,
+        }
     }
 }
 
@@ -119,6 +131,10 @@ impl Neg for V2 {
     type Output = V2;
     #[inline(always)]
     fn neg(self) -> V2 {
-        V2 { x: -self.x, y: -self.y, z: -self.z }
+        V2 {
+            x: -self.x,
+            y: -self.y,
+            z: -self.z,
+        }
     }
 }

@@ -42,7 +42,11 @@ impl CellGrid {
             cell_start: vec![0; dims[0] * dims[1] * dims[2] + 1],
             cell_particles: vec![0; n],
         };
-        let cells: Vec<u32> = positions.par_iter().with_min_len(4096).map(|p| grid.cell_of(*p) as u32).collect();
+        let cells: Vec<u32> = positions
+            .par_iter()
+            .with_min_len(4096)
+            .map(|p| grid.cell_of(*p) as u32)
+            .collect();
         for &c in &cells {
             grid.cell_start[c as usize + 1] += 1;
         }
@@ -94,7 +98,11 @@ const PAIR_CHUNK: usize = 1024;
 
 /// Pairs `(i, j)`, `i < j`, accepted by `accept(i, j, distance²)`, sorted by `(i, j)`.
 /// `max_cutoff` must bound every accepted distance.
-pub(crate) fn search_pairs<T, F>(positions: &[DVec3], max_cutoff: f64, accept: F) -> Vec<([u32; 2], T)>
+pub(crate) fn search_pairs<T, F>(
+    positions: &[DVec3],
+    max_cutoff: f64,
+    accept: F,
+) -> Vec<([u32; 2], T)>
 where
     T: Send,
     F: Fn(usize, usize, f64) -> Option<T> + Sync,
@@ -133,7 +141,10 @@ where
 }
 
 /// Pairs whose centre distance is below `cutoff(r_i, r_j)`, sorted by `(i, j)`.
-pub fn pairs_within(particles: &Particles, cutoff: impl Fn(f64, f64) -> f64 + Sync) -> Vec<[u32; 2]> {
+pub fn pairs_within(
+    particles: &Particles,
+    cutoff: impl Fn(f64, f64) -> f64 + Sync,
+) -> Vec<[u32; 2]> {
     let r_max = particles.radius.iter().cloned().fold(0.0, f64::max);
     let max_cut = cutoff(r_max, r_max);
     let rad = &particles.radius;
@@ -167,10 +178,19 @@ mod tests {
     fn cell_list_equals_brute_force() {
         let mut rng = Rng::new(7);
         let pts: Vec<DVec3> = (0..700)
-            .map(|_| DVec3::new(rng.range(0.0, 1.0), rng.range(0.0, 2.0), rng.range(0.0, 0.5)))
+            .map(|_| {
+                DVec3::new(
+                    rng.range(0.0, 1.0),
+                    rng.range(0.0, 2.0),
+                    rng.range(0.0, 0.5),
+                )
+            })
             .collect();
         let cut = 0.13;
-        let got: Vec<[u32; 2]> = search_pairs(&pts, cut, |_, _, _| Some(())).into_iter().map(|p| p.0).collect();
+        let got: Vec<[u32; 2]> = search_pairs(&pts, cut, |_, _, _| Some(()))
+            .into_iter()
+            .map(|p| p.0)
+            .collect();
         let mut want = Vec::new();
         for i in 0..pts.len() {
             for j in i + 1..pts.len() {

@@ -136,7 +136,12 @@ struct ParticlePass {
 impl Simulation {
     /// Set up a simulation. Masses are scaled by `params.mass_scale` here, the contact list is
     /// built, and the time step is computed from the stability bound.
-    pub fn new(mut particles: Particles, mut bonds: Bonds, walls: Vec<Wall>, params: SimParams) -> Self {
+    pub fn new(
+        mut particles: Particles,
+        mut bonds: Bonds,
+        walls: Vec<Wall>,
+        params: SimParams,
+    ) -> Self {
         let n = particles.len();
         if params.mass_scale != 1.0 {
             for m in particles.mass.iter_mut() {
@@ -156,8 +161,16 @@ impl Simulation {
         let mut sim = Self {
             contacts: Contacts::default(),
             wall_state: vec![WallContact::default(); n * nw],
-            wall_force: if nw > 0 { vec![DVec3::ZERO; n] } else { Vec::new() },
-            wall_torque: if nw > 0 { vec![DVec3::ZERO; n] } else { Vec::new() },
+            wall_force: if nw > 0 {
+                vec![DVec3::ZERO; n]
+            } else {
+                Vec::new()
+            },
+            wall_torque: if nw > 0 {
+                vec![DVec3::ZERO; n]
+            } else {
+                Vec::new()
+            },
             walls,
             group_velocity: vec![DVec3::ZERO; groups],
             time_step: TimeStepReport {
@@ -197,7 +210,9 @@ impl Simulation {
     /// Recompute the time step from the stability bound for the current bonds, contacts,
     /// walls and motion groups (kinematic particles carry no degrees of freedom).
     pub fn recompute_time_step(&mut self) -> &TimeStepReport {
-        let report = self.install(|s| timestep::compute(&s.particles, &s.bonds, &s.contacts, &s.walls, &s.params));
+        let report = self.install(|s| {
+            timestep::compute(&s.particles, &s.bonds, &s.contacts, &s.walls, &s.params)
+        });
         self.time_step = report;
         &self.time_step
     }
@@ -354,11 +369,21 @@ impl Simulation {
         let step = self.step;
         let track = self.track_energy;
         let bond_law = BondLaw::new(&self.params.bond, dt);
-        let contact_law = self.params.contact.as_ref().map(|c| ContactLawConsts::new(c, dt));
+        let contact_law = self
+            .params
+            .contact
+            .as_ref()
+            .map(|c| ContactLawConsts::new(c, dt));
         let pass = {
             let s = &mut *self;
             let t0 = std::time::Instant::now();
-            let bond_result = bond_pass(&mut s.bonds, &s.particles, &bond_law, step.min(u32::MAX as u64 - 1) as u32, track);
+            let bond_result = bond_pass(
+                &mut s.bonds,
+                &s.particles,
+                &bond_law,
+                step.min(u32::MAX as u64 - 1) as u32,
+                track,
+            );
             let t1 = std::time::Instant::now();
             s.timing.bonds += (t1 - t0).as_secs_f64();
             let mut potential = bond_result.potential_energy;
@@ -428,7 +453,13 @@ impl Simulation {
         let r = self.particles.radius[p];
         let (mut f, mut t) = bonds::bond_load(&self.bonds, p, r);
         if self.params.contact.is_some() {
-            let (fc, tc) = bonds::gather(&self.contacts.incidence, &self.contacts.output, PairForce::default(), p, r);
+            let (fc, tc) = bonds::gather(
+                &self.contacts.incidence,
+                &self.contacts.output,
+                PairForce::default(),
+                p,
+                r,
+            );
             f += fc;
             t += tc;
             if !self.walls.is_empty() {
@@ -436,7 +467,10 @@ impl Simulation {
                 t += self.wall_torque[p];
             }
         }
-        (f + self.particles.mass[p] * self.params.gravity / self.params.mass_scale, t)
+        (
+            f + self.particles.mass[p] * self.params.gravity / self.params.mass_scale,
+            t,
+        )
     }
 
     /// Gather forces per particle in fixed order and integrate (leapfrog; kinematic groups
@@ -469,7 +503,13 @@ impl Simulation {
                     let r = radius[i];
                     let (mut f, mut t) = bonds::bond_load(bonds, i, r);
                     if with_contacts {
-                        let (fc, tc) = bonds::gather(&contacts.incidence, &contacts.output, PairForce::default(), i, r);
+                        let (fc, tc) = bonds::gather(
+                            &contacts.incidence,
+                            &contacts.output,
+                            PairForce::default(),
+                            i,
+                            r,
+                        );
                         f += fc;
                         t += tc;
                     }
@@ -492,7 +532,8 @@ impl Simulation {
                         if track {
                             let vs = 0.5 * (v_old + v[k]);
                             let ws = 0.5 * (w_old + w[k]);
-                            out.kinetic += 0.5 * m * vs.length_squared() + 0.5 * inertia[i] * ws.length_squared();
+                            out.kinetic += 0.5 * m * vs.length_squared()
+                                + 0.5 * inertia[i] * ws.length_squared();
                         }
                     } else {
                         v[k] = group_velocity[g as usize];
@@ -504,7 +545,9 @@ impl Simulation {
                         let speed2 = v[k].length_squared();
                         if !(x[k].is_finite() && speed2.is_finite() && w[k].is_finite()) {
                             out.bad = Some((i, 0));
-                        } else if domain.is_some_and(|(lo, hi)| x[k].cmplt(lo).any() || x[k].cmpgt(hi).any()) {
+                        } else if domain
+                            .is_some_and(|(lo, hi)| x[k].cmplt(lo).any() || x[k].cmpgt(hi).any())
+                        {
                             out.bad = Some((i, 1));
                         } else if speed2 > max_speed2 {
                             out.bad = Some((i, 2));
@@ -514,11 +557,17 @@ impl Simulation {
                 out
             })
             .collect();
-        partial.into_iter().fold(ParticlePass::default(), |a, b| ParticlePass {
-            max_disp2: if a.max_disp2.is_nan() || b.max_disp2.is_nan() { f64::INFINITY } else { a.max_disp2.max(b.max_disp2) },
-            kinetic: a.kinetic + b.kinetic,
-            bad: a.bad.or(b.bad),
-        })
+        partial
+            .into_iter()
+            .fold(ParticlePass::default(), |a, b| ParticlePass {
+                max_disp2: if a.max_disp2.is_nan() || b.max_disp2.is_nan() {
+                    f64::INFINITY
+                } else {
+                    a.max_disp2.max(b.max_disp2)
+                },
+                kinetic: a.kinetic + b.kinetic,
+                bad: a.bad.or(b.bad),
+            })
     }
 }
 

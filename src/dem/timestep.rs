@@ -9,8 +9,8 @@
 //! is exact (4k/m, the zig-zag mode).
 
 use super::bonds::{bond_area, Bonds};
-use super::incidence::{INDEX, SECOND};
 use super::contacts::{linear_pair_stiffness, ContactLawConsts, Contacts};
+use super::incidence::{INDEX, SECOND};
 use super::params::{ContactLaw, SimParams};
 use super::particles::{Particles, FREE};
 use super::walls::Wall;
@@ -38,12 +38,20 @@ pub struct TimeStepReport {
 }
 
 fn cross_matrix(n: DVec3) -> DMat3 {
-    DMat3::from_cols(DVec3::new(0.0, n.z, -n.y), DVec3::new(-n.z, 0.0, n.x), DVec3::new(n.y, -n.x, 0.0))
+    DMat3::from_cols(
+        DVec3::new(0.0, n.z, -n.y),
+        DVec3::new(-n.z, 0.0, n.x),
+        DVec3::new(n.y, -n.x, 0.0),
+    )
 }
 
 fn abs_row_sums(m: &DMat3) -> DVec3 {
     let t = m.transpose();
-    DVec3::new(t.x_axis.abs().element_sum(), t.y_axis.abs().element_sum(), t.z_axis.abs().element_sum())
+    DVec3::new(
+        t.x_axis.abs().element_sum(),
+        t.y_axis.abs().element_sum(),
+        t.z_axis.abs().element_sum(),
+    )
 }
 
 /// A spring seen from particle `p`: direction `n` from the partner to `p`, normal and shear
@@ -74,8 +82,10 @@ fn row_bound(p: &Particles, i: usize, springs: impl Iterator<Item = Spring>) -> 
         // Kinematic partners carry no degrees of freedom: no off-diagonal block.
         if let Some(q) = s.partner.filter(|&q| p.group[q] == FREE) {
             let (mq, iq, rq) = (p.mass[q], p.inertia[q], p.radius[q]);
-            off_u += abs_row_sums(&stiff) / (m * mq).sqrt() + abs_row_sums(&cross) * (rq * s.ks / (m * iq).sqrt());
-            off_t += abs_row_sums(&cross) * (r * s.ks / (inertia * mq).sqrt()) + abs_row_sums(&proj) * (r * rq * s.ks / (inertia * iq).sqrt());
+            off_u += abs_row_sums(&stiff) / (m * mq).sqrt()
+                + abs_row_sums(&cross) * (rq * s.ks / (m * iq).sqrt());
+            off_t += abs_row_sums(&cross) * (r * s.ks / (inertia * mq).sqrt())
+                + abs_row_sums(&proj) * (r * rq * s.ks / (inertia * iq).sqrt());
         }
     }
     let u = abs_row_sums(&uu) + abs_row_sums(&ut) + off_u;
@@ -85,7 +95,13 @@ fn row_bound(p: &Particles, i: usize, springs: impl Iterator<Item = Spring>) -> 
 
 /// Bound ω_max over bonds, contact candidates (as if all touching) and walls, and derive the
 /// step.
-pub fn compute(particles: &Particles, bonds: &Bonds, contacts: &Contacts, walls: &[Wall], params: &SimParams) -> TimeStepReport {
+pub fn compute(
+    particles: &Particles,
+    bonds: &Bonds,
+    contacts: &Contacts,
+    walls: &[Wall],
+    params: &SimParams,
+) -> TimeStepReport {
     let bp = &params.bond;
     let bond_kn_factor = bp.compression_ratio.max(1.0);
     let mut zeta = bp.damping_ratio;
@@ -96,7 +112,13 @@ pub fn compute(particles: &Particles, bonds: &Bonds, contacts: &Contacts, walls:
     let law = contact.map(|cp| ContactLawConsts::new(cp, 0.0));
     let pair_stiffness = |ri: f64, rj: f64| -> (f64, f64) {
         match (contact.map(|c| &c.law), &law) {
-            (Some(ContactLaw::Linear { modulus, tangential_ratio }), _) => {
+            (
+                Some(ContactLaw::Linear {
+                    modulus,
+                    tangential_ratio,
+                }),
+                _,
+            ) => {
                 let k = linear_pair_stiffness(*modulus, ri, rj);
                 (k, k * tangential_ratio)
             }
@@ -109,11 +131,20 @@ pub fn compute(particles: &Particles, bonds: &Bonds, contacts: &Contacts, walls:
     };
     let wall_stiffness = |r: f64| -> (f64, f64) {
         match (contact.map(|c| &c.law), &law) {
-            (Some(ContactLaw::Linear { modulus, tangential_ratio }), _) => {
+            (
+                Some(ContactLaw::Linear {
+                    modulus,
+                    tangential_ratio,
+                }),
+                _,
+            ) => {
                 let k = modulus * std::f64::consts::PI * r;
                 (k, k * tangential_ratio)
             }
-            (Some(ContactLaw::Hertz { .. }), Some(l)) => l.for_wall().stiffness(params.hertz_reference_overlap * r, r, 0.0, 0.0),
+            (Some(ContactLaw::Hertz { .. }), Some(l)) => {
+                l.for_wall()
+                    .stiffness(params.hertz_reference_overlap * r, r, 0.0, 0.0)
+            }
             _ => (0.0, 0.0),
         }
     };
@@ -130,29 +161,63 @@ pub fn compute(particles: &Particles, bonds: &Bonds, contacts: &Contacts, walls:
                 }
                 let [a, c] = bonds.pair(b);
                 let q = if a == i { c } else { a };
-                let kt = bp.micro_modulus * bond_area(particles.radius[a], particles.radius[c]) / bonds.springs[b].rest_length;
-                Some(Spring { n: (x[i] - x[q]).normalize_or(DVec3::Z), kn: kt * bond_kn_factor, ks: kt * bp.shear_ratio, partner: Some(q) })
+                let kt = bp.micro_modulus * bond_area(particles.radius[a], particles.radius[c])
+                    / bonds.springs[b].rest_length;
+                Some(Spring {
+                    n: (x[i] - x[q]).normalize_or(DVec3::Z),
+                    kn: kt * bond_kn_factor,
+                    ks: kt * bp.shear_ratio,
+                    partner: Some(q),
+                })
             });
-            let contact_springs = contacts.incidence.row(i).iter().filter(|_| contact.is_some()).map(|&e| {
-                let c = (e & INDEX) as usize;
-                let q = other(e, contacts.pairs[c].map(|v| v as usize));
-                let (kn, ks) = pair_stiffness(particles.radius[i], particles.radius[q]);
-                Spring { n: (x[i] - x[q]).normalize_or(DVec3::Z), kn, ks, partner: Some(q) }
-            });
+            let contact_springs = contacts
+                .incidence
+                .row(i)
+                .iter()
+                .filter(|_| contact.is_some())
+                .map(|&e| {
+                    let c = (e & INDEX) as usize;
+                    let q = other(e, contacts.pairs[c].map(|v| v as usize));
+                    let (kn, ks) = pair_stiffness(particles.radius[i], particles.radius[q]);
+                    Spring {
+                        n: (x[i] - x[q]).normalize_or(DVec3::Z),
+                        kn,
+                        ks,
+                        partner: Some(q),
+                    }
+                });
             // Any particle may reach a wall (a falling sphere, a moving hammer):
             // conservatively every particle gets every wall's stiffness.
             let wall_springs = walls.iter().filter(|_| contact.is_some()).map(|w| {
                 let (kn, ks) = wall_stiffness(particles.radius[i]);
-                Spring { n: w.normal, kn, ks, partner: None }
+                Spring {
+                    n: w.normal,
+                    kn,
+                    ks,
+                    partner: None,
+                }
             });
-            let (u, t) = row_bound(particles, i, bond_springs.chain(contact_springs).chain(wall_springs));
+            let (u, t) = row_bound(
+                particles,
+                i,
+                bond_springs.chain(contact_springs).chain(wall_springs),
+            );
             if t > u {
                 (t, true)
             } else {
                 (u, false)
             }
         })
-        .reduce(|| (0.0, false), |a, b| if b.0 > a.0 || (b.0 == a.0 && b.1) { b } else { a });
+        .reduce(
+            || (0.0, false),
+            |a, b| {
+                if b.0 > a.0 || (b.0 == a.0 && b.1) {
+                    b
+                } else {
+                    a
+                }
+            },
+        );
     let omega_max = omega2.sqrt();
     let critical = if omega_max > 0.0 {
         2.0 / omega_max * ((1.0 + zeta * zeta).sqrt() - zeta)
@@ -166,7 +231,11 @@ pub fn compute(particles: &Particles, bonds: &Bonds, contacts: &Contacts, walls:
         safety_factor: params.safety_factor,
         time_step_s: time_step,
         damping_ratio: zeta,
-        limited_by: if rotational { "rotational" } else { "translational" },
+        limited_by: if rotational {
+            "rotational"
+        } else {
+            "translational"
+        },
         method: "Gershgorin row sums of M^-1/2 K M^-1/2 (translation + rotation)",
     }
 }

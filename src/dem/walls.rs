@@ -76,8 +76,21 @@ pub(crate) fn wall_pass(
                         continue;
                     }
                     let n = wall.normal;
-                    let v_rel = particles.velocity[p] - r * particles.angular_velocity[p].cross(n) - wall.velocity;
-                    let f = contact_force(law, n, delta, v_rel, particles.mass[p], r, r, r, &mut s.tangential, &mut s.slipping);
+                    let v_rel = particles.velocity[p]
+                        - r * particles.angular_velocity[p].cross(n)
+                        - wall.velocity;
+                    let f = contact_force(
+                        law,
+                        n,
+                        delta,
+                        v_rel,
+                        particles.mass[p],
+                        r,
+                        r,
+                        r,
+                        &mut s.tangential,
+                        &mut s.slipping,
+                    );
                     s.force = f.total;
                     s.tangential_force = f.tangential;
                     f_sum += f.total;

@@ -34,7 +34,11 @@ pub fn lattice_positions(kind: LatticeKind, cells: [usize; 3], r: f64) -> Vec<DV
             for z in 0..cells[2] {
                 for y in 0..cells[1] {
                     for x in 0..cells[0] {
-                        out.push(DVec3::new(r + a * x as f64, r + a * y as f64, r + a * z as f64));
+                        out.push(DVec3::new(
+                            r + a * x as f64,
+                            r + a * y as f64,
+                            r + a * z as f64,
+                        ));
                     }
                 }
             }

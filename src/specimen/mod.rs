@@ -2,6 +2,6 @@
 //! standard shapes.
 
 pub mod lattice;
-pub mod packing;
 pub mod module;
+pub mod packing;
 pub mod shapes;

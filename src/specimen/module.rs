@@ -81,7 +81,11 @@ fn fnv1a(bytes: &[u8]) -> u64 {
 
 fn mat_to_rows(m: DMat3) -> [[f64; 3]; 3] {
     let t = m.transpose();
-    [t.x_axis.to_array(), t.y_axis.to_array(), t.z_axis.to_array()]
+    [
+        t.x_axis.to_array(),
+        t.y_axis.to_array(),
+        t.z_axis.to_array(),
+    ]
 }
 
 fn rows_to_mat(r: [[f64; 3]; 3]) -> DMat3 {
@@ -116,7 +120,12 @@ pub struct ModuleStats {
 
 impl Module {
     /// A module of spheres filling the axis-aligned `region`, not rotated.
-    pub fn new(positions: Vec<DVec3>, radii: Vec<f64>, region: [DVec3; 2], generator: serde_json::Value) -> Self {
+    pub fn new(
+        positions: Vec<DVec3>,
+        radii: Vec<f64>,
+        region: [DVec3; 2],
+        generator: serde_json::Value,
+    ) -> Self {
         let header = ModuleHeader {
             program: format!("demcal {}", env!("CARGO_PKG_VERSION")),
             generator,
@@ -126,7 +135,11 @@ impl Module {
             translation: [0.0; 3],
             particles: positions.len(),
         };
-        Self { header, positions, radii }
+        Self {
+            header,
+            positions,
+            radii,
+        }
     }
 
     /// Number of spheres.
@@ -146,7 +159,10 @@ impl Module {
 
     /// The filled region in the material frame, m.
     pub fn region(&self) -> [DVec3; 2] {
-        [DVec3::from(self.header.region[0]), DVec3::from(self.header.region[1])]
+        [
+            DVec3::from(self.header.region[0]),
+            DVec3::from(self.header.region[1]),
+        ]
     }
 
     /// Translation of the material → world map, m.
@@ -194,7 +210,11 @@ impl Module {
             'x' => DMat3::from_rotation_x(angle),
             'y' => DMat3::from_rotation_y(angle),
             'z' => DMat3::from_rotation_z(angle),
-            other => return Err(format!("rotate: unknown axis '{other}' (expected x, y or z)")),
+            other => {
+                return Err(format!(
+                    "rotate: unknown axis '{other}' (expected x, y or z)"
+                ))
+            }
         };
         let c = self.centre();
         for p in self.positions.iter_mut() {
@@ -217,7 +237,10 @@ impl Module {
 
     /// Write the module file.
     pub fn save(&self, path: &Path) -> Result<(), ModuleFileError> {
-        let io = |source| ModuleFileError::Io { path: path.to_path_buf(), source };
+        let io = |source| ModuleFileError::Io {
+            path: path.to_path_buf(),
+            source,
+        };
         let mut header = self.header.clone();
         header.particles = self.len();
         let json = serde_json::to_vec(&header).expect("header serialises");
@@ -241,8 +264,14 @@ impl Module {
 
     /// Read a module file.
     pub fn load(path: &Path) -> Result<Self, ModuleFileError> {
-        let bytes = std::fs::read(path).map_err(|source| ModuleFileError::Io { path: path.to_path_buf(), source })?;
-        let fail = |reason: String| ModuleFileError::Format { path: path.to_path_buf(), reason };
+        let bytes = std::fs::read(path).map_err(|source| ModuleFileError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let fail = |reason: String| ModuleFileError::Format {
+            path: path.to_path_buf(),
+            reason,
+        };
         if bytes.len() < 16 || &bytes[..8] != MAGIC {
             return Err(fail("not a demcal module file (bad magic)".into()));
         }
@@ -257,10 +286,12 @@ impl Module {
         let body_end = bytes.len() - 8;
         let stored = u64::from_le_bytes(bytes[body_end..].try_into().unwrap());
         if fnv1a(&bytes[..body_end]) != stored {
-            return Err(fail("checksum mismatch: the file is corrupt or truncated".into()));
+            return Err(fail(
+                "checksum mismatch: the file is corrupt or truncated".into(),
+            ));
         }
-        let header: ModuleHeader =
-            serde_json::from_slice(&bytes[16..16 + hlen]).map_err(|e| fail(format!("header: {e}")))?;
+        let header: ModuleHeader = serde_json::from_slice(&bytes[16..16 + hlen])
+            .map_err(|e| fail(format!("header: {e}")))?;
         let data = &bytes[16 + hlen..body_end];
         if data.len() != header.particles * 32 {
             return Err(fail(format!(
@@ -272,14 +303,23 @@ impl Module {
         let mut positions = Vec::with_capacity(header.particles);
         let mut radii = Vec::with_capacity(header.particles);
         for rec in data.chunks_exact(32) {
-            let v: Vec<f64> = rec.chunks_exact(8).map(|b| f64::from_le_bytes(b.try_into().unwrap())).collect();
+            let v: Vec<f64> = rec
+                .chunks_exact(8)
+                .map(|b| f64::from_le_bytes(b.try_into().unwrap()))
+                .collect();
             if v.iter().any(|x| !x.is_finite()) || v[3] <= 0.0 {
-                return Err(fail("sphere data holds a non-finite value or a non-positive radius".into()));
+                return Err(fail(
+                    "sphere data holds a non-finite value or a non-positive radius".into(),
+                ));
             }
             positions.push(DVec3::new(v[0], v[1], v[2]));
             radii.push(v[3]);
         }
-        Ok(Self { header, positions, radii })
+        Ok(Self {
+            header,
+            positions,
+            radii,
+        })
     }
 
     /// Statistics of the module (see [`ModuleStats`]).

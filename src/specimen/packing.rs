@@ -43,7 +43,7 @@ impl Default for PackSpec {
             spread: 0.05,
             seed: 1,
             aspect: [1.0, 1.0, 1.0],
-            target_fraction: 0.625,
+            target_fraction: 0.63,
             max_overlap: 0.005,
         }
     }
@@ -89,19 +89,31 @@ impl PackSpec {
     pub fn validate(&self) -> Result<(), PackError> {
         let bad = |m: String| Err(PackError::Invalid(m));
         if self.particles < 2 {
-            return bad(format!("particles: must be at least 2, got {}", self.particles));
+            return bad(format!(
+                "particles: must be at least 2, got {}",
+                self.particles
+            ));
         }
         if !(self.mean_radius > 0.0 && self.mean_radius.is_finite()) {
-            return bad(format!("mean-radius: must be positive, got {}", self.mean_radius));
+            return bad(format!(
+                "mean-radius: must be positive, got {}",
+                self.mean_radius
+            ));
         }
         if !(0.0..1.0).contains(&self.spread) {
             return bad(format!("spread: must be in [0, 1), got {}", self.spread));
         }
         if self.aspect.iter().any(|a| !(*a > 0.0 && a.is_finite())) {
-            return bad(format!("aspect: ratios must be positive, got {:?}", self.aspect));
+            return bad(format!(
+                "aspect: ratios must be positive, got {:?}",
+                self.aspect
+            ));
         }
         if !(self.target_fraction > 0.0 && self.target_fraction < 0.66) {
-            return bad(format!("fraction: must be in (0, 0.66), got {}", self.target_fraction));
+            return bad(format!(
+                "fraction: must be in (0, 0.66), got {}",
+                self.target_fraction
+            ));
         }
         Ok(())
     }
@@ -127,7 +139,11 @@ impl Box3 {
                 d
             }
         };
-        DVec3::new(fold(d.x, self.size.x, half.x), fold(d.y, self.size.y, half.y), fold(d.z, self.size.z, half.z))
+        DVec3::new(
+            fold(d.x, self.size.x, half.x),
+            fold(d.y, self.size.y, half.y),
+            fold(d.z, self.size.z, half.z),
+        )
     }
     #[inline]
     fn wrap(&self, p: DVec3) -> DVec3 {
@@ -250,7 +266,15 @@ const FIRE_CHUNK: usize = 1024;
 
 /// Harmonic overlap forces (unit stiffness) plus the FIRE reductions, in one pass; the chunk
 /// partition is fixed, so the sums do not depend on the thread count.
-fn overlap_forces(x: &[DVec3], v: &[DVec3], r: &[f64], scale: f64, nb: &Neighbours, bx: &Box3, f: &mut [DVec3]) -> PassSums {
+fn overlap_forces(
+    x: &[DVec3],
+    v: &[DVec3],
+    r: &[f64],
+    scale: f64,
+    nb: &Neighbours,
+    bx: &Box3,
+    f: &mut [DVec3],
+) -> PassSums {
     let partial: Vec<PassSums> = f
         .par_chunks_mut(FIRE_CHUNK)
         .enumerate()
@@ -274,7 +298,9 @@ fn overlap_forces(x: &[DVec3], v: &[DVec3], r: &[f64], scale: f64, nb: &Neighbou
                     }
                 }
                 *fi = acc;
-                s.max_disp2 = s.max_disp2.max(bx.min_image(xi - nb.built_at[i]).length_squared());
+                s.max_disp2 = s
+                    .max_disp2
+                    .max(bx.min_image(xi - nb.built_at[i]).length_squared());
                 s.power += acc.dot(v[i]);
                 s.f2 += acc.length_squared();
                 s.v2 += v[i].length_squared();
@@ -282,13 +308,15 @@ fn overlap_forces(x: &[DVec3], v: &[DVec3], r: &[f64], scale: f64, nb: &Neighbou
             s
         })
         .collect();
-    partial.into_iter().fold(PassSums::default(), |a, b| PassSums {
-        worst_overlap: a.worst_overlap.max(b.worst_overlap),
-        max_disp2: a.max_disp2.max(b.max_disp2),
-        power: a.power + b.power,
-        f2: a.f2 + b.f2,
-        v2: a.v2 + b.v2,
-    })
+    partial
+        .into_iter()
+        .fold(PassSums::default(), |a, b| PassSums {
+            worst_overlap: a.worst_overlap.max(b.worst_overlap),
+            max_disp2: a.max_disp2.max(b.max_disp2),
+            power: a.power + b.power,
+            f2: a.f2 + b.f2,
+            v2: a.v2 + b.v2,
+        })
 }
 
 /// Solid fraction the box is sized for at full radii: above any target, never reached.
@@ -320,12 +348,20 @@ pub fn pack(spec: &PackSpec) -> Result<Packing, PackError> {
     spec.validate()?;
     let n = spec.particles;
     let mut rng = Rng::new(spec.seed);
-    let r: Vec<f64> = (0..n).map(|_| 1.0 + spec.spread * (2.0 * rng.uniform() - 1.0)).collect();
-    let solid: f64 = r.iter().map(|ri| 4.0 / 3.0 * std::f64::consts::PI * ri * ri * ri).sum();
+    let r: Vec<f64> = (0..n)
+        .map(|_| 1.0 + spec.spread * (2.0 * rng.uniform() - 1.0))
+        .collect();
+    let solid: f64 = r
+        .iter()
+        .map(|ri| 4.0 / 3.0 * std::f64::consts::PI * ri * ri * ri)
+        .sum();
     let [ax, ay, az] = spec.aspect;
     let unit = (solid / BOX_FRACTION / (ax * ay * az)).cbrt();
     let size = DVec3::new(ax, ay, az) * unit;
-    let bx = Box3 { size, inv: size.recip() };
+    let bx = Box3 {
+        size,
+        inv: size.recip(),
+    };
     let mut x: Vec<DVec3> = (0..n)
         .map(|_| DVec3::new(rng.uniform(), rng.uniform(), rng.uniform()) * size)
         .collect();
@@ -380,10 +416,17 @@ pub fn pack(spec: &PackSpec) -> Result<Packing, PackError> {
             }
             let (power, f_norm, v_norm) = (sums.power, sums.f2.sqrt(), sums.v2.sqrt());
             if power > 0.0 {
-                let mix = if f_norm > 0.0 { alpha * v_norm / f_norm } else { 0.0 };
-                v.par_iter_mut().with_min_len(REDUCTION_CHUNK).zip(f.par_iter()).for_each(|(vi, fi)| {
-                    *vi = (1.0 - alpha) * *vi + mix * *fi;
-                });
+                let mix = if f_norm > 0.0 {
+                    alpha * v_norm / f_norm
+                } else {
+                    0.0
+                };
+                v.par_iter_mut()
+                    .with_min_len(REDUCTION_CHUNK)
+                    .zip(f.par_iter())
+                    .for_each(|(vi, fi)| {
+                        *vi = (1.0 - alpha) * *vi + mix * *fi;
+                    });
                 since_negative += 1;
                 if since_negative > n_delay {
                     dt = (dt * 1.1f64).min(dt_max);

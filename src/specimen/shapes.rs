@@ -96,9 +96,22 @@ pub enum Shape {
 }
 
 /// Shape names accepted by `demcal cut`.
-pub const SHAPE_NAMES: &[&str] = &["din50125-b", "iso527-1a", "iso527-5", "dogbone", "sphere", "shear-block", "charpy", "charpy-u"];
+pub const SHAPE_NAMES: &[&str] = &[
+    "din50125-b",
+    "iso527-1a",
+    "iso527-5",
+    "dogbone",
+    "sphere",
+    "shear-block",
+    "charpy",
+    "charpy-u",
+];
 
-fn parse_dims(shape: &str, dims: &[(String, f64)], allowed: &[(&str, f64)]) -> Result<Vec<f64>, String> {
+fn parse_dims(
+    shape: &str,
+    dims: &[(String, f64)],
+    allowed: &[(&str, f64)],
+) -> Result<Vec<f64>, String> {
     let mut vals: Vec<f64> = allowed.iter().map(|a| a.1).collect();
     for (key, v) in dims {
         let (base, factor) = match key.strip_suffix("_mm") {
@@ -107,11 +120,16 @@ fn parse_dims(shape: &str, dims: &[(String, f64)], allowed: &[(&str, f64)]) -> R
         };
         let Some(k) = allowed.iter().position(|a| a.0 == base) else {
             let names: Vec<&str> = allowed.iter().map(|a| a.0).collect();
-            return Err(format!("dims: unknown key '{key}' for shape {shape} (known: {}; add _mm for millimetres)", names.join(", ")));
+            return Err(format!(
+                "dims: unknown key '{key}' for shape {shape} (known: {}; add _mm for millimetres)",
+                names.join(", ")
+            ));
         };
         let value = v * factor;
         if !(value >= 0.0 && value.is_finite()) {
-            return Err(format!("dims: '{key}' must be a non-negative number, got {v}"));
+            return Err(format!(
+                "dims: '{key}' must be a non-negative number, got {v}"
+            ));
         }
         vals[k] = value;
     }
@@ -126,19 +144,75 @@ impl Shape {
         let shape = match name {
             "din50125-b" => {
                 // Seed app. C / §3.1.
-                let v = parse_dims(name, dims, &[("d", 14.0 * MM), ("h", 17.0 * MM), ("r", 10.0 * MM), ("b", 20.0 * MM), ("lc", 0.0)])?;
+                let v = parse_dims(
+                    name,
+                    dims,
+                    &[
+                        ("d", 14.0 * MM),
+                        ("h", 17.0 * MM),
+                        ("r", 10.0 * MM),
+                        ("b", 20.0 * MM),
+                        ("lc", 0.0),
+                    ],
+                )?;
                 let lc = if v[4] > 0.0 { v[4] } else { 6.0 * v[0] };
-                Shape::Din50125B { d: v[0], h: v[1], r: v[2], b: v[3], lc }
+                Shape::Din50125B {
+                    d: v[0],
+                    h: v[1],
+                    r: v[2],
+                    b: v[3],
+                    lc,
+                }
             }
             "iso527-1a" => {
                 // ISO 527-2 type 1A: l3 170, l1 80, r 24, b2 20, b1 10, thickness 4 (mm).
-                let v = parse_dims(name, dims, &[("l3", 170.0 * MM), ("l1", 80.0 * MM), ("b1", 10.0 * MM), ("b2", 20.0 * MM), ("r1", 24.0 * MM), ("r2", 0.0), ("a", 4.0 * MM)])?;
-                Shape::Dogbone { l3: v[0], l1: v[1], b1: v[2], b2: v[3], r1: v[4], r2: v[5], a: v[6] }
+                let v = parse_dims(
+                    name,
+                    dims,
+                    &[
+                        ("l3", 170.0 * MM),
+                        ("l1", 80.0 * MM),
+                        ("b1", 10.0 * MM),
+                        ("b2", 20.0 * MM),
+                        ("r1", 24.0 * MM),
+                        ("r2", 0.0),
+                        ("a", 4.0 * MM),
+                    ],
+                )?;
+                Shape::Dogbone {
+                    l3: v[0],
+                    l1: v[1],
+                    b1: v[2],
+                    b2: v[3],
+                    r1: v[4],
+                    r2: v[5],
+                    a: v[6],
+                }
             }
             "iso527-5" | "dogbone" => {
                 // The seed's type 5 (§3.2): l 115, ls 33, b 6, bk 25, r1 14, r2 25, a 5 (mm).
-                let v = parse_dims(name, dims, &[("l3", 115.0 * MM), ("l1", 33.0 * MM), ("b1", 6.0 * MM), ("b2", 25.0 * MM), ("r1", 14.0 * MM), ("r2", 25.0 * MM), ("a", 5.0 * MM)])?;
-                Shape::Dogbone { l3: v[0], l1: v[1], b1: v[2], b2: v[3], r1: v[4], r2: v[5], a: v[6] }
+                let v = parse_dims(
+                    name,
+                    dims,
+                    &[
+                        ("l3", 115.0 * MM),
+                        ("l1", 33.0 * MM),
+                        ("b1", 6.0 * MM),
+                        ("b2", 25.0 * MM),
+                        ("r1", 14.0 * MM),
+                        ("r2", 25.0 * MM),
+                        ("a", 5.0 * MM),
+                    ],
+                )?;
+                Shape::Dogbone {
+                    l3: v[0],
+                    l1: v[1],
+                    b1: v[2],
+                    b2: v[3],
+                    r1: v[4],
+                    r2: v[5],
+                    a: v[6],
+                }
             }
             "sphere" => {
                 let v = parse_dims(name, dims, &[("radius", 40.0 * MM)])?;
@@ -146,20 +220,71 @@ impl Shape {
             }
             "shear-block" => {
                 // Seed app. C: 70 × 30 × 10 mm, long side along z.
-                let v = parse_dims(name, dims, &[("x", 30.0 * MM), ("y", 10.0 * MM), ("z", 70.0 * MM)])?;
-                Shape::Block { x: v[0], y: v[1], z: v[2] }
+                let v = parse_dims(
+                    name,
+                    dims,
+                    &[("x", 30.0 * MM), ("y", 10.0 * MM), ("z", 70.0 * MM)],
+                )?;
+                Shape::Block {
+                    x: v[0],
+                    y: v[1],
+                    z: v[2],
+                }
             }
             "charpy" => {
                 // ISO 148-1: 55 × 10 × 10 mm, V-notch 2 mm deep, 45°, root radius 0.25 mm.
-                let v = parse_dims(name, dims, &[("length", 55.0 * MM), ("height", 10.0 * MM), ("width", 10.0 * MM), ("depth", 2.0 * MM), ("angle", 45.0), ("root_radius", 0.25 * MM)])?;
-                Shape::Charpy { length: v[0], height: v[1], width: v[2], notch: Notch::V { depth: v[3], angle_deg: v[4], root_radius: v[5] } }
+                let v = parse_dims(
+                    name,
+                    dims,
+                    &[
+                        ("length", 55.0 * MM),
+                        ("height", 10.0 * MM),
+                        ("width", 10.0 * MM),
+                        ("depth", 2.0 * MM),
+                        ("angle", 45.0),
+                        ("root_radius", 0.25 * MM),
+                    ],
+                )?;
+                Shape::Charpy {
+                    length: v[0],
+                    height: v[1],
+                    width: v[2],
+                    notch: Notch::V {
+                        depth: v[3],
+                        angle_deg: v[4],
+                        root_radius: v[5],
+                    },
+                }
             }
             "charpy-u" => {
                 // ISO 148-1 U-notch: 5 mm deep, root radius 1 mm.
-                let v = parse_dims(name, dims, &[("length", 55.0 * MM), ("height", 10.0 * MM), ("width", 10.0 * MM), ("depth", 5.0 * MM), ("root_radius", 1.0 * MM)])?;
-                Shape::Charpy { length: v[0], height: v[1], width: v[2], notch: Notch::U { depth: v[3], root_radius: v[4] } }
+                let v = parse_dims(
+                    name,
+                    dims,
+                    &[
+                        ("length", 55.0 * MM),
+                        ("height", 10.0 * MM),
+                        ("width", 10.0 * MM),
+                        ("depth", 5.0 * MM),
+                        ("root_radius", 1.0 * MM),
+                    ],
+                )?;
+                Shape::Charpy {
+                    length: v[0],
+                    height: v[1],
+                    width: v[2],
+                    notch: Notch::U {
+                        depth: v[3],
+                        root_radius: v[4],
+                    },
+                }
             }
-            other => return Err(format!("shape: unknown shape '{other}' (known: {})", SHAPE_NAMES.join(", "))),
+            other => {
+                return Err(format!(
+                    "shape: unknown shape '{other}' (known: {})",
+                    SHAPE_NAMES.join(", ")
+                ))
+            }
         };
         shape.validate()?;
         Ok(shape)
@@ -173,7 +298,15 @@ impl Shape {
                     return Err(format!("dims: DIN 50125 B needs d, h, lc > 0, b > d and r ≥ (b − d)/2 (got d={d}, h={h}, r={r}, b={b}, lc={lc})"));
                 }
             }
-            Shape::Dogbone { l3, l1, b1, b2, r1, r2, a } => {
+            Shape::Dogbone {
+                l3,
+                l1,
+                b1,
+                b2,
+                r1,
+                r2,
+                a,
+            } => {
                 if b1 <= 0.0 || b2 <= b1 || a <= 0.0 || l1 <= 0.0 || r1 <= 0.0 {
                     return Err("dims: a dog-bone needs b2 > b1 > 0, a > 0, l1 > 0, r1 > 0".into());
                 }
@@ -181,7 +314,9 @@ impl Shape {
                     return Err("dims: a single fillet needs r1 ≥ (b2 − b1)/2".into());
                 }
                 if 2.0 * self.dogbone_transition_end() > l3 {
-                    return Err(format!("dims: l3 = {l3} m is shorter than the narrow part plus both fillets"));
+                    return Err(format!(
+                        "dims: l3 = {l3} m is shorter than the narrow part plus both fillets"
+                    ));
                 }
             }
             Shape::Sphere { radius } => {
@@ -194,7 +329,12 @@ impl Shape {
                     return Err("dims: block edges must be positive".into());
                 }
             }
-            Shape::Charpy { length, height, width, ref notch } => {
+            Shape::Charpy {
+                length,
+                height,
+                width,
+                ref notch,
+            } => {
                 let depth = match notch {
                     Notch::V { depth, .. } | Notch::U { depth, .. } => *depth,
                 };
@@ -215,13 +355,20 @@ impl Shape {
             Shape::Dogbone { l3, b2, a, .. } => DVec3::new(0.5 * a, 0.5 * b2, 0.5 * l3),
             Shape::Sphere { radius } => DVec3::splat(radius),
             Shape::Block { x, y, z } => DVec3::new(0.5 * x, 0.5 * y, 0.5 * z),
-            Shape::Charpy { length, height, width, .. } => DVec3::new(0.5 * height, 0.5 * width, 0.5 * length),
+            Shape::Charpy {
+                length,
+                height,
+                width,
+                ..
+            } => DVec3::new(0.5 * height, 0.5 * width, 0.5 * length),
         }
     }
 
     /// Radius of a round bar at axial position `z`, m (None outside it).
     pub fn din_radius(&self, z: f64) -> Option<f64> {
-        let Shape::Din50125B { d, h, r, b, lc } = *self else { return None };
+        let Shape::Din50125B { d, h, r, b, lc } = *self else {
+            return None;
+        };
         let z = z.abs();
         let z_par = 0.5 * lc;
         let fillet = din_fillet_length(d, r, b);
@@ -239,7 +386,12 @@ impl Shape {
     }
 
     fn dogbone_transition_end(&self) -> f64 {
-        let Shape::Dogbone { l1, b1, b2, r1, r2, .. } = *self else { return 0.0 };
+        let Shape::Dogbone {
+            l1, b1, b2, r1, r2, ..
+        } = *self
+        else {
+            return 0.0;
+        };
         if r2 > 0.0 {
             let c1y = 0.5 * b1 + r1;
             let c2y = 0.5 * b2 - r2;
@@ -252,7 +404,18 @@ impl Shape {
 
     /// Half width of a dog-bone at axial position `z`, m (None outside it).
     pub fn dogbone_half_width(&self, z: f64) -> Option<f64> {
-        let Shape::Dogbone { l3, l1, b1, b2, r1, r2, .. } = *self else { return None };
+        let Shape::Dogbone {
+            l3,
+            l1,
+            b1,
+            b2,
+            r1,
+            r2,
+            ..
+        } = *self
+        else {
+            return None;
+        };
         let z = z.abs();
         let z1 = 0.5 * l1;
         if z > 0.5 * l3 {
@@ -301,7 +464,9 @@ impl Shape {
             Shape::Dogbone { .. } => self.dogbone_half_width(p.z).is_some_and(|w| p.y.abs() <= w),
             Shape::Sphere { radius } => p.length_squared() <= radius * radius,
             Shape::Block { .. } => true,
-            Shape::Charpy { height, ref notch, .. } => !in_notch(p, 0.5 * height, notch),
+            Shape::Charpy {
+                height, ref notch, ..
+            } => !in_notch(p, 0.5 * height, notch),
         }
     }
 
@@ -327,7 +492,11 @@ fn din_fillet_length(d: f64, r: f64, b: f64) -> f64 {
 fn in_notch(p: DVec3, top: f64, notch: &Notch) -> bool {
     let (u, z) = (p.z.abs(), p.x);
     match *notch {
-        Notch::V { depth, angle_deg, root_radius: rho } => {
+        Notch::V {
+            depth,
+            angle_deg,
+            root_radius: rho,
+        } => {
             let alpha = 0.5 * angle_deg.to_radians();
             let zc = top - depth + rho;
             if u * u + (z - zc).powi(2) < rho * rho {
@@ -336,7 +505,10 @@ fn in_notch(p: DVec3, top: f64, notch: &Notch) -> bool {
             // Flanks tangent to the root circle at angle α to the x axis.
             z >= zc - rho * alpha.sin() && u < rho / alpha.cos() + (z - zc) * alpha.tan()
         }
-        Notch::U { depth, root_radius: rho } => {
+        Notch::U {
+            depth,
+            root_radius: rho,
+        } => {
             let zc = top - depth + rho;
             (u * u + (z - zc).powi(2) < rho * rho) || (z >= zc && u < rho)
         }
@@ -352,11 +524,12 @@ pub fn cut(module: &Module, shape: &Shape, at: DVec3) -> Result<Module, String> 
     let mut excess: f64 = 0.0;
     let mut worst_axis = String::new();
     for k in 0..8 {
-        let corner = at + DVec3::new(
-            if k & 1 == 0 { -he.x } else { he.x },
-            if k & 2 == 0 { -he.y } else { he.y },
-            if k & 4 == 0 { -he.z } else { he.z },
-        );
+        let corner = at
+            + DVec3::new(
+                if k & 1 == 0 { -he.x } else { he.x },
+                if k & 2 == 0 { -he.y } else { he.y },
+                if k & 4 == 0 { -he.z } else { he.z },
+            );
         let m = module.to_material(corner);
         for (a, name) in ["x", "y", "z"].iter().enumerate() {
             let below = lo[a] - m[a];
@@ -398,7 +571,10 @@ pub fn cut(module: &Module, shape: &Shape, at: DVec3) -> Result<Module, String> 
     });
     let mut specimen = Module::new(positions, radii, [-he, he], generator);
     specimen.header.history = module.header.history.clone();
-    specimen.header.history.push(format!("cut {} at {:?} m", shape.name(), at.to_array()));
+    specimen
+        .header
+        .history
+        .push(format!("cut {} at {:?} m", shape.name(), at.to_array()));
     specimen.sort_spatially();
     Ok(specimen)
 }

@@ -1,7 +1,7 @@
 //! Contact law against analytic collision results (seed eq. 2.20, 2.24–2.27).
 
 use crate::util::{rel, unbonded};
-use demcal::dem::{ContactLaw, ContactParams, Wall};
+use demcal::dem::{ContactLaw, ContactParams};
 use glam::DVec3;
 use std::f64::consts::PI;
 
@@ -12,14 +12,20 @@ const MODULUS: f64 = 1e9;
 /// ω0 = √(k/m*) in rad/s).
 fn head_on(zeta: f64, allow_attraction: bool) -> (f64, f64, f64) {
     let contact = ContactParams {
-        law: ContactLaw::Linear { modulus: MODULUS, tangential_ratio: 2.0 / 7.0 },
+        law: ContactLaw::Linear {
+            modulus: MODULUS,
+            tangential_ratio: 2.0 / 7.0,
+        },
         damping_ratio: zeta,
         static_friction: 0.0,
         dynamic_friction: 0.0,
         allow_attraction,
     };
     let gap = 1e-4 * R;
-    let pos = [DVec3::new(-R - gap, 0.0, 0.0), DVec3::new(R + gap, 0.0, 0.0)];
+    let pos = [
+        DVec3::new(-R - gap, 0.0, 0.0),
+        DVec3::new(R + gap, 0.0, 0.0),
+    ];
     let mut sim = unbonded(&pos, &[R, R], contact, vec![]);
     let v0 = 0.1;
     sim.particles.velocity[0] = DVec3::new(v0, 0.0, 0.0);
@@ -32,7 +38,7 @@ fn head_on(zeta: f64, allow_attraction: bool) -> (f64, f64, f64) {
     let mut in_contact = 0u64;
     for _ in 0..20_000 {
         sim.step().unwrap();
-        if sim.particles.force[0] != DVec3::ZERO {
+        if sim.contacts.output.iter().any(|c| c.force != DVec3::ZERO) {
             in_contact += 1;
         }
     }
@@ -47,8 +53,14 @@ fn textbook_spring_dashpot_matches_classic_restitution_and_duration() {
         let e_expected = (-PI * zeta / (1.0 - zeta * zeta).sqrt()).exp();
         let beta = zeta * omega0;
         let t_expected = PI / (omega0 * omega0 - beta * beta).sqrt();
-        assert!(rel(e, e_expected) < 0.005, "ζ={zeta}: e={e}, expected {e_expected}");
-        assert!(rel(t, t_expected) < 0.01, "ζ={zeta}: t={t}, expected {t_expected}");
+        assert!(
+            rel(e, e_expected) < 0.005,
+            "ζ={zeta}: e={e}, expected {e_expected}"
+        );
+        assert!(
+            rel(t, t_expected) < 0.01,
+            "ζ={zeta}: t={t}, expected {t_expected}"
+        );
     }
 }
 
@@ -63,9 +75,57 @@ fn non_attractive_dashpot_ends_when_force_vanishes() {
         let phase = PI - (2.0 * beta * wd / (omega0 * omega0 - 2.0 * beta * beta)).atan();
         let t_star = phase / wd;
         let e_expected = -(-beta * t_star).exp() * (wd * phase.cos() - beta * phase.sin()) / wd;
-        assert!(rel(e, e_expected) < 0.005, "ζ={zeta}: e={e}, expected {e_expected}");
+        assert!(
+            rel(e, e_expected) < 0.005,
+            "ζ={zeta}: e={e}, expected {e_expected}"
+        );
         assert!(rel(t, t_star) < 0.01, "ζ={zeta}: t={t}, expected {t_star}");
         // The clamp makes the collision livelier than the textbook law.
         assert!(e > (-PI * zeta / (1.0 - zeta * zeta).sqrt()).exp());
     }
+}
+
+#[test]
+fn elastic_hertz_collision_lasts_the_hertz_time() {
+    // Johnson, Contact Mechanics (1985) §11.4: t = 2.868 (m*² / (R* E*² v))^{1/5} for
+    // F = 4/3 E* √R* δ^{3/2}; an undamped collision is perfectly elastic.
+    let (youngs, nu) = (2e11, 0.3);
+    let contact = ContactParams {
+        law: ContactLaw::Hertz {
+            youngs_modulus: youngs,
+            poisson_ratio: nu,
+        },
+        damping_ratio: 0.0,
+        static_friction: 0.0,
+        dynamic_friction: 0.0,
+        allow_attraction: false,
+    };
+    let pos = [
+        DVec3::new(-R * (1.0 + 1e-6), 0.0, 0.0),
+        DVec3::new(R * (1.0 + 1e-6), 0.0, 0.0),
+    ];
+    let mut sim = unbonded(&pos, &[R, R], contact, vec![]);
+    let v0 = 0.5;
+    sim.particles.velocity[0] = DVec3::new(v0, 0.0, 0.0);
+    sim.particles.velocity[1] = DVec3::new(-v0, 0.0, 0.0);
+    let m_eff = 0.5 * sim.particles.mass[0];
+    let e_star = youngs / (2.0 * (1.0 - nu * nu));
+    let r_eff = 0.5 * R;
+    let t_expected = 2.868 * (m_eff * m_eff / (r_eff * e_star * e_star * 2.0 * v0)).powf(0.2);
+    let dt = t_expected / 4000.0;
+    sim.set_time_step(dt);
+    let mut in_contact = 0u64;
+    for _ in 0..8000 {
+        sim.step().unwrap();
+        if sim.contacts.output.iter().any(|c| c.force != DVec3::ZERO) {
+            in_contact += 1;
+        }
+    }
+    let e = (sim.particles.velocity[1].x - sim.particles.velocity[0].x) / (2.0 * v0);
+    let t = in_contact as f64 * dt;
+    assert!(
+        rel(t, t_expected) < 0.01,
+        "t = {t:.4e} s, expected {t_expected:.4e} s"
+    );
+    assert!(rel(e, 1.0) < 1e-3, "e = {e}");
 }

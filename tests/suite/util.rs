@@ -10,11 +10,21 @@ pub const STEEL: f64 = 7850.0;
 
 /// A rayon pool of `n` threads.
 pub fn pool(n: usize) -> Arc<rayon::ThreadPool> {
-    Arc::new(rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap())
+    Arc::new(
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build()
+            .unwrap(),
+    )
 }
 
 /// Simulation of free spheres without bonds.
-pub fn unbonded(positions: &[DVec3], radii: &[f64], contact: ContactParams, walls: Vec<Wall>) -> Simulation {
+pub fn unbonded(
+    positions: &[DVec3],
+    radii: &[f64],
+    contact: ContactParams,
+    walls: Vec<Wall>,
+) -> Simulation {
     let particles = Particles::from_spheres(positions, radii, STEEL);
     let params = SimParams {
         contact: Some(contact),

@@ -1,0 +1,144 @@
+//! Bond failure (seed §4.1.2): a bond breaks in the step its tensile strain first exceeds
+//! ε_max, stays in the store with that step, and a rerun breaks the same bonds at the same
+//! steps. Plus bit-identical results for 1 and 2 threads.
+
+use crate::util::{pool, STEEL};
+use demcal::dem::{BondParams, Bonds, ContactParams, Particles, SimParams, Simulation, INTACT};
+use demcal::specimen::packing::{pack, PackSpec};
+use demcal::util::Rng;
+use glam::DVec3;
+
+#[test]
+fn a_bond_breaks_in_the_step_its_strain_first_exceeds_the_limit() {
+    let r = 1e-3;
+    let pos = [DVec3::ZERO, DVec3::new(2.0 * r, 0.0, 0.0)];
+    let particles = Particles::from_spheres(&pos, &[r, r], STEEL);
+    let bond = BondParams {
+        max_strain: 0.01,
+        ..BondParams::default()
+    };
+    let bonds = Bonds::within_search_radius(&particles, &bond, 1.01);
+    assert_eq!(bonds.len(), 1);
+    let params = SimParams {
+        bond,
+        contact: None,
+        ..SimParams::default()
+    };
+    let mut sim = Simulation::new(particles, bonds, vec![], params);
+    sim.set_group(0, 1);
+    sim.set_group(1, 2);
+    // Both particles are kinematic: no free degree of freedom bounds the step, so set one.
+    sim.set_time_step(1e-7);
+    sim.set_group_velocity(2, DVec3::new(0.05, 0.0, 0.0));
+    let l0 = sim.bonds.springs[0].rest_length;
+    let mut expected = None;
+    for _ in 0..100_000 {
+        let strain = (sim.particles.position[1] - sim.particles.position[0]).length() / l0 - 1.0;
+        if expected.is_none() && strain > 0.01 {
+            expected = Some(sim.step_count());
+        }
+        let info = sim.step().unwrap();
+        if info.bonds_broken > 0 {
+            break;
+        }
+    }
+    let expected = expected.expect("the strain limit was reached");
+    assert_eq!(sim.bonds.broken_step[0] as u64, expected);
+    assert_eq!(sim.bonds.len(), 1, "a broken bond stays in the store");
+    assert_eq!(sim.bonds.output[0].force, DVec3::ZERO);
+}
+
+/// A packed bar, bonded, clamped at both ends and pulled apart fast enough to break bonds,
+/// with contacts on and random initial velocities.
+fn pulled_bar(threads: usize, steps: u64) -> Simulation {
+    let p = pack(&PackSpec {
+        particles: 2000,
+        mean_radius: 1e-3,
+        seed: 21,
+        aspect: [1.0, 1.0, 3.0],
+        ..PackSpec::default()
+    })
+    .unwrap();
+    let particles = Particles::from_spheres(&p.positions, &p.radii, STEEL);
+    let bond = BondParams {
+        max_strain: 0.002,
+        ..BondParams::default()
+    };
+    let bonds = Bonds::within_search_radius(&particles, &bond, 1.2);
+    let params = SimParams {
+        bond,
+        contact: Some(ContactParams::default()),
+        ..SimParams::default()
+    };
+    let mut sim = Simulation::new(particles, bonds, vec![], params).with_pool(pool(threads));
+    let zmax = sim
+        .particles
+        .position
+        .iter()
+        .map(|x| x.z)
+        .fold(f64::MIN, f64::max);
+    for i in 0..sim.particles.len() {
+        let z = sim.particles.position[i].z;
+        if z < 2e-3 {
+            sim.set_group(i, 1);
+        } else if z > zmax - 2e-3 {
+            sim.set_group(i, 2);
+        }
+    }
+    sim.recompute_time_step();
+    let mut rng = Rng::new(3);
+    for v in sim.particles.velocity.iter_mut() {
+        *v = DVec3::new(rng.normal(), rng.normal(), rng.normal()) * 0.01;
+    }
+    sim.set_group_velocity(2, DVec3::new(0.0, 0.0, 20.0));
+    sim.run(steps).unwrap();
+    sim
+}
+
+#[test]
+fn reruns_and_thread_counts_give_bit_identical_states() {
+    let one = pulled_bar(1, 500);
+    let two = pulled_bar(2, 500);
+    let again = pulled_bar(2, 500);
+    let broken: Vec<u32> = one
+        .bonds
+        .broken_step
+        .iter()
+        .copied()
+        .filter(|&s| s != INTACT)
+        .collect();
+    assert!(
+        broken.len() > 10,
+        "the test must break bonds, broke {}",
+        broken.len()
+    );
+    assert!(one.contacts.active_count() > 0, "and have contacts");
+    for other in [&two, &again] {
+        assert_eq!(
+            one.bonds.broken_step, other.bonds.broken_step,
+            "same bonds broken at the same steps"
+        );
+        for (a, b) in one.particles.position.iter().zip(&other.particles.position) {
+            assert_eq!(
+                a.to_array().map(f64::to_bits),
+                b.to_array().map(f64::to_bits)
+            );
+        }
+        for (a, b) in one
+            .particles
+            .angular_velocity
+            .iter()
+            .zip(&other.particles.angular_velocity)
+        {
+            assert_eq!(
+                a.to_array().map(f64::to_bits),
+                b.to_array().map(f64::to_bits)
+            );
+        }
+    }
+    eprintln!(
+        "determinism: {} bonds broken, {} contacts active after 500 steps",
+        broken.len(),
+        one.contacts.active_count()
+    );
+}

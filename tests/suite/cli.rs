@@ -1,0 +1,213 @@
+//! The command line: bad input is one line naming the argument, exit code 2.
+
+use std::process::{Command, Output};
+
+fn demcal(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_demcal"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn assert_bad(args: &[&str], needle: &str) {
+    let out = demcal(args);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+    assert_eq!(
+        err.trim_end().lines().count(),
+        1,
+        "{args:?}: one line, got {err:?}"
+    );
+    assert!(err.contains(needle), "{args:?}: '{needle}' not in {err:?}");
+}
+
+#[test]
+fn bad_arguments_are_one_line_errors_with_exit_code_2() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("m.dem");
+    let o = out.to_str().unwrap();
+    assert_bad(
+        &[
+            "pack",
+            "--particles",
+            "100",
+            "--mean-radius",
+            "-1e-3",
+            "--out",
+            o,
+        ],
+        "--mean-radius",
+    );
+    assert_bad(
+        &[
+            "pack",
+            "--particles",
+            "100",
+            "--mean-radius",
+            "1e-3",
+            "--spread",
+            "1",
+            "--out",
+            o,
+        ],
+        "--spread",
+    );
+    assert_bad(
+        &[
+            "pack",
+            "--particles",
+            "0",
+            "--mean-radius",
+            "1e-3",
+            "--out",
+            o,
+        ],
+        "--particles",
+    );
+    assert_bad(
+        &[
+            "pack",
+            "--particles",
+            "ten",
+            "--mean-radius",
+            "1e-3",
+            "--out",
+            o,
+        ],
+        "--particles",
+    );
+    assert_bad(
+        &[
+            "pack",
+            "--particles",
+            "100",
+            "--mean-radius",
+            "1e-3",
+            "--lattice",
+            "hcp",
+            "--out",
+            o,
+        ],
+        "--lattice",
+    );
+    assert_bad(
+        &["info", "/nonexistent/module.dem"],
+        "/nonexistent/module.dem",
+    );
+    assert_bad(&["bench", "--particles", "100", "--steps", "0"], "--steps");
+    // A real module for the cut errors.
+    let ok = demcal(&[
+        "pack",
+        "--particles",
+        "1000",
+        "--mean-radius",
+        "1e-3",
+        "--lattice",
+        "sc",
+        "--out",
+        o,
+    ]);
+    assert!(
+        ok.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ok.stderr)
+    );
+    let spec = dir.path().join("s.dem");
+    let s = spec.to_str().unwrap();
+    assert_bad(&["cut", o, "--shape", "teapot", "--out", s], "teapot");
+    assert_bad(
+        &[
+            "cut",
+            o,
+            "--shape",
+            "sphere",
+            "--dims",
+            "diameter=3",
+            "--out",
+            s,
+        ],
+        "diameter",
+    );
+    assert_bad(
+        &[
+            "cut",
+            o,
+            "--shape",
+            "sphere",
+            "--dims",
+            "radius_mm=30",
+            "--out",
+            s,
+        ],
+        "sticks out by",
+    );
+    std::fs::write(&spec, b"garbage").unwrap();
+    assert_bad(&["info", s], "not a demcal module");
+}
+
+#[test]
+fn pack_cut_and_info_work_together() {
+    let dir = tempfile::tempdir().unwrap();
+    let m = dir.path().join("m.dem");
+    let s = dir.path().join("ball.dem");
+    let run = |args: &[&str]| {
+        let out = demcal(args);
+        assert!(
+            out.status.success(),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8(out.stdout).unwrap()
+    };
+    run(&[
+        "pack",
+        "--particles",
+        "1500",
+        "--mean-radius",
+        "5e-4",
+        "--seed",
+        "4",
+        "--out",
+        m.to_str().unwrap(),
+    ]);
+    run(&[
+        "cut",
+        m.to_str().unwrap(),
+        "--shape",
+        "sphere",
+        "--dims",
+        "radius_mm=3",
+        "--rotate",
+        "x:30",
+        "--out",
+        s.to_str().unwrap(),
+    ]);
+    let json: serde_json::Value =
+        serde_json::from_str(&run(&["info", s.to_str().unwrap(), "--json"])).unwrap();
+    for key in [
+        "particles",
+        "mean_radius",
+        "min_radius",
+        "max_radius",
+        "solid_fraction",
+        "max_overlap_ratio",
+        "coordination",
+        "bounds",
+    ] {
+        assert!(json.get(key).is_some(), "info --json lacks {key}");
+    }
+    let bounds = json["bounds"].as_array().unwrap();
+    assert!(
+        (bounds[1][0].as_f64().unwrap() - 3e-3).abs() < 1e-12,
+        "sphere bounds ±3 mm"
+    );
+    let n = json["particles"].as_u64().unwrap() as f64;
+    // About φ · (4/3 π R³) / (4/3 π r̄³) = 0.63 · 6³ spheres.
+    assert!(
+        (n / (0.63 * 216.0) - 1.0).abs() < 0.15,
+        "{n} spheres in the ball"
+    );
+    let m_json: serde_json::Value =
+        serde_json::from_str(&run(&["info", m.to_str().unwrap(), "--json"])).unwrap();
+    assert!(m_json["solid_fraction"].as_f64().unwrap() > 0.6);
+}

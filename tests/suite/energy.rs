@@ -1,0 +1,130 @@
+//! Energy conservation of an undamped bonded body and tightness of the stability bound.
+
+use crate::util::STEEL;
+use demcal::dem::{BondParams, Bonds, Particles, SimParams, Simulation};
+use demcal::specimen::lattice::{lattice_positions, LatticeKind};
+use demcal::specimen::packing::{pack, PackSpec};
+use demcal::util::Rng;
+use glam::DVec3;
+
+fn undamped(shear_ratio: f64) -> BondParams {
+    BondParams {
+        micro_modulus: 1e9,
+        compression_ratio: 1.0,
+        shear_ratio,
+        damping_ratio: 0.0,
+        max_strain: f64::INFINITY,
+        shear_strength: None,
+    }
+}
+
+/// Random small velocities with zero total momentum.
+fn shake(sim: &mut Simulation, speed: f64, seed: u64) {
+    let mut rng = Rng::new(seed);
+    let n = sim.particles.len();
+    for i in 0..n {
+        sim.particles.velocity[i] = DVec3::new(rng.normal(), rng.normal(), rng.normal()) * speed;
+        sim.particles.angular_velocity[i] = DVec3::new(rng.normal(), rng.normal(), rng.normal())
+            * (speed / sim.particles.radius[i]);
+    }
+    let mean = sim
+        .particles
+        .velocity
+        .iter()
+        .fold(DVec3::ZERO, |a, v| a + *v)
+        / n as f64;
+    for v in sim.particles.velocity.iter_mut() {
+        *v -= mean;
+    }
+}
+
+#[test]
+fn undamped_random_body_conserves_energy_at_the_default_step() {
+    let p = pack(&PackSpec {
+        particles: 600,
+        mean_radius: 1e-3,
+        seed: 11,
+        ..PackSpec::default()
+    })
+    .unwrap();
+    let particles = Particles::from_spheres(&p.positions, &p.radii, STEEL);
+    let bond = undamped(0.5);
+    let bonds = Bonds::within_search_radius(&particles, &bond, 1.2);
+    let params = SimParams {
+        bond,
+        contact: None,
+        ..SimParams::default()
+    };
+    let mut sim = Simulation::new(particles, bonds, vec![], params);
+    assert_eq!(sim.time_step().safety_factor, 0.5);
+    shake(&mut sim, 1e-3, 5);
+    sim.track_energy(true);
+    let mut energies = Vec::new();
+    for _ in 0..10_000 {
+        sim.step().unwrap();
+        energies.push(sim.energy().unwrap().total());
+    }
+    let mean = |s: &[f64]| s.iter().sum::<f64>() / s.len() as f64;
+    let first = mean(&energies[..1000]);
+    let last = mean(&energies[9000..]);
+    let drift = (last - first).abs() / first;
+    let spread = energies.iter().cloned().fold(f64::MIN, f64::max)
+        / energies.iter().cloned().fold(f64::MAX, f64::min)
+        - 1.0;
+    eprintln!("energy drift over 1e4 steps: {drift:.3e} (max/min − 1 = {spread:.3e})");
+    assert!(drift < 1e-4, "relative energy drift {drift:.3e}");
+}
+
+#[test]
+fn the_stability_bound_is_tight() {
+    // Simple cubic lattice, normal springs: the Gershgorin bound equals the zig-zag mode.
+    let r = 1e-3;
+    let pos = lattice_positions(LatticeKind::Sc, [6, 6, 6], r);
+    let particles = Particles::from_spheres(&pos, &vec![r; pos.len()], STEEL);
+    let bond = undamped(0.0);
+    let bonds = Bonds::within_search_radius(&particles, &bond, 1.05);
+    let params = SimParams {
+        bond,
+        contact: None,
+        ..SimParams::default()
+    };
+    let make = || {
+        let mut sim = Simulation::new(particles.clone(), bonds.clone(), vec![], params.clone());
+        shake(&mut sim, 1e-3, 9);
+        sim
+    };
+    let critical = make().time_step().critical_s;
+    let k = 1e9 * std::f64::consts::PI * r / 2.0;
+    let omega_zigzag = (4.0 * k / particles.mass[0]).sqrt();
+    assert!(
+        (critical * omega_zigzag / 2.0 - 1.0).abs() < 1e-9,
+        "bound {critical} vs 2/ω = {}",
+        2.0 / omega_zigzag
+    );
+
+    let mut over = make();
+    over.set_time_step(1.2 * critical);
+    let blew_up = over.run(10_000).is_err();
+    assert!(blew_up, "a run at 1.2× the bound must diverge");
+
+    // Just below the bound the same run stays bounded (no growth of the zig-zag mode).
+    let mut under = make();
+    under.set_time_step(0.95 * critical);
+    let v0 = under
+        .particles
+        .velocity
+        .iter()
+        .map(|v| v.length())
+        .fold(0.0, f64::max);
+    under.run(10_000).unwrap();
+    let v1 = under
+        .particles
+        .velocity
+        .iter()
+        .map(|v| v.length())
+        .fold(0.0, f64::max);
+    assert!(
+        v1 < 10.0 * v0,
+        "0.95× the bound stays bounded: max speed {v0:.3e} → {v1:.3e} m/s"
+    );
+}
