@@ -532,63 +532,28 @@ fn bond_chunk(
         let (d, pad_d) = (d.unwrap_or(c), d.is_none());
         let first = bond_law([&springs[a], &springs[b]], [shear[a], shear[b]], ctx);
         let second = bond_law([&springs[c], &springs[d]], [shear[c], shear[d]], ctx);
-        store(
-            a,
-            0,
-            &first,
-            out,
-            springs,
-            shear,
-            broken,
-            first_sum,
-            first_particle,
-            ctx,
-            &mut result,
-        );
-        if !pad_b {
-            store(
-                b,
-                1,
-                &first,
-                out,
-                springs,
-                shear,
-                broken,
-                first_sum,
-                first_particle,
-                ctx,
-                &mut result,
-            );
-        }
-        if !pad_c {
-            store(
-                c,
-                0,
-                &second,
-                out,
-                springs,
-                shear,
-                broken,
-                first_sum,
-                first_particle,
-                ctx,
-                &mut result,
-            );
-        }
-        if !pad_d {
-            store(
-                d,
-                1,
-                &second,
-                out,
-                springs,
-                shear,
-                broken,
-                first_sum,
-                first_particle,
-                ctx,
-                &mut result,
-            );
+        let lanes = [
+            (a, 0, &first, false),
+            (b, 1, &first, pad_b),
+            (c, 0, &second, pad_c),
+            (d, 1, &second, pad_d),
+        ];
+        for (k, lane, r, pad) in lanes {
+            if !pad {
+                store(
+                    k,
+                    lane,
+                    r,
+                    out,
+                    springs,
+                    shear,
+                    broken,
+                    first_sum,
+                    first_particle,
+                    ctx,
+                    &mut result,
+                );
+            }
         }
         if pad_b || pad_c || pad_d {
             break;
