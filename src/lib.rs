@@ -6,5 +6,6 @@
 
 pub mod bench;
 pub mod dem;
+pub mod experiment;
 pub mod specimen;
 pub mod util;

@@ -14,5 +14,7 @@ mod friction;
 mod lattice;
 #[path = "suite/specimen.rs"]
 mod specimen;
+#[path = "suite/tensile.rs"]
+mod tensile;
 #[path = "suite/util.rs"]
 mod util;

@@ -1,0 +1,6 @@
+//! Virtual material tests on the engine: sensors, the tensile test, property extraction.
+//! This layer knows nothing of optimisers or databases.
+
+pub mod properties;
+pub mod sensors;
+pub mod tensile;

@@ -1,0 +1,58 @@
+//! Property extraction from stress–strain curves (ISO 6892-1 / ISO 527-1 style).
+
+use serde::Serialize;
+
+/// Least-squares slope and intercept of `y` against `x`.
+pub fn linear_fit(x: &[f64], y: &[f64]) -> Option<(f64, f64)> {
+    let n = x.len();
+    if n < 2 || n != y.len() {
+        return None;
+    }
+    let mx = x.iter().sum::<f64>() / n as f64;
+    let my = y.iter().sum::<f64>() / n as f64;
+    let sxx: f64 = x.iter().map(|v| (v - mx) * (v - mx)).sum();
+    let sxy: f64 = x.iter().zip(y).map(|(a, b)| (a - mx) * (b - my)).sum();
+    if sxx <= 0.0 {
+        return None;
+    }
+    let slope = sxy / sxx;
+    Some((slope, my - slope * mx))
+}
+
+/// Tensile properties of one curve.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct TensileProperties {
+    /// Young's modulus from the extensometer, Pa.
+    pub youngs_modulus_pa: f64,
+    /// Young's modulus from the clamp path, Pa (lower where heads and clamps are compliant).
+    pub youngs_modulus_clamp_pa: f64,
+    /// Poisson's ratio in the same window.
+    pub poisson_ratio: f64,
+    /// Tensile strength Rm = F_max / A0, Pa.
+    pub tensile_strength_pa: f64,
+    /// Extensometer strain at Rm.
+    pub strain_at_peak: f64,
+    /// Extensometer strain when the force fell below the stop fraction of its peak (None:
+    /// the run ended before fracture).
+    pub strain_at_break: Option<f64>,
+    /// 0.2 % offset yield strength, Pa (None: the curve never left the offset line).
+    pub rp02_pa: Option<f64>,
+    /// Largest relative difference of the sensors from the gauge sensor at the peak.
+    pub sensor_disagreement: f64,
+    /// Sensors agreed within 2 % at the peak.
+    pub quasi_static: bool,
+}
+
+/// 0.2 % offset yield (ISO 6892-1): the first point before the peak where the curve falls
+/// below the line of slope `modulus` through (0.002, 0), interpolated.
+pub fn rp02(strain: &[f64], stress: &[f64], modulus: f64, peak: usize) -> Option<f64> {
+    let gap = |k: usize| stress[k] - modulus * (strain[k] - 0.002);
+    for k in 1..=peak.min(strain.len().saturating_sub(1)) {
+        let (g0, g1) = (gap(k - 1), gap(k));
+        if g0 > 0.0 && g1 <= 0.0 {
+            let t = g0 / (g0 - g1);
+            return Some(stress[k - 1] + t * (stress[k] - stress[k - 1]));
+        }
+    }
+    None
+}

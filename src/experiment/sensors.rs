@@ -1,0 +1,107 @@
+//! Sensors: plane force sensors (seed §4.2) and displacement sensors.
+//!
+//! A force plane cuts the specimen normal to a coordinate axis; the force it reads is the sum
+//! of the forces of every bond and contact whose two particles lie on opposite sides, taken
+//! on the particle below the plane. In tension it is positive; a body in equilibrium reads
+//! the load it carries, and one at rest reads zero.
+
+use crate::dem::Simulation;
+use glam::DVec3;
+
+/// A plane `x[axis] = position`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ForcePlane {
+    /// 0, 1 or 2 for x, y, z.
+    pub axis: usize,
+    /// Where it cuts, m.
+    pub position: f64,
+}
+
+impl ForcePlane {
+    /// Plane normal to z at `z`, m.
+    pub fn z(z: f64) -> Self {
+        Self {
+            axis: 2,
+            position: z,
+        }
+    }
+
+    /// Force the part above the plane exerts on the part below, N.
+    pub fn read(&self, sim: &Simulation) -> DVec3 {
+        let x = &sim.particles.position;
+        let a = self.axis;
+        let mut total = DVec3::ZERO;
+        let mut add = |i: usize, j: usize, force_on_i: DVec3| {
+            let (si, sj) = (x[i][a] < self.position, x[j][a] < self.position);
+            if si != sj {
+                total += if si { force_on_i } else { -force_on_i };
+            }
+        };
+        for b in 0..sim.bonds.len() {
+            if sim.bonds.is_intact(b) {
+                let [i, j] = sim.bonds.pair(b);
+                add(i, j, sim.bonds.output[b].force);
+            }
+        }
+        for c in 0..sim.contacts.len() {
+            let [i, j] = sim.contacts.pairs[c].map(|v| v as usize);
+            add(i, j, sim.contacts.output[c].force);
+        }
+        total
+    }
+}
+
+/// Mean displacement of a set of particles from their reference positions, m.
+#[derive(Clone, Debug)]
+pub struct DisplacementSensor {
+    /// Particle ids.
+    pub particles: Vec<usize>,
+    /// Their positions when the sensor was made, m.
+    pub reference: Vec<DVec3>,
+}
+
+impl DisplacementSensor {
+    /// A sensor over `particles`, referenced to their current positions.
+    pub fn new(sim: &Simulation, particles: Vec<usize>) -> Self {
+        let reference = particles
+            .iter()
+            .map(|&i| sim.particles.position[i])
+            .collect();
+        Self {
+            particles,
+            reference,
+        }
+    }
+
+    /// Mean displacement, m.
+    pub fn read(&self, sim: &Simulation) -> DVec3 {
+        if self.particles.is_empty() {
+            return DVec3::ZERO;
+        }
+        let sum = self
+            .particles
+            .iter()
+            .zip(&self.reference)
+            .fold(DVec3::ZERO, |acc, (&i, r)| {
+                acc + (sim.particles.position[i] - *r)
+            });
+        sum / self.particles.len() as f64
+    }
+
+    /// Uniform lateral strain of the set about the z axis through `centre` (least-squares fit
+    /// of `Δr = ε r` to the x–y displacements).
+    pub fn lateral_strain(&self, sim: &Simulation, centre: DVec3) -> f64 {
+        let (mut num, mut den) = (0.0, 0.0);
+        for (&i, r) in self.particles.iter().zip(&self.reference) {
+            let r0 = *r - centre;
+            let d = sim.particles.position[i] - *r;
+            num += r0.x * d.x + r0.y * d.y;
+            den += r0.x * r0.x + r0.y * r0.y;
+        }
+        if den > 0.0 {
+            num / den
+        } else {
+            0.0
+        }
+    }
+}

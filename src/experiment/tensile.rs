@@ -1,0 +1,226 @@
+//! The tensile test (seed §4.3.1): the bottom clamp zone is fixed, the top clamp zone moves at
+//! a prescribed velocity reached through a smooth ramp (no shock wave), forces on clamp
+//! particles do not move them. Force planes, an extensometer over the gauge length, the
+//! clamp path and the lateral strain of the gauge section are recorded; the run stops at
+//! fracture (force fallen below a fraction of its peak) or at a strain limit.
+
+use super::properties::{linear_fit, rp02, TensileProperties};
+use super::sensors::{DisplacementSensor, ForcePlane};
+use crate::dem::{Diverged, Simulation};
+use glam::DVec3;
+use serde::Serialize;
+
+/// Settings of a tensile test. The specimen's axis is z, centred at z = 0.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TensileSpec {
+    /// Length of each clamp zone along z, m.
+    pub clamp_length: f64,
+    /// Velocity of the top clamp after the ramp, m/s (multi-axial allowed).
+    pub velocity: DVec3,
+    /// Duration of the half-cosine velocity ramp, s.
+    pub ramp_time: f64,
+    /// Extensometer gauge length L0, centred at z = 0, m.
+    pub gauge_length: f64,
+    /// Initial cross-section of the gauge section S0, m².
+    pub area: f64,
+    /// Force planes (z positions, m); the first is the gauge sensor used for stress.
+    pub sensors: Vec<f64>,
+    /// After the peak, stop when the gauge force falls below this fraction of it.
+    pub stop_fraction: f64,
+    /// Stop when the clamp-path strain exceeds this.
+    pub max_strain: f64,
+    /// Record a sample every this many steps.
+    pub sample_every: u64,
+    /// Rising-branch stress window, as fractions of Rm, for E and ν.
+    pub modulus_window: (f64, f64),
+    /// Hard limit on steps.
+    pub max_steps: u64,
+}
+
+/// One recorded point of the curve.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct TensileSample {
+    /// Time, s.
+    pub time_s: f64,
+    /// Axial clamp displacement, m.
+    pub clamp_displacement_m: f64,
+    /// Clamp displacement over the free length between the clamps.
+    pub clamp_strain: f64,
+    /// Extensometer strain.
+    pub strain: f64,
+    /// Lateral strain of the gauge section.
+    pub lateral_strain: f64,
+    /// Axial force of each sensor, N.
+    pub forces_n: Vec<f64>,
+    /// Gauge force / S0, Pa.
+    pub stress_pa: f64,
+    /// Broken bonds so far.
+    pub broken_bonds: usize,
+}
+
+/// Curve and properties of one test.
+#[derive(Clone, Debug, Serialize)]
+pub struct TensileResult {
+    /// Recorded samples.
+    pub curve: Vec<TensileSample>,
+    /// Extracted properties.
+    pub properties: TensileProperties,
+    /// Steps run.
+    pub steps: u64,
+    /// Whether the run ended by fracture (force drop) rather than a limit.
+    pub fractured: bool,
+}
+
+/// Group ids used by the test.
+const BOTTOM: u16 = 1;
+const TOP: u16 = 2;
+
+/// Run a tensile test on `sim` (particles, bonds and laws already set up).
+pub fn run_tensile(sim: &mut Simulation, spec: &TensileSpec) -> Result<TensileResult, Diverged> {
+    let n = sim.particles.len();
+    let z: Vec<f64> = sim.particles.position.iter().map(|p| p.z).collect();
+    let zmin = z.iter().cloned().fold(f64::INFINITY, f64::min);
+    let zmax = z.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+    for (i, &zi) in z.iter().enumerate() {
+        if zi < zmin + spec.clamp_length {
+            sim.set_group(i, BOTTOM);
+        } else if zi > zmax - spec.clamp_length {
+            sim.set_group(i, TOP);
+        }
+    }
+    sim.recompute_time_step();
+    let free_length = (zmax - spec.clamp_length) - (zmin + spec.clamp_length);
+    let r_mean = sim.particles.mean_radius();
+    let half = 0.5 * spec.gauge_length;
+    let band = |centre: f64| -> Vec<usize> {
+        (0..n)
+            .filter(|&i| (z[i] - centre).abs() < r_mean && sim.particles.group[i] == 0)
+            .collect()
+    };
+    let lower = DisplacementSensor::new(sim, band(-half));
+    let upper = DisplacementSensor::new(sim, band(half));
+    let gauge_ref = {
+        let mean_z = |s: &DisplacementSensor| {
+            s.reference.iter().map(|p| p.z).sum::<f64>() / s.reference.len().max(1) as f64
+        };
+        mean_z(&upper) - mean_z(&lower)
+    };
+    let gauge = DisplacementSensor::new(
+        sim,
+        (0..n)
+            .filter(|&i| z[i].abs() < half && sim.particles.group[i] == 0)
+            .collect(),
+    );
+    let planes: Vec<ForcePlane> = spec.sensors.iter().map(|&s| ForcePlane::z(s)).collect();
+    let clamp_probe = DisplacementSensor::new(
+        sim,
+        (0..n)
+            .filter(|&i| sim.particles.group[i] == TOP)
+            .take(1)
+            .collect(),
+    );
+
+    let mut curve = Vec::new();
+    let mut peak_force = 0.0f64;
+    let mut fractured = false;
+    let mut broken_total = 0usize;
+    let mut step = 0u64;
+    while step < spec.max_steps {
+        let t = sim.time();
+        let ramp = if spec.ramp_time > 0.0 && t < spec.ramp_time {
+            0.5 * (1.0 - (std::f64::consts::PI * t / spec.ramp_time).cos())
+        } else {
+            1.0
+        };
+        sim.set_group_velocity(TOP, spec.velocity * ramp);
+        broken_total += sim.step()?.bonds_broken;
+        step += 1;
+        if step % spec.sample_every != 0 {
+            continue;
+        }
+        let forces: Vec<f64> = planes.iter().map(|p| p.read(sim).z).collect();
+        let clamp = clamp_probe.read(sim).z;
+        let strain = if gauge_ref > 0.0 {
+            (upper.read(sim).z - lower.read(sim).z) / gauge_ref
+        } else {
+            0.0
+        };
+        let sample = TensileSample {
+            time_s: sim.time(),
+            clamp_displacement_m: clamp,
+            clamp_strain: clamp / free_length,
+            strain,
+            lateral_strain: gauge.lateral_strain(sim, DVec3::ZERO),
+            stress_pa: forces.first().copied().unwrap_or(0.0) / spec.area,
+            forces_n: forces,
+            broken_bonds: broken_total,
+        };
+        let f = sample.forces_n.first().copied().unwrap_or(0.0);
+        peak_force = peak_force.max(f);
+        let clamp_strain = sample.clamp_strain;
+        curve.push(sample);
+        if peak_force > 0.0 && f < spec.stop_fraction * peak_force && broken_total > 0 {
+            fractured = true;
+            break;
+        }
+        if clamp_strain > spec.max_strain {
+            break;
+        }
+    }
+    let properties = extract(&curve, spec);
+    Ok(TensileResult {
+        curve,
+        properties,
+        steps: step,
+        fractured,
+    })
+}
+
+/// Properties of a recorded curve.
+pub fn extract(curve: &[TensileSample], spec: &TensileSpec) -> TensileProperties {
+    let peak = (0..curve.len())
+        .max_by(|&a, &b| curve[a].stress_pa.total_cmp(&curve[b].stress_pa))
+        .unwrap_or(0);
+    let rm = curve.get(peak).map_or(0.0, |s| s.stress_pa);
+    let (lo, hi) = (spec.modulus_window.0 * rm, spec.modulus_window.1 * rm);
+    let window: Vec<&TensileSample> = curve[..=peak.min(curve.len().saturating_sub(1))]
+        .iter()
+        .filter(|s| s.stress_pa >= lo && s.stress_pa <= hi)
+        .collect();
+    let fit = |x: &dyn Fn(&TensileSample) -> f64, y: &dyn Fn(&TensileSample) -> f64| {
+        let xs: Vec<f64> = window.iter().map(|s| x(s)).collect();
+        let ys: Vec<f64> = window.iter().map(|s| y(s)).collect();
+        linear_fit(&xs, &ys).map_or(f64::NAN, |(slope, _)| slope)
+    };
+    let e = fit(&|s| s.strain, &|s| s.stress_pa);
+    let e_clamp = fit(&|s| s.clamp_strain, &|s| s.stress_pa);
+    let nu = -fit(&|s| s.strain, &|s| s.lateral_strain);
+    let strain: Vec<f64> = curve.iter().map(|s| s.strain).collect();
+    let stress: Vec<f64> = curve.iter().map(|s| s.stress_pa).collect();
+    let disagreement = curve.get(peak).map_or(0.0, |s| {
+        let g = s.forces_n.first().copied().unwrap_or(0.0);
+        s.forces_n
+            .iter()
+            .map(|f| ((f - g) / g).abs())
+            .fold(0.0, f64::max)
+    });
+    let after = curve
+        .iter()
+        .skip(peak)
+        .find(|s| s.forces_n.first().copied().unwrap_or(0.0) < spec.stop_fraction * rm * spec.area);
+    TensileProperties {
+        youngs_modulus_pa: e,
+        youngs_modulus_clamp_pa: e_clamp,
+        poisson_ratio: nu,
+        tensile_strength_pa: rm,
+        strain_at_peak: curve.get(peak).map_or(0.0, |s| s.strain),
+        strain_at_break: after.map(|s| s.strain),
+        rp02_pa: if e.is_finite() {
+            rp02(&strain, &stress, e, peak)
+        } else {
+            None
+        },
+        sensor_disagreement: disagreement,
+        quasi_static: disagreement < 0.02,
+    }
+}
