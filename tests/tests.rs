@@ -6,6 +6,8 @@ mod breakage;
 mod cli;
 #[path = "suite/contact.rs"]
 mod contact;
+#[path = "suite/drop.rs"]
+mod drop;
 #[path = "suite/energy.rs"]
 mod energy;
 #[path = "suite/friction.rs"]

@@ -12,7 +12,7 @@ use super::params::SimParams;
 use super::particles::{Group, Particles, FREE};
 use super::timestep::{self, TimeStepReport};
 use super::walls::{wall_pass, Wall, WallContact};
-use glam::DVec3;
+use glam::{DMat3, DVec3};
 use rayon::prelude::*;
 use std::sync::Arc;
 
@@ -445,6 +445,86 @@ impl Simulation {
             return Err(Diverged { step, reason });
         }
         Ok(info)
+    }
+
+    /// Advance a torque-free free flight analytically over `duration` seconds instead of
+    /// stepping: the centre of mass moves by `displacement` and its velocity changes by
+    /// `velocity_change`; the body turns rigidly about its centre of mass with its current
+    /// rigid angular velocity (constant, as for a body of nearly isotropic inertia). Relative
+    /// motion (internal vibration) keeps its amplitude and is carried along in the turning
+    /// frame; bond shear springs and contact springs turn with the body. The contact list and
+    /// Verlet reference move along and stay valid.
+    pub fn drift_rigidly(&mut self, displacement: DVec3, velocity_change: DVec3, duration: f64) {
+        let (c, v_c) = self.centre_of_mass();
+        let w = self.rigid_angular_velocity();
+        let angle = w.length() * duration;
+        let rot = if angle > 0.0 {
+            DMat3::from_axis_angle(w.normalize(), angle)
+        } else {
+            DMat3::IDENTITY
+        };
+        let c_new = c + displacement;
+        let p = &mut self.particles;
+        for i in 0..p.len() {
+            if p.group[i] != FREE {
+                continue;
+            }
+            let shift = c_new + rot * (p.position[i] - c) - p.position[i];
+            p.position[i] += shift;
+            self.reference_position[i] += shift;
+            p.velocity[i] = v_c + velocity_change + rot * (p.velocity[i] - v_c);
+            p.angular_velocity[i] = rot * p.angular_velocity[i];
+        }
+        for u in self.bonds.shear_displacement.iter_mut() {
+            *u = rot * *u;
+        }
+        for xi in self.contacts.tangential.iter_mut() {
+            *xi = rot * *xi;
+        }
+        self.time += duration;
+    }
+
+    /// Rigid-body angular velocity of the free particles about their centre of mass,
+    /// `ω = I⁻¹ L` (inertia tensor and angular momentum including the spheres' spins), rad/s.
+    pub fn rigid_angular_velocity(&self) -> DVec3 {
+        let (c, v_c) = self.centre_of_mass();
+        let p = &self.particles;
+        let (mut inertia, mut momentum) = (DMat3::ZERO, DVec3::ZERO);
+        for i in 0..p.len() {
+            if p.group[i] != FREE {
+                continue;
+            }
+            let r = p.position[i] - c;
+            let m = p.mass[i];
+            inertia += (DMat3::IDENTITY * r.length_squared()
+                - DMat3::from_cols(r * r.x, r * r.y, r * r.z))
+                * m
+                + DMat3::IDENTITY * p.inertia[i];
+            momentum += m * r.cross(p.velocity[i] - v_c) + p.inertia[i] * p.angular_velocity[i];
+        }
+        if inertia.determinant().abs() > 0.0 {
+            inertia.inverse() * momentum
+        } else {
+            DVec3::ZERO
+        }
+    }
+
+    /// Centre of mass and its velocity over the free particles, m and m/s.
+    pub fn centre_of_mass(&self) -> (DVec3, DVec3) {
+        let p = &self.particles;
+        let (mut m, mut x, mut v) = (0.0, DVec3::ZERO, DVec3::ZERO);
+        for i in 0..p.len() {
+            if p.group[i] == FREE {
+                m += p.mass[i];
+                x += p.mass[i] * p.position[i];
+                v += p.mass[i] * p.velocity[i];
+            }
+        }
+        if m > 0.0 {
+            (x / m, v / m)
+        } else {
+            (DVec3::ZERO, DVec3::ZERO)
+        }
     }
 
     /// Force and torque on particle `p` in the last step (bonds, contacts, walls and

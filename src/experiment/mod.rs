@@ -1,6 +1,7 @@
 //! Virtual material tests on the engine: sensors, the tensile test, property extraction.
 //! This layer knows nothing of optimisers or databases.
 
+pub mod drop;
 pub mod properties;
 pub mod sensors;
 pub mod tensile;
