@@ -102,6 +102,8 @@ pub fn run(spec: &BenchSpec) -> Result<BenchReport, String> {
     let (lo, hi) = crate::util::bounding_box(&positions);
     let length = hi.z - lo.z;
     let mut sim = Simulation::new(particles, bonds, vec![], params).with_pool(pool);
+    // Per-bond force slots are only needed by sensors, which this workload has none of.
+    sim.set_record_forces(false);
     let clamp = 0.05 * length;
     for i in 0..sim.particles.len() {
         let z = sim.particles.position[i].z;

@@ -61,9 +61,11 @@ pub struct Bonds {
     pub broken_step: Vec<u32>,
     /// Forces of the last step.
     pub output: Vec<PairForce>,
-    /// Per-particle incidence of the slots the gather reads (every second member, and
-    /// both members of bonds outside the sorted prefix).
+    /// Per-particle incidence of the slots the gather reads: second members the bond pass
+    /// does not sum itself, and both members of bonds outside the sorted prefix.
     pub incidence: Incidence,
+    /// Every bond at its second member (and at its first outside the prefix), for lookups.
+    lookup: Incidence,
     /// Length of the sorted prefix.
     sorted_len: usize,
     /// `first_offsets[p]..first_offsets[p + 1]`: prefix bonds whose first member is `p`.
@@ -118,11 +120,11 @@ impl Bonds {
     /// more than once, the newest bond is returned.
     pub fn find(&self, i: usize, j: usize) -> Option<usize> {
         let (a, c) = if i < j { (i, j) } else { (j, i) };
-        if self.incidence.offsets.len() <= c + 1 {
+        if self.lookup.offsets.len() <= c + 1 {
             return None;
         }
-        // Every bond has an incidence entry at its second member.
-        self.incidence
+        // Every bond has a lookup entry at its second member.
+        self.lookup
             .row(c)
             .iter()
             .rev()
@@ -133,7 +135,7 @@ impl Bonds {
     /// Ids of all bonds of particle `p`, intact or broken.
     pub fn of_particle(&self, p: usize) -> impl Iterator<Item = usize> + '_ {
         let first = self.first_offsets[p] as usize..self.first_offsets[p + 1] as usize;
-        first.chain(self.incidence.row(p).iter().map(|e| (e & INDEX) as usize))
+        first.chain(self.lookup.row(p).iter().map(|e| (e & INDEX) as usize))
     }
 
     /// Append a new, unstrained bond between `i` and `j` at their current distance and
@@ -182,31 +184,6 @@ impl Bonds {
         for p in 0..n_particles {
             first_offsets[p + 1] += first_offsets[p];
         }
-        // Gathered entries: every second member; both members outside the prefix.
-        let mut count = vec![0u32; n_particles + 1];
-        for (b, s) in self.springs.iter().enumerate() {
-            count[s.pair[1] as usize + 1] += 1;
-            if b >= sorted_len {
-                count[s.pair[0] as usize + 1] += 1;
-            }
-        }
-        for p in 0..n_particles {
-            count[p + 1] += count[p];
-        }
-        let offsets = count.clone();
-        let mut fill = count;
-        let mut entries = vec![0u32; offsets[n_particles] as usize];
-        for (b, s) in self.springs.iter().enumerate() {
-            if b >= sorted_len {
-                let a = s.pair[0] as usize;
-                entries[fill[a] as usize] = b as u32;
-                fill[a] += 1;
-            }
-            let c = s.pair[1] as usize;
-            entries[fill[c] as usize] = b as u32 | super::incidence::SECOND;
-            fill[c] += 1;
-        }
-        self.incidence = Incidence { offsets, entries };
         // Chunks of about BOND_CHUNK bonds ending on particle boundaries.
         let mut chunks = Vec::new();
         let (mut p0, mut b0) = (0usize, 0usize);
@@ -230,6 +207,48 @@ impl Bonds {
             });
             b = end;
         }
+        // A prefix bond whose second member lies in its own chunk is summed in the pass.
+        let mut internal = vec![false; m];
+        for c in &chunks {
+            for b in c.bonds.clone() {
+                internal[b] = c.particles.contains(&(self.springs[b].pair[1] as usize));
+            }
+        }
+        // Lookup entries: every bond at its second member, bonds outside the prefix also at
+        // the first. Gather entries: the same without the bonds summed in the pass.
+        let build = |skip_internal: bool| {
+            let mut count = vec![0u32; n_particles + 1];
+            let keep = |b: usize| !(skip_internal && internal[b]);
+            for (b, s) in self.springs.iter().enumerate() {
+                if keep(b) {
+                    count[s.pair[1] as usize + 1] += 1;
+                }
+                if b >= sorted_len {
+                    count[s.pair[0] as usize + 1] += 1;
+                }
+            }
+            for p in 0..n_particles {
+                count[p + 1] += count[p];
+            }
+            let offsets = count.clone();
+            let mut fill = count;
+            let mut entries = vec![0u32; offsets[n_particles] as usize];
+            for (b, s) in self.springs.iter().enumerate() {
+                if b >= sorted_len {
+                    let a = s.pair[0] as usize;
+                    entries[fill[a] as usize] = b as u32;
+                    fill[a] += 1;
+                }
+                if keep(b) {
+                    let c = s.pair[1] as usize;
+                    entries[fill[c] as usize] = b as u32 | super::incidence::SECOND;
+                    fill[c] += 1;
+                }
+            }
+            Incidence { offsets, entries }
+        };
+        self.lookup = build(false);
+        self.incidence = build(true);
         self.first_offsets = first_offsets;
         self.first_sum = vec![PairForce::default(); n_particles];
         self.chunks = chunks;
@@ -325,6 +344,7 @@ struct BondCtx<'a> {
     law: &'a BondLaw,
     step: u32,
     energy: bool,
+    record: bool,
 }
 
 /// Compute every intact bond's force into its own slot (parallel over bonds, no shared
@@ -335,6 +355,7 @@ pub(crate) fn bond_pass(
     law: &BondLaw,
     step: u32,
     energy: bool,
+    record: bool,
 ) -> BondPassResult {
     let ctx = BondCtx {
         pos: &particles.position,
@@ -344,6 +365,7 @@ pub(crate) fn bond_pass(
         law,
         step,
         energy,
+        record,
     };
     // Split every array along the chunk boundaries into disjoint mutable pieces.
     let mut work = Vec::with_capacity(bonds.chunks.len());
@@ -482,12 +504,24 @@ fn store(
             force: r.force.lane(lane),
             moment_axis: r.moment_axis.lane(lane),
         };
-        out[k] = slot;
-        // Prefix chunks own their first members' sums (bonds in pair order).
+        // Prefix chunks own the sums of their particles (bonds in pair order): the first
+        // member always, the second when it lies in the chunk too. Only bonds reaching
+        // outside the chunk need their slot for the gather, unless all slots are recorded.
+        let mut external = true;
         if !first_sum.is_empty() {
-            let s = &mut first_sum[springs[k].pair[0] as usize - first_particle];
+            let [a, b] = springs[k].pair.map(|v| v as usize - first_particle);
+            let s = &mut first_sum[a];
             s.force += slot.force;
             s.moment_axis += slot.moment_axis;
+            if b < first_sum.len() {
+                let s = &mut first_sum[b];
+                s.force -= slot.force;
+                s.moment_axis += slot.moment_axis;
+                external = false;
+            }
+        }
+        if external || ctx.record {
+            out[k] = slot;
         }
         shear[k] = r.shear.lane(lane);
         if ctx.energy {

@@ -107,6 +107,9 @@ pub struct Simulation {
     energy: Option<Energy>,
     pool: Option<Arc<rayon::ThreadPool>>,
     timing: PassTimes,
+    record_forces: bool,
+    record_next: bool,
+    forces_recorded_at: Option<u64>,
 }
 
 /// Wall time spent in each pass of the step, s (for profiles; `demcal bench` reports it).
@@ -192,6 +195,9 @@ impl Simulation {
             energy: None,
             pool: None,
             timing: PassTimes::default(),
+            record_forces: true,
+            record_next: false,
+            forces_recorded_at: None,
             particles,
             bonds,
             params,
@@ -296,6 +302,24 @@ impl Simulation {
         self.energy
     }
 
+    /// Whether every bond writes its force slot in every step (default). Off, bonds whose
+    /// two particles are summed inside the bond pass skip the slot (less memory traffic);
+    /// then call [`Simulation::record_next_step`] before a step whose per-bond forces are
+    /// read (force sensors).
+    pub fn set_record_forces(&mut self, always: bool) {
+        self.record_forces = always;
+    }
+
+    /// Write every bond's force slot in the next step.
+    pub fn record_next_step(&mut self) {
+        self.record_next = true;
+    }
+
+    /// Whether the per-bond force slots hold the forces of the last step.
+    pub fn bond_forces_current(&self) -> bool {
+        self.forces_recorded_at == Some(self.step.wrapping_sub(1)) && self.step > 0
+    }
+
     /// Time spent in each pass so far.
     pub fn pass_times(&self) -> PassTimes {
         self.timing
@@ -377,12 +401,18 @@ impl Simulation {
         let pass = {
             let s = &mut *self;
             let t0 = std::time::Instant::now();
+            let record = s.record_forces || s.record_next;
+            if record {
+                s.forces_recorded_at = Some(step);
+            }
+            s.record_next = false;
             let bond_result = bond_pass(
                 &mut s.bonds,
                 &s.particles,
                 &bond_law,
                 step.min(u32::MAX as u64 - 1) as u32,
                 track,
+                record,
             );
             let t1 = std::time::Instant::now();
             s.timing.bonds += (t1 - t0).as_secs_f64();

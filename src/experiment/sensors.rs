@@ -26,8 +26,13 @@ impl ForcePlane {
         }
     }
 
-    /// Force the part above the plane exerts on the part below, N.
+    /// Force the part above the plane exerts on the part below, N. Needs the per-bond forces
+    /// of the last step (`Simulation::record_next_step` before it, or recording always on).
     pub fn read(&self, sim: &Simulation) -> DVec3 {
+        debug_assert!(
+            sim.bond_forces_current() || sim.step_count() == 0,
+            "per-bond forces of the last step were not recorded"
+        );
         let x = &sim.particles.position;
         let a = self.axis;
         let mut total = DVec3::ZERO;

@@ -89,6 +89,8 @@ pub fn run_tensile(sim: &mut Simulation, spec: &TensileSpec) -> Result<TensileRe
         }
     }
     sim.recompute_time_step();
+    // Per-bond forces are needed only in the sampled steps.
+    sim.set_record_forces(false);
     let free_length = (zmax - spec.clamp_length) - (zmin + spec.clamp_length);
     let r_mean = sim.particles.mean_radius();
     let half = 0.5 * spec.gauge_length;
@@ -133,6 +135,9 @@ pub fn run_tensile(sim: &mut Simulation, spec: &TensileSpec) -> Result<TensileRe
             1.0
         };
         sim.set_group_velocity(TOP, spec.velocity * ramp);
+        if (step + 1) % spec.sample_every == 0 {
+            sim.record_next_step();
+        }
         broken_total += sim.step()?.bonds_broken;
         step += 1;
         if step % spec.sample_every != 0 {
