@@ -5,7 +5,9 @@
 #![warn(missing_docs)]
 
 pub mod bench;
+pub mod config;
 pub mod dem;
 pub mod experiment;
+pub mod run;
 pub mod specimen;
 pub mod util;

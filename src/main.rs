@@ -108,6 +108,19 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Run experiment files (tensile or drop test); each makes a numbered run folder.
+    #[command(after_help = "Example:\n  demcal run examples/tensile-steel.toml --out runs")]
+    Run {
+        /// Experiment files (TOML), run one after another.
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+        /// Folder for the run folders.
+        #[arg(long, default_value = "runs")]
+        out: PathBuf,
+        /// Worker threads (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+    },
     /// Calibrate micro-parameters against a target material.
     #[command(after_help = "Example:\n  demcal calibrate --target targets/steel.json")]
     Calibrate {
@@ -355,6 +368,27 @@ fn run(cli: Cli) -> Result<(), Failure> {
                     report.time_step_s,
                     report.peak_rss_bytes.unwrap_or(0) as f64 / 1048576.0
                 );
+            }
+        }
+        Command::Run {
+            files,
+            out,
+            threads,
+        } => {
+            if threads == Some(0) {
+                return Err(bad("--threads: must be at least 1"));
+            }
+            for file in &files {
+                match demcal::run::run_file(file, &out, threads) {
+                    Ok(dir) => println!("{}: done, results in {}", file.display(), dir.display()),
+                    Err(demcal::run::RunError::Config(e)) => return Err(bad(e.to_string())),
+                    Err(e) => {
+                        return Err(Failure {
+                            code: 1,
+                            message: e.to_string(),
+                        })
+                    }
+                }
             }
         }
         Command::Calibrate { target } => {

@@ -14,6 +14,8 @@ mod energy;
 mod friction;
 #[path = "suite/lattice.rs"]
 mod lattice;
+#[path = "suite/run.rs"]
+mod run;
 #[path = "suite/specimen.rs"]
 mod specimen;
 #[path = "suite/tensile.rs"]

@@ -2,6 +2,7 @@
 //! This layer knows nothing of optimisers or databases.
 
 pub mod drop;
+pub mod output;
 pub mod properties;
 pub mod sensors;
 pub mod tensile;

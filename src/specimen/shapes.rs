@@ -470,6 +470,20 @@ impl Shape {
         }
     }
 
+    /// For bar shapes: gauge cross-section S0 (m²), default extensometer length (m: 5 d for
+    /// round bars, 0.75 of the narrow part for dog-bones, half the length of a block) and
+    /// the half length of the parallel part (m).
+    pub fn gauge(&self) -> Option<(f64, f64, f64)> {
+        match *self {
+            Shape::Din50125B { d, lc, .. } => {
+                Some((std::f64::consts::PI * d * d / 4.0, 5.0 * d, 0.5 * lc))
+            }
+            Shape::Dogbone { l1, b1, a, .. } => Some((b1 * a, 0.75 * l1, 0.5 * l1)),
+            Shape::Block { x, y, z } => Some((x * y, 0.5 * z, 0.5 * z)),
+            Shape::Sphere { .. } | Shape::Charpy { .. } => None,
+        }
+    }
+
     /// Short name.
     pub fn name(&self) -> &'static str {
         match self {

@@ -1,0 +1,142 @@
+//! `demcal run`: experiment files in, run folders out; bad files are one-line errors.
+
+use std::path::Path;
+use std::process::Command;
+
+const TENSILE: &str = r#"
+experiment = "tensile"
+[specimen]
+particles = 1500
+mean_radius_mm = 0.3
+aspect = [1.0, 1.0, 3.0]
+shape = "shear-block"
+dims = { x_mm = 4.0, y_mm = 4.0, z_mm = 12.0 }
+[bond]
+search_radius = 1.2
+micro_modulus_pa = 2.1e11
+max_strain = 0.002
+[tensile]
+velocity_m_per_s = [0.0, 0.0, 0.5]
+ramp_s = 1e-5
+clamp_length_mm = 1.5
+max_strain = 0.02
+"#;
+
+fn demcal(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_demcal"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn a_tensile_file_makes_a_run_folder_with_its_results() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("t.toml");
+    std::fs::write(&file, TENSILE).unwrap();
+    let runs = dir.path().join("runs");
+    let out = demcal(&[
+        "run",
+        file.to_str().unwrap(),
+        "--out",
+        runs.to_str().unwrap(),
+        "--threads",
+        "2",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let run = runs.join("0001-tensile");
+    for f in [
+        "experiment.toml",
+        "summary.json",
+        "curve.csv",
+        "plot.svg",
+        "log.txt",
+    ] {
+        assert!(run.join(f).exists(), "{f} missing");
+    }
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
+    for key in [
+        "experiment",
+        "particles",
+        "bonds",
+        "steps",
+        "time_step_s",
+        "wall_seconds",
+        "replicas",
+        "youngs_modulus_pa",
+        "youngs_modulus_clamp_pa",
+        "poisson_ratio",
+        "tensile_strength_pa",
+        "strain_at_peak",
+        "strain_at_break",
+        "rp02_pa",
+        "sensor_disagreement",
+        "quasi_static",
+    ] {
+        assert!(summary.get(key).is_some(), "summary lacks {key}");
+    }
+    assert_eq!(summary["fractured"], true);
+    let e = summary["youngs_modulus_pa"].as_f64().unwrap();
+    assert!(e > 0.5 * 2.1e11 && e < 1.5 * 2.1e11, "E = {e}");
+    // A second run gets the next number.
+    let again = demcal(&[
+        "run",
+        file.to_str().unwrap(),
+        "--out",
+        runs.to_str().unwrap(),
+    ]);
+    assert!(again.status.success());
+    assert!(Path::new(&runs.join("0002-tensile")).exists());
+}
+
+#[test]
+fn bad_experiment_files_name_the_file_and_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let cases = [
+        (
+            TENSILE.replace("max_strain = 0.002", "max_strain = 0.002\nmax_stran = 1"),
+            "max_stran",
+        ),
+        (
+            TENSILE.replace("micro_modulus_pa = 2.1e11", "micro_modulus_pa = -2.1e11"),
+            "bond.micro_modulus_pa",
+        ),
+        (TENSILE.replace("[tensile]", "[tensile_]"), "tensile"),
+        (
+            TENSILE.replace("particles = 1500", "module = \"missing.dem\""),
+            "specimen.module",
+        ),
+        (
+            TENSILE.replace("x_mm = 4.0", "x_mm = 40.0"),
+            "sticks out by",
+        ),
+        ("experiment = [".to_string(), "t.toml"),
+    ];
+    for (text, needle) in cases {
+        let file = dir.path().join("t.toml");
+        std::fs::write(&file, &text).unwrap();
+        let out = demcal(&[
+            "run",
+            file.to_str().unwrap(),
+            "--out",
+            dir.path().join("runs").to_str().unwrap(),
+        ]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{needle}: {err}");
+        assert_eq!(err.trim_end().lines().count(), 1, "one line: {err:?}");
+        assert!(
+            err.contains("t.toml") && err.contains(needle),
+            "'{needle}' not in {err:?}"
+        );
+    }
+    assert!(
+        !dir.path().join("runs").exists()
+            || std::fs::read_dir(dir.path().join("runs")).unwrap().count() == 0,
+        "no run folder for bad input"
+    );
+}
