@@ -70,7 +70,8 @@ pub struct Bonds {
     sorted_len: usize,
     /// `first_offsets[p]..first_offsets[p + 1]`: prefix bonds whose first member is `p`.
     first_offsets: Vec<u32>,
-    /// Per-particle sums of prefix bonds on their first member, written by the bond pass.
+    /// Per-particle sums written by the bond pass: prefix bonds on their first member, and
+    /// on their second member when it lies in the same chunk.
     first_sum: Vec<PairForce>,
     chunks: Vec<Chunk>,
 }
