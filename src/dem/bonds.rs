@@ -7,7 +7,6 @@
 //! record, so that the kernel streams few arrays.
 
 use super::incidence::{Incidence, INDEX};
-use super::lanes::{F2, V2};
 use super::params::BondParams;
 use super::particles::Particles;
 use glam::DVec3;
@@ -310,6 +309,8 @@ pub(crate) struct BondLaw {
     pub shear_strength_pi: f64,
     pub check_shear: bool,
     pub dt: f64,
+    /// The CPU has AVX2 (wider SIMD for the bond law).
+    pub avx2: bool,
 }
 
 impl BondLaw {
@@ -324,8 +325,22 @@ impl BondLaw {
             shear_strength_pi: p.shear_strength.unwrap_or(f64::INFINITY) * PI,
             check_shear: p.shear_strength.is_some(),
             dt,
+            avx2: detect_avx2(),
         }
     }
+}
+
+fn detect_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        static AVX2: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        *AVX2.get_or_init(|| {
+            std::arch::is_x86_feature_detected!("avx2")
+                && std::env::var_os("DEMCAL_NO_AVX2").is_none()
+        })
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    false
 }
 
 /// What one bond pass produced.
@@ -407,131 +422,158 @@ pub(crate) fn bond_pass(
         })
 }
 
-/// Result of the bond law for two bonds side by side.
-struct TwoBonds {
-    force: V2,
-    moment_axis: V2,
-    shear: V2,
-    /// Tensile stretch beyond `ε_max L0`, or shear force beyond its limit, per lane.
-    failed: [bool; 2],
-    energy: F2,
+/// Bonds evaluated together: gathered into structure-of-arrays blocks so that the bond law
+/// is a straight loop over arrays, which the compiler turns into SIMD code (4 lanes with
+/// AVX2 where the CPU has it, chosen at run time; 2 lanes with the SSE2 of every x86-64).
+/// Both paths do the same IEEE operations in the same order (no fused multiply-add), so
+/// results do not depend on which one runs.
+const BLOCK: usize = 64;
+
+/// One block of bonds in structure-of-arrays form: inputs, then outputs.
+struct Block {
+    dx: [f64; BLOCK],
+    dy: [f64; BLOCK],
+    dz: [f64; BLOCK],
+    vx: [f64; BLOCK],
+    vy: [f64; BLOCK],
+    vz: [f64; BLOCK],
+    sx: [f64; BLOCK],
+    sy: [f64; BLOCK],
+    sz: [f64; BLOCK],
+    ux: [f64; BLOCK],
+    uy: [f64; BLOCK],
+    uz: [f64; BLOCK],
+    l0: [f64; BLOCK],
+    gamma: [f64; BLOCK],
+    rm: [f64; BLOCK],
+    fx: [f64; BLOCK],
+    fy: [f64; BLOCK],
+    fz: [f64; BLOCK],
+    mx: [f64; BLOCK],
+    my: [f64; BLOCK],
+    mz: [f64; BLOCK],
+    failed: [bool; BLOCK],
+    energy: [f64; BLOCK],
 }
 
-/// The bond law (seed §4.1.2; DESIGN "Interaction laws") for two bonds at once.
-#[inline(always)]
-fn bond_law(s: [&BondSpring; 2], u0: [DVec3; 2], ctx: &BondCtx) -> TwoBonds {
-    let BondCtx {
-        pos,
-        vel,
-        omega,
-        rad,
-        law,
-        ..
-    } = *ctx;
-    let n_part = pos.len();
-    let [i0, j0] = s[0].pair.map(|v| v as usize);
-    let [i1, j1] = s[1].pair.map(|v| v as usize);
-    assert!(i0 < n_part && j0 < n_part && i1 < n_part && j1 < n_part);
-    let (vel, omega, rad) = (&vel[..n_part], &omega[..n_part], &rad[..n_part]);
-    let ri = F2::new(rad[i0], rad[i1]);
-    let rj = F2::new(rad[j0], rad[j1]);
-    let dx = V2::gather(pos[i0], pos[i1]) - V2::gather(pos[j0], pos[j1]);
-    let d = dx.dot(dx).sqrt();
-    let n = dx.scale(d.recip());
-    let l0 = F2::new(s[0].rest_length, s[1].rest_length);
-    let stretch = d - l0;
-    // Relative velocity of the contact points (seed eq. 2.21–2.22):
-    // v_rel = v_i − v_j − (r_i ω_i + r_j ω_j) × n.
-    let spin =
-        V2::gather(omega[i0], omega[i1]).scale(ri) + V2::gather(omega[j0], omega[j1]).scale(rj);
-    let v_rel = V2::gather(vel[i0], vel[i1]) - V2::gather(vel[j0], vel[j1]) - spin.cross(n);
-    let vn = v_rel.dot(n);
-    let v_t = v_rel - n.scale(vn);
-    let rm = (ri + rj) * F2::splat(0.5);
-    let k_t = F2::splat(law.micro_modulus_pi) * rm * rm * l0.recip();
-    let gamma = F2::new(s[0].damping, s[1].damping);
-    // Tension or compression spring ("Zugfeder" / "Druckfeder").
-    let k_n = stretch.select_negative(k_t * F2::splat(law.compression_ratio), k_t);
-    let gamma_n = stretch.select_negative(gamma * F2::splat(law.compression_damping_factor), gamma);
-    // Keep the shear displacement in the current tangent plane (projection; the length change
-    // is second order in the rotation per step), then add this step's increment.
-    let u_old = V2::gather(u0[0], u0[1]);
-    let u = u_old - n.scale(u_old.dot(n)) + v_t.scale(F2::splat(law.dt));
-    let k_s = k_t * F2::splat(law.shear_ratio);
-    let gamma_s = gamma * F2::splat(law.shear_damping_factor);
-    let f_shear = -(u.scale(k_s) + v_t.scale(gamma_s));
-    let f_n = -(k_n * stretch + gamma_n * vn);
-    let mut failed = [0, 1].map(|k| stretch.0[k] > law.max_strain * l0.0[k]);
-    if law.check_shear {
-        let f2 = f_shear.dot(f_shear);
-        for (k, fail) in failed.iter_mut().enumerate() {
-            let limit = law.shear_strength_pi * rm.0[k] * rm.0[k];
-            *fail |= f2.0[k] > limit * limit;
+impl Block {
+    fn new() -> Box<Self> {
+        let z = [0.0; BLOCK];
+        // Unused lanes hold a harmless unit bond.
+        Box::new(Block {
+            dx: [1.0; BLOCK],
+            dy: z,
+            dz: z,
+            vx: z,
+            vy: z,
+            vz: z,
+            sx: z,
+            sy: z,
+            sz: z,
+            ux: z,
+            uy: z,
+            uz: z,
+            l0: [1.0; BLOCK],
+            gamma: z,
+            rm: z,
+            fx: z,
+            fy: z,
+            fz: z,
+            mx: z,
+            my: z,
+            mz: z,
+            failed: [false; BLOCK],
+            energy: z,
+        })
+    }
+
+    /// The bond law (seed §4.1.2; DESIGN "Interaction laws") on every lane.
+    #[inline(always)]
+    fn evaluate_lanes(&mut self, law: &BondLaw) {
+        let dt = law.dt;
+        for t in 0..BLOCK {
+            let d = (self.dx[t] * self.dx[t] + self.dy[t] * self.dy[t] + self.dz[t] * self.dz[t])
+                .sqrt();
+            let inv_d = 1.0 / d;
+            let (nx, ny, nz) = (self.dx[t] * inv_d, self.dy[t] * inv_d, self.dz[t] * inv_d);
+            let l0 = self.l0[t];
+            let stretch = d - l0;
+            // Relative velocity of the contact points (seed eq. 2.21–2.22):
+            // v_rel = v_i − v_j − (r_i ω_i + r_j ω_j) × n.
+            let (sx, sy, sz) = (self.sx[t], self.sy[t], self.sz[t]);
+            let vx = self.vx[t] - (sy * nz - sz * ny);
+            let vy = self.vy[t] - (sz * nx - sx * nz);
+            let vz = self.vz[t] - (sx * ny - sy * nx);
+            let vn = vx * nx + vy * ny + vz * nz;
+            let (tx, ty, tz) = (vx - vn * nx, vy - vn * ny, vz - vn * nz);
+            let rm = self.rm[t];
+            let k_t = law.micro_modulus_pi * rm * rm / l0;
+            let gamma = self.gamma[t];
+            // Tension or compression spring ("Zugfeder" / "Druckfeder").
+            let compressed = stretch < 0.0;
+            let k_n = if compressed {
+                k_t * law.compression_ratio
+            } else {
+                k_t
+            };
+            let gamma_n = if compressed {
+                gamma * law.compression_damping_factor
+            } else {
+                gamma
+            };
+            // Keep the shear displacement in the current tangent plane (projection; the
+            // length change is second order in the rotation per step), add this step's part.
+            let un = self.ux[t] * nx + self.uy[t] * ny + self.uz[t] * nz;
+            let ux = self.ux[t] - un * nx + tx * dt;
+            let uy = self.uy[t] - un * ny + ty * dt;
+            let uz = self.uz[t] - un * nz + tz * dt;
+            let k_s = k_t * law.shear_ratio;
+            let gamma_s = gamma * law.shear_damping_factor;
+            let (fsx, fsy, fsz) = (
+                -k_s * ux - gamma_s * tx,
+                -k_s * uy - gamma_s * ty,
+                -k_s * uz - gamma_s * tz,
+            );
+            let f_n = -(k_n * stretch + gamma_n * vn);
+            self.fx[t] = f_n * nx + fsx;
+            self.fy[t] = f_n * ny + fsy;
+            self.fz[t] = f_n * nz + fsz;
+            self.mx[t] = ny * fsz - nz * fsy;
+            self.my[t] = nz * fsx - nx * fsz;
+            self.mz[t] = nx * fsy - ny * fsx;
+            self.ux[t] = ux;
+            self.uy[t] = uy;
+            self.uz[t] = uz;
+            let limit = law.shear_strength_pi * rm * rm;
+            // Tension-only failure: a compressed bond never breaks.
+            self.failed[t] = (stretch > law.max_strain * l0)
+                | (law.check_shear & (fsx * fsx + fsy * fsy + fsz * fsz > limit * limit));
+            self.energy[t] =
+                0.5 * k_n * stretch * stretch + 0.5 * k_s * (ux * ux + uy * uy + uz * uz);
         }
     }
-    let half = F2::splat(0.5);
-    TwoBonds {
-        force: n.scale(f_n) + f_shear,
-        moment_axis: n.cross(f_shear),
-        shear: u,
-        failed,
-        energy: half * k_n * stretch * stretch + half * k_s * u.dot(u),
+
+    /// The same loop compiled for AVX2 (4 lanes).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn evaluate_avx2(&mut self, law: &BondLaw) {
+        self.evaluate_lanes(law);
+    }
+
+    /// Evaluate the block with the widest SIMD the CPU offers.
+    #[inline(never)]
+    fn evaluate(&mut self, law: &BondLaw) {
+        #[cfg(target_arch = "x86_64")]
+        if law.avx2 {
+            // SAFETY: `law.avx2` is set only where the CPU reports AVX2.
+            unsafe { self.evaluate_avx2(law) };
+            return;
+        }
+        self.evaluate_lanes(law);
     }
 }
 
-/// Write lane `lane` of `r` into slot `k`.
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn store(
-    k: usize,
-    lane: usize,
-    r: &TwoBonds,
-    out: &mut [PairForce],
-    springs: &[BondSpring],
-    shear: &mut [DVec3],
-    broken: &mut [u32],
-    first_sum: &mut [PairForce],
-    first_particle: usize,
-    ctx: &BondCtx,
-    result: &mut BondPassResult,
-) {
-    if r.failed[lane] {
-        broken[k] = ctx.step;
-        out[k] = PairForce::default();
-        shear[k] = DVec3::ZERO;
-        result.broken += 1;
-    } else {
-        let slot = PairForce {
-            force: r.force.lane(lane),
-            moment_axis: r.moment_axis.lane(lane),
-        };
-        // Prefix chunks own the sums of their particles (bonds in pair order): the first
-        // member always, the second when it lies in the chunk too. Only bonds reaching
-        // outside the chunk need their slot for the gather, unless all slots are recorded.
-        let mut external = true;
-        if !first_sum.is_empty() {
-            let [a, b] = springs[k].pair.map(|v| v as usize - first_particle);
-            let s = &mut first_sum[a];
-            s.force += slot.force;
-            s.moment_axis += slot.moment_axis;
-            if b < first_sum.len() {
-                let s = &mut first_sum[b];
-                s.force -= slot.force;
-                s.moment_axis += slot.moment_axis;
-                external = false;
-            }
-        }
-        if external || ctx.record {
-            out[k] = slot;
-        }
-        shear[k] = r.shear.lane(lane);
-        if ctx.energy {
-            result.potential_energy += r.energy.0[lane];
-        }
-    }
-}
-
-/// The bond law for one chunk of bonds, two at a time (kept out of line so profiles name it).
+/// The bond law for one chunk of bonds, in blocks (kept out of line so profiles name it).
 #[inline(never)]
 #[allow(clippy::too_many_arguments)]
 fn bond_chunk(
@@ -543,55 +585,95 @@ fn bond_chunk(
     first_particle: usize,
     ctx: &BondCtx,
 ) -> BondPassResult {
+    let BondCtx {
+        pos,
+        vel,
+        omega,
+        rad,
+        law,
+        step,
+        energy,
+        record,
+    } = *ctx;
+    let n = pos.len();
+    let (vel, omega, rad) = (&vel[..n], &omega[..n], &rad[..n]);
     let mut result = BondPassResult::default();
     first_sum.fill(PairForce::default());
-    // Four bonds per round, as two independent lane pairs: the square root and division at
-    // the head of each pair are long-latency, and two chains in flight hide them.
-    let len = out.len();
+    let mut block = Block::new();
+    let mut idx = [0usize; BLOCK];
     let mut next = 0;
-    let take = |next: &mut usize, broken: &[u32]| -> Option<usize> {
-        while *next < len && broken[*next] != INTACT {
-            *next += 1;
-        }
-        (*next < len).then(|| {
-            *next += 1;
-            *next - 1
-        })
-    };
-    while let Some(a) = take(&mut next, broken) {
-        let b = take(&mut next, broken);
-        let c = take(&mut next, broken);
-        let d = take(&mut next, broken);
-        let (b, pad_b) = (b.unwrap_or(a), b.is_none());
-        let (c, pad_c) = (c.unwrap_or(a), c.is_none());
-        let (d, pad_d) = (d.unwrap_or(c), d.is_none());
-        let first = bond_law([&springs[a], &springs[b]], [shear[a], shear[b]], ctx);
-        let second = bond_law([&springs[c], &springs[d]], [shear[c], shear[d]], ctx);
-        let lanes = [
-            (a, 0, &first, false),
-            (b, 1, &first, pad_b),
-            (c, 0, &second, pad_c),
-            (d, 1, &second, pad_d),
-        ];
-        for (k, lane, r, pad) in lanes {
-            if !pad {
-                store(
-                    k,
-                    lane,
-                    r,
-                    out,
-                    springs,
-                    shear,
-                    broken,
-                    first_sum,
-                    first_particle,
-                    ctx,
-                    &mut result,
-                );
+    while next < out.len() {
+        // Gather up to BLOCK intact bonds.
+        let mut m = 0;
+        while m < BLOCK && next < out.len() {
+            if broken[next] == INTACT {
+                idx[m] = next;
+                let s = &springs[next];
+                let [i, j] = s.pair.map(|v| v as usize);
+                assert!(i < n && j < n);
+                let (ri, rj) = (rad[i], rad[j]);
+                let (pi, pj) = (pos[i], pos[j]);
+                let (vi, vj) = (vel[i], vel[j]);
+                let (wi, wj) = (omega[i], omega[j]);
+                let u = shear[next];
+                block.dx[m] = pi.x - pj.x;
+                block.dy[m] = pi.y - pj.y;
+                block.dz[m] = pi.z - pj.z;
+                block.vx[m] = vi.x - vj.x;
+                block.vy[m] = vi.y - vj.y;
+                block.vz[m] = vi.z - vj.z;
+                block.sx[m] = ri * wi.x + rj * wj.x;
+                block.sy[m] = ri * wi.y + rj * wj.y;
+                block.sz[m] = ri * wi.z + rj * wj.z;
+                block.ux[m] = u.x;
+                block.uy[m] = u.y;
+                block.uz[m] = u.z;
+                block.l0[m] = s.rest_length;
+                block.gamma[m] = s.damping;
+                block.rm[m] = 0.5 * (ri + rj);
+                m += 1;
             }
+            next += 1;
         }
-        if pad_b || pad_c || pad_d {
+        if m == 0 {
             break;
+        }
+        block.evaluate(law);
+        for (t, &k) in idx[..m].iter().enumerate() {
+            if block.failed[t] {
+                broken[k] = step;
+                out[k] = PairForce::default();
+                shear[k] = DVec3::ZERO;
+                result.broken += 1;
+                continue;
+            }
+            let slot = PairForce {
+                force: DVec3::new(block.fx[t], block.fy[t], block.fz[t]),
+                moment_axis: DVec3::new(block.mx[t], block.my[t], block.mz[t]),
+            };
+            // Prefix chunks own the sums of their particles (bonds in pair order): the first
+            // member always, the second when it lies in the chunk too. Only bonds reaching
+            // outside the chunk need their slot for the gather, unless all are recorded.
+            let mut external = true;
+            if !first_sum.is_empty() {
+                let [a, b] = springs[k].pair.map(|v| v as usize - first_particle);
+                let s = &mut first_sum[a];
+                s.force += slot.force;
+                s.moment_axis += slot.moment_axis;
+                if b < first_sum.len() {
+                    let s = &mut first_sum[b];
+                    s.force -= slot.force;
+                    s.moment_axis += slot.moment_axis;
+                    external = false;
+                }
+            }
+            if external || record {
+                out[k] = slot;
+            }
+            shear[k] = DVec3::new(block.ux[t], block.uy[t], block.uz[t]);
+            if energy {
+                result.potential_energy += block.energy[t];
+            }
         }
     }
     result
@@ -629,4 +711,89 @@ pub(crate) fn bond_load(bonds: &Bonds, p: usize, radius: f64) -> (DVec3, DVec3) 
         p,
         radius,
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::util::Rng;
+
+    /// The AVX2 and the baseline build of the bond law give bit-identical results, so runs
+    /// on machines with and without AVX2 agree (trial memoisation depends on it).
+    #[test]
+    fn simd_paths_agree_bit_for_bit() {
+        let law = BondLaw::new(
+            &BondParams {
+                shear_strength: Some(1e6),
+                ..BondParams::default()
+            },
+            1e-8,
+        );
+        let mut rng = Rng::new(3);
+        let mut a = Block::new();
+        for t in 0..BLOCK {
+            let r = 1e-3 * rng.range(0.9, 1.1);
+            a.dx[t] = 2e-3 * rng.range(0.95, 1.05);
+            a.dy[t] = 1e-4 * rng.normal();
+            a.dz[t] = 1e-4 * rng.normal();
+            a.vx[t] = rng.normal();
+            a.vy[t] = rng.normal();
+            a.vz[t] = rng.normal();
+            a.sx[t] = r * rng.normal();
+            a.sy[t] = r * rng.normal();
+            a.sz[t] = r * rng.normal();
+            a.ux[t] = 1e-7 * rng.normal();
+            a.uy[t] = 1e-7 * rng.normal();
+            a.uz[t] = 1e-7 * rng.normal();
+            a.l0[t] = 2e-3;
+            a.gamma[t] = rng.range(0.0, 10.0);
+            a.rm[t] = r;
+        }
+        let copy = |b: &Block| {
+            let mut c = Block::new();
+            c.dx = b.dx;
+            c.dy = b.dy;
+            c.dz = b.dz;
+            c.vx = b.vx;
+            c.vy = b.vy;
+            c.vz = b.vz;
+            c.sx = b.sx;
+            c.sy = b.sy;
+            c.sz = b.sz;
+            c.ux = b.ux;
+            c.uy = b.uy;
+            c.uz = b.uz;
+            c.l0 = b.l0;
+            c.gamma = b.gamma;
+            c.rm = b.rm;
+            c
+        };
+        let mut b = copy(&a);
+        a.evaluate_lanes(&law);
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: checked just above.
+            unsafe { b.evaluate_avx2(&law) };
+        } else {
+            b.evaluate_lanes(&law);
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        b.evaluate_lanes(&law);
+        for (x, y) in [
+            (&a.fx, &b.fx),
+            (&a.fy, &b.fy),
+            (&a.fz, &b.fz),
+            (&a.mx, &b.mx),
+            (&a.my, &b.my),
+            (&a.mz, &b.mz),
+            (&a.ux, &b.ux),
+            (&a.energy, &b.energy),
+        ] {
+            assert!(x
+                .iter()
+                .zip(y.iter())
+                .all(|(p, q)| p.to_bits() == q.to_bits()));
+        }
+        assert_eq!(a.failed, b.failed);
+    }
 }

@@ -4,7 +4,7 @@
 pub mod bonds;
 pub mod contacts;
 pub mod incidence;
-mod lanes;
+
 pub mod neighbours;
 pub mod params;
 pub mod particles;
