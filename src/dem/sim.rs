@@ -109,6 +109,9 @@ pub struct Simulation {
     timing: PassTimes,
     record_forces: bool,
     record_next: bool,
+    /// 1/m and 1/I, fixed at construction (masses do not change during a run).
+    inv_mass: Vec<f64>,
+    inv_inertia: Vec<f64>,
     forces_recorded_at: Option<u64>,
 }
 
@@ -138,7 +141,8 @@ struct ParticlePass {
 
 impl Simulation {
     /// Set up a simulation. Masses are scaled by `params.mass_scale` here, the contact list is
-    /// built, and the time step is computed from the stability bound.
+    /// built, and the time step is computed from the stability bound. Masses and inertias are
+    /// fixed from here on.
     pub fn new(
         mut particles: Particles,
         mut bonds: Bonds,
@@ -197,6 +201,8 @@ impl Simulation {
             timing: PassTimes::default(),
             record_forces: true,
             record_next: false,
+            inv_mass: particles.mass.iter().map(|m| 1.0 / m).collect(),
+            inv_inertia: particles.inertia.iter().map(|i| 1.0 / i).collect(),
             forces_recorded_at: None,
             particles,
             bonds,
@@ -600,6 +606,7 @@ impl Simulation {
         let max_speed2 = self.params.max_speed * self.params.max_speed;
         let track = self.track_energy;
         let (radius, mass, inertia, group) = (&p.radius, &p.mass, &p.inertia, &p.group);
+        let (inv_mass, inv_inertia) = (&self.inv_mass, &self.inv_inertia);
         let partial: Vec<ParticlePass> = p
             .position
             .par_chunks_mut(PARTICLE_CHUNK)
@@ -637,8 +644,8 @@ impl Simulation {
                         }
                         let v_old = v[k];
                         let w_old = w[k];
-                        v[k] += f * (dt / m);
-                        w[k] += t * (dt / inertia[i]);
+                        v[k] += f * (dt * inv_mass[i]);
+                        w[k] += t * (dt * inv_inertia[i]);
                         if track {
                             let vs = 0.5 * (v_old + v[k]);
                             let ws = 0.5 * (w_old + w[k]);
