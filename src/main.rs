@@ -394,7 +394,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
         Command::Calibrate { target } => {
             std::fs::metadata(&target)
                 .map_err(|e| bad(format!("--target: {}: {e}", target.display())))?;
-            println!("demcal {}: calibration is not there yet; the engine, packing, cutting and `demcal bench` are.", env!("CARGO_PKG_VERSION"));
+            println!("demcal {}: calibration is not there yet; packing, cutting, `demcal run` (tensile and drop tests) and `demcal bench` are.", env!("CARGO_PKG_VERSION"));
             println!(
                 "target {} was found; run `demcal --help` for what works now.",
                 target.display()
