@@ -164,6 +164,8 @@ pub fn run_file(file: &Path, out: &Path, threads: Option<usize>) -> Result<PathB
         "particles": n_particles,
         "bonds": n_bonds,
     });
+    let setup_seconds = start.elapsed().as_secs_f64();
+    let test_start = Instant::now();
     let outcome = if drop {
         let d = cfg.drop.as_ref().expect("validated");
         let spec = DropSpec {
@@ -276,6 +278,8 @@ pub fn run_file(file: &Path, out: &Path, threads: Option<usize>) -> Result<PathB
     };
     summary["time_step_s"] = json!(sim.dt());
     summary["wall_seconds"] = json!(start.elapsed().as_secs_f64());
+    summary["setup_seconds"] = json!(setup_seconds);
+    summary["test_seconds"] = json!(test_start.elapsed().as_secs_f64());
     let result = match outcome {
         Ok(steps) => {
             summary["steps"] = json!(steps);

@@ -452,13 +452,16 @@ pub fn pack(spec: &PackSpec) -> Result<Packing, PackError> {
         // the largest scale at which every overlap is within the final tolerance.
         let shrink = largest_scale(&x, &r, scale, final_tol, &nb, &bx);
         let fraction = BOX_FRACTION * shrink.powi(3);
-        if std::env::var_os("DEMCAL_PACK_TRACE").is_some() {
-            eprintln!(
-                "stage {stages}: box fraction {:.4} after shrink {fraction:.4} iterations {stage_iters} growth {growth:.4} rebuilds {rebuilds} neighbours {}",
-                BOX_FRACTION * scale.powi(3),
-                nb.list.len() as f64 / n as f64
-            );
-        }
+        tracing::debug!(
+            stage = stages,
+            box_fraction = BOX_FRACTION * scale.powi(3),
+            fraction,
+            iterations = stage_iters,
+            growth,
+            rebuilds,
+            neighbours_per_sphere = nb.list.len() as f64 / n as f64,
+            "packing stage"
+        );
         if fraction >= spec.target_fraction {
             break shrink;
         }
