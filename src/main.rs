@@ -130,6 +130,14 @@ enum Command {
     },
 }
 
+/// Print a line to stdout; a closed pipe (`demcal info m.dem | head -1`) is not an error.
+macro_rules! say {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout().lock(), $($arg)*);
+    }};
+}
+
 /// An error for the user: exit code 2 for bad input, 1 for a failed run.
 struct Failure {
     code: u8,
@@ -230,7 +238,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
                 message: e.to_string(),
             })?;
             let s = module.stats();
-            println!(
+            say!(
                 "{}: {} spheres, interior solid fraction {:.4}, largest overlap {:.4} r̄",
                 out.display(),
                 s.particles,
@@ -282,7 +290,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
                 code: 1,
                 message: e.to_string(),
             })?;
-            println!(
+            say!(
                 "{}: {} spheres cut as {}",
                 out.display(),
                 specimen.len(),
@@ -293,25 +301,27 @@ fn run(cli: Cli) -> Result<(), Failure> {
             let m = load(&file)?;
             let s = m.stats();
             if json {
-                println!(
+                say!(
                     "{}",
                     serde_json::to_string_pretty(&s).expect("stats serialise")
                 );
             } else {
-                println!("file             {}", file.display());
-                println!("particles        {}", s.particles);
-                println!(
+                say!("file             {}", file.display());
+                say!("particles        {}", s.particles);
+                say!(
                     "mean radius      {:.6e} m (min {:.6e}, max {:.6e})",
-                    s.mean_radius, s.min_radius, s.max_radius
+                    s.mean_radius,
+                    s.min_radius,
+                    s.max_radius
                 );
-                println!(
+                say!(
                     "solid fraction   {:.4} (interior, 2 r̄ from the faces)",
                     s.solid_fraction
                 );
-                println!("max overlap      {:.5} r̄", s.max_overlap_ratio);
-                println!("coordination     {:.3}", s.coordination);
-                println!("bounds           {:?} .. {:?} m", s.bounds[0], s.bounds[1]);
-                println!(
+                say!("max overlap      {:.5} r̄", s.max_overlap_ratio);
+                say!("coordination     {:.3}", s.coordination);
+                say!("bounds           {:?} .. {:?} m", s.bounds[0], s.bounds[1]);
+                say!(
                     "history          {}",
                     if s.history.is_empty() {
                         "-".to_string()
@@ -351,12 +361,12 @@ fn run(cli: Cli) -> Result<(), Failure> {
                 message: e,
             })?;
             if json {
-                println!(
+                say!(
                     "{}",
                     serde_json::to_string_pretty(&report).expect("report serialises")
                 );
             } else {
-                println!(
+                say!(
                     "{} particles, {} bonds, {} threads: {} steps in {:.3} s = {:.3e} particle-steps/s, {:.3e} bond updates/s (dt {:.3e} s, peak RSS {:.1} MiB)",
                     report.particles,
                     report.bonds,
@@ -380,7 +390,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
             }
             for file in &files {
                 match demcal::run::run_file(file, &out, threads) {
-                    Ok(dir) => println!("{}: done, results in {}", file.display(), dir.display()),
+                    Ok(dir) => say!("{}: done, results in {}", file.display(), dir.display()),
                     Err(demcal::run::RunError::Config(e)) => return Err(bad(e.to_string())),
                     Err(e) => {
                         return Err(Failure {
@@ -394,8 +404,8 @@ fn run(cli: Cli) -> Result<(), Failure> {
         Command::Calibrate { target } => {
             std::fs::metadata(&target)
                 .map_err(|e| bad(format!("--target: {}: {e}", target.display())))?;
-            println!("demcal {}: calibration is not there yet; packing, cutting, `demcal run` (tensile and drop tests) and `demcal bench` are.", env!("CARGO_PKG_VERSION"));
-            println!(
+            say!("demcal {}: calibration is not there yet; packing, cutting, `demcal run` (tensile and drop tests) and `demcal bench` are.", env!("CARGO_PKG_VERSION"));
+            say!(
                 "target {} was found; run `demcal --help` for what works now.",
                 target.display()
             );
