@@ -1,7 +1,7 @@
 //! The tensile test and its sensors against analytic expectations.
 
-use crate::util::{rel, STEEL};
-use demcal::dem::{BondParams, Bonds, Particles, SimParams, Simulation};
+use crate::util::{bonded, rel};
+use demcal::dem::BondParams;
 use demcal::experiment::sensors::ForcePlane;
 use demcal::experiment::tensile::{run_tensile, TensileSpec};
 use demcal::specimen::lattice::{lattice_positions, LatticeKind};
@@ -47,16 +47,14 @@ fn lattice_bar_modulus_and_sensor_agreement() {
     let r = 1e-3;
     let (nx, nz) = (4usize, 24usize);
     let pos = centred(lattice_positions(LatticeKind::Sc, [nx, nx, nz], r));
-    let particles = Particles::from_spheres(&pos, &vec![r; pos.len()], STEEL);
-    let bond = elastic(1e9, 0.0);
-    let bonds = Bonds::within_search_radius(&particles, &bond, 1.05);
-    let params = SimParams {
-        bond,
-        contact: None,
-        local_damping: 0.7,
-        ..SimParams::default()
-    };
-    let mut sim = Simulation::new(particles, bonds, vec![], params);
+    let mut sim = bonded(
+        &pos,
+        &vec![r; pos.len()],
+        elastic(1e9, 0.0),
+        1.05,
+        None,
+        0.7,
+    );
     let area = (nx as f64 * 2.0 * r).powi(2);
     // Planes between layers: gauge centre, near the ends of the gauge, close to a clamp.
     let sensors = vec![0.0, 8.0 * r, -8.0 * r, 18.0 * r];
@@ -101,16 +99,7 @@ fn random_bar(seed: u64) -> (Vec<DVec3>, Vec<f64>) {
 #[test]
 fn sensors_read_zero_at_rest_and_the_clamp_load_under_load() {
     let (pos, rad) = random_bar(8);
-    let particles = Particles::from_spheres(&pos, &rad, STEEL);
-    let bond = elastic(1e9, 0.5);
-    let bonds = Bonds::within_search_radius(&particles, &bond, 1.2);
-    let params = SimParams {
-        bond,
-        contact: None,
-        local_damping: 0.7,
-        ..SimParams::default()
-    };
-    let mut sim = Simulation::new(particles, bonds, vec![], params);
+    let mut sim = bonded(&pos, &rad, elastic(1e9, 0.5), 1.2, None, 0.7);
     sim.run(10).unwrap();
     for z in [-5e-3, 0.0, 4e-3] {
         assert_eq!(
@@ -158,16 +147,7 @@ fn sensors_read_zero_at_rest_and_the_clamp_load_under_load() {
 fn random_bar_modulus_scales_with_the_micro_modulus_and_is_quasi_static() {
     let (pos, rad) = random_bar(9);
     let run = |micro_modulus: f64, velocity: f64| {
-        let particles = Particles::from_spheres(&pos, &rad, STEEL);
-        let bond = elastic(micro_modulus, 0.5);
-        let bonds = Bonds::within_search_radius(&particles, &bond, 1.2);
-        let params = SimParams {
-            bond,
-            contact: None,
-            local_damping: 0.7,
-            ..SimParams::default()
-        };
-        let mut sim = Simulation::new(particles, bonds, vec![], params);
+        let mut sim = bonded(&pos, &rad, elastic(micro_modulus, 0.5), 1.2, None, 0.7);
         let side = 2.0 * pos.iter().map(|p| p.x).fold(f64::MIN, f64::max);
         let area = side * side;
         let s = spec(1e-3, area, 10e-3, vec![0.0, 6e-3, -6e-3], velocity);
@@ -200,15 +180,14 @@ fn bar_test(
     velocity: f64,
     max_strain: f64,
 ) -> demcal::experiment::tensile::TensileResult {
-    let particles = Particles::from_spheres(pos, rad, STEEL);
-    let bonds = Bonds::within_search_radius(&particles, &bond, 1.2);
-    let params = SimParams {
+    let mut sim = bonded(
+        pos,
+        rad,
         bond,
-        contact: Some(demcal::dem::ContactParams::default()),
-        local_damping: 0.7,
-        ..SimParams::default()
-    };
-    let mut sim = Simulation::new(particles, bonds, vec![], params);
+        1.2,
+        Some(demcal::dem::ContactParams::default()),
+        0.7,
+    );
     let side = 2.0 * pos.iter().map(|p| p.x).fold(f64::MIN, f64::max);
     let r_mean = rad.iter().sum::<f64>() / rad.len() as f64;
     let mut s = spec(r_mean, side * side, 10e-3, vec![0.0, 6e-3, -6e-3], velocity);

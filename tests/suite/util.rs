@@ -38,3 +38,24 @@ pub fn unbonded(
 pub fn rel(a: f64, b: f64) -> f64 {
     ((a - b) / b).abs()
 }
+
+/// A bonded body: spheres of steel density bonded within `search_radius × (r_i + r_j)`,
+/// with the given contact law (None: off) and Cundall local damping.
+pub fn bonded(
+    positions: &[DVec3],
+    radii: &[f64],
+    bond: BondParams,
+    search_radius: f64,
+    contact: Option<ContactParams>,
+    local_damping: f64,
+) -> Simulation {
+    let particles = Particles::from_spheres(positions, radii, STEEL);
+    let bonds = Bonds::within_search_radius(&particles, &bond, search_radius);
+    let params = SimParams {
+        bond,
+        contact,
+        local_damping,
+        ..SimParams::default()
+    };
+    Simulation::new(particles, bonds, vec![], params)
+}
