@@ -70,6 +70,14 @@ pub struct SpecimenConfig {
     /// Rotations of the module before cutting, `axis:degrees`.
     #[serde(default)]
     pub rotate: Vec<String>,
+    /// Specimens cut at different places of the module (the seed asks for at least 5);
+    /// each is tested, the summary gives each and their mean and standard deviation.
+    #[serde(default = "one_replica")]
+    pub replicas: usize,
+}
+
+fn one_replica() -> usize {
+    1
 }
 
 fn default_spread() -> f64 {
@@ -320,6 +328,9 @@ impl ExperimentFile {
             }
         }
         fraction("specimen.spread", s.spread, 0.0, 0.99)?;
+        if s.replicas == 0 {
+            return Err(("specimen.replicas".into(), "must be at least 1".into()));
+        }
         positive(
             "material.density_kg_per_m3",
             self.material.density_kg_per_m3,

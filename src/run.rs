@@ -35,8 +35,8 @@ fn bad(file: &Path, field: &str, message: impl Into<String>) -> RunError {
     })
 }
 
-/// Build the specimen described by the file.
-fn specimen(cfg: &ExperimentFile, file: &Path) -> Result<(Module, Shape), RunError> {
+/// Build the (rotated) module and the shape described by the file.
+fn module_and_shape(cfg: &ExperimentFile, file: &Path) -> Result<(Module, Shape), RunError> {
     let s = &cfg.specimen;
     let mut module = match &s.module {
         Some(m) => {
@@ -78,32 +78,54 @@ fn specimen(cfg: &ExperimentFile, file: &Path) -> Result<(Module, Shape), RunErr
     }
     let dims: Vec<(String, f64)> = s.dims.iter().map(|(k, v)| (k.clone(), *v)).collect();
     let shape = Shape::from_name(&s.shape, &dims).map_err(|e| bad(file, "specimen.shape", e))?;
-    let centre = module.centre();
-    let body = cut(&module, &shape, centre).map_err(|e| bad(file, "specimen.shape", e))?;
-    Ok((body, shape))
+    Ok((module, shape))
 }
 
-/// Run the experiment in `file`, writing a run folder under `out`; returns its path.
-pub fn run_file(file: &Path, out: &Path, threads: Option<usize>) -> Result<PathBuf, RunError> {
-    let cfg = ExperimentFile::load(file)?;
-    let pool = Arc::new(
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(threads.unwrap_or(0))
-            .build()
-            .map_err(|e| RunError::Failed(e.to_string()))?,
-    );
-    let start = Instant::now();
-    let (body, shape) = pool.install(|| specimen(&cfg, file))?;
-    if cfg.experiment == "tensile" && shape.gauge().is_none() {
-        return Err(bad(
-            file,
-            "specimen.shape",
-            format!(
-                "a tensile test needs a bar (din50125-b, iso527-*, shear-block), not {}",
-                shape.name()
-            ),
-        ));
-    }
+/// Cut centres of `n` replicas: spread evenly along the module axis with the most room
+/// around the shape (the module's centre for one).
+fn replica_centres(module: &Module, shape: &Shape, n: usize) -> Vec<DVec3> {
+    let [lo, hi] = module.region();
+    let slack = 0.5 * (hi - lo) - shape.half_extents();
+    let axis = if slack.x >= slack.y && slack.x >= slack.z {
+        DVec3::X
+    } else if slack.y >= slack.z {
+        DVec3::Y
+    } else {
+        DVec3::Z
+    };
+    let room = slack.dot(axis).max(0.0);
+    let turn = module.orientation();
+    (0..n)
+        .map(|k| {
+            let offset = if n == 1 {
+                0.0
+            } else {
+                -room + 2.0 * room * (k as f64 + 0.5) / n as f64
+            };
+            module.centre() + turn * (axis * offset)
+        })
+        .collect()
+}
+
+/// What one replica produced.
+struct Replica {
+    properties: serde_json::Value,
+    steps: u64,
+    particles: usize,
+    bonds: usize,
+    time_step: f64,
+}
+
+/// Build the simulation of one cut body and run the experiment on it, writing its curve
+/// (`curve.csv` / `plot.svg` for the first replica, `curve-K.csv` / `plot-K.svg` after).
+fn run_replica(
+    cfg: &ExperimentFile,
+    body: &Module,
+    shape: &Shape,
+    pool: &Arc<rayon::ThreadPool>,
+    dir: &Path,
+    k: usize,
+) -> Result<Replica, String> {
     let particles =
         Particles::from_spheres(&body.positions, &body.radii, cfg.material.density_kg_per_m3);
     let b = &cfg.bond;
@@ -145,56 +167,46 @@ pub fn run_file(file: &Path, out: &Path, threads: Option<usize>) -> Result<PathB
     } else {
         vec![]
     };
-    let n_particles = particles.len();
-    let n_bonds = bonds.len();
+    let (n_particles, n_bonds) = (particles.len(), bonds.len());
     let mut sim = Simulation::new(particles, bonds, walls, params).with_pool(pool.clone());
-    let dir = next_run_dir(out, &cfg.experiment)
-        .map_err(|e| RunError::Failed(format!("{}: {e}", out.display())))?;
-    let io = |e: std::io::Error| RunError::Failed(format!("{}: {e}", dir.display()));
-    std::fs::copy(file, dir.join("experiment.toml")).map_err(io)?;
-    let mut log = format!(
-        "demcal {} run of {}\n{} spheres, {} bonds\n",
-        env!("CARGO_PKG_VERSION"),
-        file.display(),
-        n_particles,
-        n_bonds
-    );
-    let mut summary = json!({
-        "experiment": cfg.experiment,
-        "particles": n_particles,
-        "bonds": n_bonds,
-    });
-    let setup_seconds = start.elapsed().as_secs_f64();
-    let test_start = Instant::now();
-    let outcome = if drop {
+    let suffix = if k == 0 {
+        String::new()
+    } else {
+        format!("-{}", k + 1)
+    };
+    let csv = dir.join(format!("curve{suffix}.csv"));
+    let svg = dir.join(format!("plot{suffix}.svg"));
+    let io = |e: std::io::Error| format!("{}: {e}", dir.display());
+    // Experiments step one at a time; running them inside the pool keeps each step from
+    // waking the pool's threads anew.
+    let (properties, steps) = if drop {
         let d = cfg.drop.as_ref().expect("validated");
         let spec = DropSpec {
             bounces: d.bounces,
             skip_flight: d.skip_flight,
             ..DropSpec::default()
         };
-        // Experiments step one at a time; running them inside the pool keeps each step from
-        // waking the pool's threads anew.
-        pool.install(|| run_drop(&mut sim, d.height_mm * 1e-3, &spec))
-            .map(|r| {
-                let rows: Vec<Vec<f64>> = r.curve.iter().map(|(t, h)| vec![*t, *h]).collect();
-                let _ = write_csv(&dir.join("curve.csv"), &["time_s", "height_m"], &rows);
-                let _ = write_svg_plot(
-                    &dir.join("plot.svg"),
-                    "Drop test: height of the lowest point",
-                    "time, s",
-                    "height, m",
-                    &[("height", r.curve.clone())],
-                );
-                summary["apex_heights_m"] = json!(r.apex_heights_m);
-                summary["restitution"] = json!(r.restitution);
-                summary["impact_speeds_m_per_s"] = json!(r.impact_speeds_m_per_s);
-                summary["drop_height_m"] = json!(r.drop_height_m);
-                summary["skipped_flight_s"] = json!(r.skipped_s);
-                summary["replicas"] =
-                    json!([{ "apex_heights_m": r.apex_heights_m, "restitution": r.restitution }]);
-                r.steps
-            })
+        let r = pool
+            .install(|| run_drop(&mut sim, d.height_mm * 1e-3, &spec))
+            .map_err(|e| e.to_string())?;
+        let rows: Vec<Vec<f64>> = r.curve.iter().map(|(t, h)| vec![*t, *h]).collect();
+        write_csv(&csv, &["time_s", "height_m"], &rows).map_err(io)?;
+        write_svg_plot(
+            &svg,
+            "Drop test: height of the lowest point",
+            "time, s",
+            "height, m",
+            &[("height", r.curve.clone())],
+        )
+        .map_err(io)?;
+        let p = json!({
+            "apex_heights_m": r.apex_heights_m,
+            "restitution": r.restitution,
+            "impact_speeds_m_per_s": r.impact_speeds_m_per_s,
+            "drop_height_m": r.drop_height_m,
+            "skipped_flight_s": r.skipped_s,
+        });
+        (p, r.steps)
     } else {
         let t = cfg.tensile.as_ref().expect("validated");
         let (area, gauge_default, parallel_half) = shape.gauge().expect("checked");
@@ -218,89 +230,228 @@ pub fn run_file(file: &Path, out: &Path, threads: Option<usize>) -> Result<PathB
             modulus_window: (0.1, 0.5),
             max_steps: t.max_steps,
         };
-        pool.install(|| run_tensile(&mut sim, &spec)).map(|r| {
-            let mut header = vec![
-                "time_s",
-                "clamp_displacement_m",
-                "clamp_strain",
-                "strain",
-                "lateral_strain",
-                "stress_pa",
-                "broken_bonds",
-            ];
-            let names: Vec<String> = sensors
-                .iter()
-                .map(|z| format!("force_n_at_z_{z:.4}"))
-                .collect();
-            header.extend(names.iter().map(String::as_str));
-            let rows: Vec<Vec<f64>> = r
-                .curve
-                .iter()
-                .map(|s| {
-                    let mut row = vec![
-                        s.time_s,
-                        s.clamp_displacement_m,
-                        s.clamp_strain,
-                        s.strain,
-                        s.lateral_strain,
-                        s.stress_pa,
-                        s.broken_bonds as f64,
-                    ];
-                    row.extend(&s.forces_n);
-                    row
-                })
-                .collect();
-            let _ = write_csv(&dir.join("curve.csv"), &header, &rows);
-            let stress: Vec<(f64, f64)> = r.curve.iter().map(|s| (s.strain, s.stress_pa)).collect();
-            let clamp_curve: Vec<(f64, f64)> = r
-                .curve
-                .iter()
-                .map(|s| (s.clamp_strain, s.stress_pa))
-                .collect();
-            let _ = write_svg_plot(
-                &dir.join("plot.svg"),
-                "Tensile test",
-                "strain",
-                "stress, Pa",
-                &[("extensometer", stress), ("clamp path", clamp_curve)],
-            );
-            let p = serde_json::to_value(&r.properties).expect("serialises");
-            if let serde_json::Value::Object(map) = &p {
-                for (k, v) in map {
-                    summary[k] = v.clone();
+        let r = pool
+            .install(|| run_tensile(&mut sim, &spec))
+            .map_err(|e| e.to_string())?;
+        let mut header = vec![
+            "time_s",
+            "clamp_displacement_m",
+            "clamp_strain",
+            "strain",
+            "lateral_strain",
+            "stress_pa",
+            "broken_bonds",
+        ];
+        let names: Vec<String> = sensors
+            .iter()
+            .map(|z| format!("force_n_at_z_{z:.4}"))
+            .collect();
+        header.extend(names.iter().map(String::as_str));
+        let rows: Vec<Vec<f64>> = r
+            .curve
+            .iter()
+            .map(|s| {
+                let mut row = vec![
+                    s.time_s,
+                    s.clamp_displacement_m,
+                    s.clamp_strain,
+                    s.strain,
+                    s.lateral_strain,
+                    s.stress_pa,
+                    s.broken_bonds as f64,
+                ];
+                row.extend(&s.forces_n);
+                row
+            })
+            .collect();
+        write_csv(&csv, &header, &rows).map_err(io)?;
+        let stress: Vec<(f64, f64)> = r.curve.iter().map(|s| (s.strain, s.stress_pa)).collect();
+        let clamp_curve: Vec<(f64, f64)> = r
+            .curve
+            .iter()
+            .map(|s| (s.clamp_strain, s.stress_pa))
+            .collect();
+        write_svg_plot(
+            &svg,
+            "Tensile test",
+            "strain",
+            "stress, Pa",
+            &[("extensometer", stress), ("clamp path", clamp_curve)],
+        )
+        .map_err(io)?;
+        let mut p = serde_json::to_value(&r.properties).expect("serialises");
+        p["fractured"] = json!(r.fractured);
+        p["sensor_positions_m"] = json!(sensors);
+        (p, r.steps)
+    };
+    Ok(Replica {
+        properties,
+        steps,
+        particles: n_particles,
+        bonds: n_bonds,
+        time_step: sim.dt(),
+    })
+}
+
+/// Mean and (sample) standard deviation of the numbers of every replica at `key`; arrays
+/// are averaged element by element.
+fn mean_and_spread(
+    replicas: &[Replica],
+    key: &str,
+) -> Option<(serde_json::Value, serde_json::Value)> {
+    let stats = |xs: &[f64]| -> (f64, f64) {
+        let n = xs.len() as f64;
+        let mean = xs.iter().sum::<f64>() / n;
+        let var = if xs.len() > 1 {
+            xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0)
+        } else {
+            0.0
+        };
+        (mean, var.sqrt())
+    };
+    let values: Vec<&serde_json::Value> = replicas
+        .iter()
+        .filter_map(|r| r.properties.get(key))
+        .collect();
+    if values.len() != replicas.len() {
+        return None;
+    }
+    if let Some(xs) = values
+        .iter()
+        .map(|v| v.as_f64())
+        .collect::<Option<Vec<f64>>>()
+    {
+        let (m, s) = stats(&xs);
+        return Some((json!(m), json!(s)));
+    }
+    let arrays: Vec<Vec<f64>> = values
+        .iter()
+        .filter_map(|v| {
+            v.as_array()
+                .map(|a| a.iter().filter_map(|x| x.as_f64()).collect())
+        })
+        .collect();
+    if arrays.len() == values.len() && !arrays.is_empty() {
+        let len = arrays.iter().map(Vec::len).min().unwrap_or(0);
+        let (m, s): (Vec<f64>, Vec<f64>) = (0..len)
+            .map(|i| stats(&arrays.iter().map(|a| a[i]).collect::<Vec<_>>()))
+            .unzip();
+        return Some((json!(m), json!(s)));
+    }
+    None
+}
+
+/// Run the experiment in `file`, writing a run folder under `out`; returns its path.
+pub fn run_file(file: &Path, out: &Path, threads: Option<usize>) -> Result<PathBuf, RunError> {
+    let cfg = ExperimentFile::load(file)?;
+    let pool = Arc::new(
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads.unwrap_or(0))
+            .build()
+            .map_err(|e| RunError::Failed(e.to_string()))?,
+    );
+    let start = Instant::now();
+    let (module, shape) = pool.install(|| module_and_shape(&cfg, file))?;
+    if cfg.experiment == "tensile" && shape.gauge().is_none() {
+        return Err(bad(
+            file,
+            "specimen.shape",
+            format!(
+                "a tensile test needs a bar (din50125-b, iso527-*, shear-block), not {}",
+                shape.name()
+            ),
+        ));
+    }
+    // Cut every replica first: a shape that does not fit is bad input, found before any run.
+    let replicas = cfg.specimen.replicas;
+    let mut bodies = Vec::with_capacity(replicas);
+    for (k, centre) in replica_centres(&module, &shape, replicas)
+        .into_iter()
+        .enumerate()
+    {
+        let body = cut(&module, &shape, centre).map_err(|e| {
+            let which = if replicas > 1 {
+                format!(" (replica {} of {replicas}; make the module longer)", k + 1)
+            } else {
+                String::new()
+            };
+            bad(file, "specimen.shape", format!("{e}{which}"))
+        })?;
+        bodies.push(body);
+    }
+    let setup_seconds = start.elapsed().as_secs_f64();
+    let dir = next_run_dir(out, &cfg.experiment)
+        .map_err(|e| RunError::Failed(format!("{}: {e}", out.display())))?;
+    let io = |e: std::io::Error| RunError::Failed(format!("{}: {e}", dir.display()));
+    std::fs::copy(file, dir.join("experiment.toml")).map_err(io)?;
+    let mut log = format!(
+        "demcal {} run of {}\n",
+        env!("CARGO_PKG_VERSION"),
+        file.display()
+    );
+    let test_start = Instant::now();
+    let mut done = Vec::new();
+    let mut failure = None;
+    for (k, body) in bodies.iter().enumerate() {
+        match run_replica(&cfg, body, &shape, &pool, &dir, k) {
+            Ok(r) => {
+                log.push_str(&format!(
+                    "replica {}: {} spheres, {} bonds, {} steps\n",
+                    k + 1,
+                    r.particles,
+                    r.bonds,
+                    r.steps
+                ));
+                done.push(r);
+            }
+            Err(e) => {
+                log.push_str(&format!("replica {}: failed: {e}\n", k + 1));
+                failure = Some(e);
+                break;
+            }
+        }
+    }
+    let first = done.first();
+    let mut summary = json!({
+        "experiment": cfg.experiment,
+        "particles": first.map(|r| r.particles),
+        "bonds": first.map(|r| r.bonds),
+        "steps": done.iter().map(|r| r.steps).sum::<u64>(),
+        "time_step_s": first.map(|r| r.time_step),
+        "replicas": done.iter().map(|r| r.properties.clone()).collect::<Vec<_>>(),
+    });
+    if let Some(r) = first {
+        if let serde_json::Value::Object(map) = &r.properties {
+            for key in map.keys() {
+                match mean_and_spread(&done, key) {
+                    Some((mean, spread)) => {
+                        summary[key] = mean;
+                        summary[format!("{key}_std")] = spread;
+                    }
+                    // Flags and nulls: the first replica's value.
+                    None => summary[key] = map[key].clone(),
                 }
             }
-            summary["replicas"] = json!([p]);
-            summary["fractured"] = json!(r.fractured);
-            summary["sensor_positions_m"] = json!(sensors);
-            r.steps
-        })
-    };
-    summary["time_step_s"] = json!(sim.dt());
+        }
+    }
     summary["wall_seconds"] = json!(start.elapsed().as_secs_f64());
     summary["setup_seconds"] = json!(setup_seconds);
     summary["test_seconds"] = json!(test_start.elapsed().as_secs_f64());
-    let result = match outcome {
-        Ok(steps) => {
-            summary["steps"] = json!(steps);
-            log.push_str(&format!(
-                "finished: {steps} steps in {:.2} s\n",
-                start.elapsed().as_secs_f64()
-            ));
-            Ok(dir.clone())
-        }
-        Err(e) => {
-            summary["error"] = json!(e.to_string());
-            summary["steps"] = json!(sim.step_count());
-            log.push_str(&format!("failed: {e}\n"));
-            Err(RunError::Failed(format!("{}: {e}", dir.display())))
-        }
-    };
+    if let Some(e) = &failure {
+        summary["error"] = json!(e);
+    }
+    log.push_str(&format!(
+        "{:.2} s in all, {setup_seconds:.2} s of it packing and cutting\n",
+        start.elapsed().as_secs_f64()
+    ));
     std::fs::write(
         dir.join("summary.json"),
         serde_json::to_string_pretty(&summary).expect("serialises"),
     )
     .map_err(io)?;
     std::fs::write(dir.join("log.txt"), log).map_err(io)?;
-    result
+    match failure {
+        None => Ok(dir),
+        Some(e) => Err(RunError::Failed(format!("{}: {e}", dir.display()))),
+    }
 }

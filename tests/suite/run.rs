@@ -140,3 +140,48 @@ fn bad_experiment_files_name_the_file_and_field() {
         "no run folder for bad input"
     );
 }
+
+#[test]
+fn replicas_are_cut_at_different_places_and_averaged() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("t.toml");
+    std::fs::write(
+        &file,
+        TENSILE.replace(
+            "shape = \"shear-block\"",
+            "shape = \"shear-block\"\nreplicas = 3",
+        ),
+    )
+    .unwrap();
+    let runs = dir.path().join("runs");
+    let out = demcal(&[
+        "run",
+        file.to_str().unwrap(),
+        "--out",
+        runs.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let run = runs.join("0001-tensile");
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
+    let reps = summary["replicas"].as_array().unwrap();
+    assert_eq!(reps.len(), 3);
+    let e: Vec<f64> = reps
+        .iter()
+        .map(|r| r["youngs_modulus_pa"].as_f64().unwrap())
+        .collect();
+    assert!(
+        e[0] != e[1] && e[1] != e[2],
+        "different places give different specimens: {e:?}"
+    );
+    let mean = e.iter().sum::<f64>() / 3.0;
+    assert!((summary["youngs_modulus_pa"].as_f64().unwrap() / mean - 1.0).abs() < 1e-12);
+    assert!(summary["youngs_modulus_pa_std"].as_f64().unwrap() > 0.0);
+    for f in ["curve.csv", "curve-2.csv", "curve-3.csv", "plot-3.svg"] {
+        assert!(run.join(f).exists(), "{f} missing");
+    }
+}
