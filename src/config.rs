@@ -41,6 +41,18 @@ pub struct ExperimentFile {
     pub tensile: Option<TensileConfig>,
     /// Drop test settings.
     pub drop: Option<DropConfig>,
+    /// What to write besides the summary and curves.
+    #[serde(default)]
+    pub output: OutputConfig,
+}
+
+/// Optional outputs.
+#[derive(Clone, Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OutputConfig {
+    /// Write a ParaView (VTK) frame every this many steps (0: none).
+    #[serde(default)]
+    pub vtk_every: u64,
 }
 
 /// Where the spheres come from and which shape is cut.

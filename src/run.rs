@@ -174,6 +174,10 @@ fn run_replica(
     } else {
         format!("-{}", k + 1)
     };
+    let frames = (cfg.output.vtk_every > 0).then(|| crate::experiment::vtk::Frames {
+        dir: dir.join(format!("vtk{suffix}")),
+        every: cfg.output.vtk_every,
+    });
     let csv = dir.join(format!("curve{suffix}.csv"));
     let svg = dir.join(format!("plot{suffix}.svg"));
     let io = |e: std::io::Error| format!("{}: {e}", dir.display());
@@ -229,6 +233,7 @@ fn run_replica(
             sample_every: t.sample_every,
             modulus_window: (0.1, 0.5),
             max_steps: t.max_steps,
+            frames,
         };
         let r = pool
             .install(|| run_tensile(&mut sim, &spec))

@@ -32,6 +32,8 @@ pub struct DropSpec {
     pub sample_every: u64,
     /// Hard limit on integrated steps.
     pub max_steps: u64,
+    /// ParaView frames (integrated steps only), if wanted.
+    pub frames: Option<super::vtk::Frames>,
 }
 
 impl Default for DropSpec {
@@ -45,6 +47,7 @@ impl Default for DropSpec {
             landing_gap: 0.05,
             sample_every: 100,
             max_steps: 50_000_000,
+            frames: None,
         }
     }
 }
@@ -174,8 +177,20 @@ pub fn run_drop(
             last_vz = v.z - g * t;
             continue;
         }
+        if spec
+            .frames
+            .as_ref()
+            .is_some_and(|f| f.due_next(result.steps))
+        {
+            sim.record_next_step();
+        }
         sim.step()?;
         result.steps += 1;
+        if let Some(f) = spec.frames.as_ref().filter(|f| f.due(result.steps)) {
+            if let Err(e) = f.write(sim) {
+                tracing::warn!("VTK frame: {e}");
+            }
+        }
         let touching = sim.wall_load(0) != DVec3::ZERO;
         if in_contact && !touching {
             left_at = sim.time();

@@ -6,3 +6,4 @@ pub mod output;
 pub mod properties;
 pub mod sensors;
 pub mod tensile;
+pub mod vtk;

@@ -35,6 +35,8 @@ pub struct TensileSpec {
     pub modulus_window: (f64, f64),
     /// Hard limit on steps.
     pub max_steps: u64,
+    /// ParaView frames, if wanted.
+    pub frames: Option<super::vtk::Frames>,
 }
 
 /// One recorded point of the curve.
@@ -135,11 +137,19 @@ pub fn run_tensile(sim: &mut Simulation, spec: &TensileSpec) -> Result<TensileRe
             1.0
         };
         sim.set_group_velocity(TOP, spec.velocity * ramp);
-        if (step + 1) % spec.sample_every == 0 {
+        if (step + 1) % spec.sample_every == 0
+            || spec.frames.as_ref().is_some_and(|f| f.due_next(step))
+        {
             sim.record_next_step();
         }
         broken_total += sim.step()?.bonds_broken;
         step += 1;
+        if let Some(f) = spec.frames.as_ref().filter(|f| f.due(step)) {
+            // A frame that cannot be written does not stop the test.
+            if let Err(e) = f.write(sim) {
+                tracing::warn!("VTK frame: {e}");
+            }
+        }
         if step % spec.sample_every != 0 {
             continue;
         }

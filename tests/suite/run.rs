@@ -185,3 +185,55 @@ fn replicas_are_cut_at_different_places_and_averaged() {
         assert!(run.join(f).exists(), "{f} missing");
     }
 }
+
+#[test]
+fn vtk_frames_hold_the_spheres_and_intact_bonds() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("t.toml");
+    std::fs::write(&file, format!("{TENSILE}\n[output]\nvtk_every = 500\n")).unwrap();
+    let runs = dir.path().join("runs");
+    let out = demcal(&[
+        "run",
+        file.to_str().unwrap(),
+        "--out",
+        runs.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let run = runs.join("0001-tensile");
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
+    let mut frames: Vec<_> = std::fs::read_dir(run.join("vtk"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    frames.sort();
+    let steps = summary["steps"].as_u64().unwrap();
+    assert_eq!(
+        frames.len() as u64,
+        steps / 500,
+        "one frame every 500 steps"
+    );
+    let first = std::fs::read_to_string(&frames[0]).unwrap();
+    let last = std::fs::read_to_string(frames.last().unwrap()).unwrap();
+    let count = |text: &str, key: &str| -> usize {
+        text.lines()
+            .find(|l| l.starts_with(key))
+            .and_then(|l| l.split_whitespace().nth(1))
+            .unwrap()
+            .parse()
+            .unwrap()
+    };
+    assert!(first.starts_with("# vtk DataFile Version 3.0"));
+    assert_eq!(
+        count(&first, "POINTS"),
+        summary["particles"].as_u64().unwrap() as usize
+    );
+    assert_eq!(count(&first, "CELL_DATA"), count(&first, "LINES"));
+    // The specimen breaks: fewer intact bonds in the last frame than in the first.
+    assert!(count(&last, "LINES") < count(&first, "LINES"));
+    assert!(count(&first, "LINES") <= summary["bonds"].as_u64().unwrap() as usize);
+}

@@ -39,6 +39,7 @@ fn spec(r: f64, area: f64, gauge_length: f64, sensors: Vec<f64>, velocity: f64) 
         sample_every: 20,
         modulus_window: (0.1, 1.0),
         max_steps: 2_000_000,
+        frames: None,
     }
 }
 
