@@ -29,6 +29,30 @@ fn demcal(args: &[&str]) -> std::process::Output {
         .unwrap()
 }
 
+/// Write `text` as an experiment file, run it, and return the temp dir, the run folder and
+/// its summary.
+fn run_experiment(text: &str) -> (tempfile::TempDir, std::path::PathBuf, serde_json::Value) {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("t.toml");
+    std::fs::write(&file, text).unwrap();
+    let runs = dir.path().join("runs");
+    let out = demcal(&[
+        "run",
+        file.to_str().unwrap(),
+        "--out",
+        runs.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let run = runs.join("0001-tensile");
+    let summary =
+        serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
+    (dir, run, summary)
+}
+
 #[test]
 fn a_tensile_file_makes_a_run_folder_with_its_results() {
     let dir = tempfile::tempdir().unwrap();
@@ -143,31 +167,10 @@ fn bad_experiment_files_name_the_file_and_field() {
 
 #[test]
 fn replicas_are_cut_at_different_places_and_averaged() {
-    let dir = tempfile::tempdir().unwrap();
-    let file = dir.path().join("t.toml");
-    std::fs::write(
-        &file,
-        TENSILE.replace(
-            "shape = \"shear-block\"",
-            "shape = \"shear-block\"\nreplicas = 3",
-        ),
-    )
-    .unwrap();
-    let runs = dir.path().join("runs");
-    let out = demcal(&[
-        "run",
-        file.to_str().unwrap(),
-        "--out",
-        runs.to_str().unwrap(),
-    ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let run = runs.join("0001-tensile");
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
+    let (_dir, run, summary) = run_experiment(&TENSILE.replace(
+        "shape = \"shear-block\"",
+        "shape = \"shear-block\"\nreplicas = 3",
+    ));
     let reps = summary["replicas"].as_array().unwrap();
     assert_eq!(reps.len(), 3);
     let e: Vec<f64> = reps
@@ -188,24 +191,7 @@ fn replicas_are_cut_at_different_places_and_averaged() {
 
 #[test]
 fn vtk_frames_hold_the_spheres_and_intact_bonds() {
-    let dir = tempfile::tempdir().unwrap();
-    let file = dir.path().join("t.toml");
-    std::fs::write(&file, format!("{TENSILE}\n[output]\nvtk_every = 500\n")).unwrap();
-    let runs = dir.path().join("runs");
-    let out = demcal(&[
-        "run",
-        file.to_str().unwrap(),
-        "--out",
-        runs.to_str().unwrap(),
-    ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let run = runs.join("0001-tensile");
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
+    let (_dir, run, summary) = run_experiment(&format!("{TENSILE}\n[output]\nvtk_every = 500\n"));
     let mut frames: Vec<_> = std::fs::read_dir(run.join("vtk"))
         .unwrap()
         .map(|e| e.unwrap().path())
