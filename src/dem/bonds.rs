@@ -16,17 +16,6 @@ use std::f64::consts::PI;
 /// `broken_step` value of an intact bond.
 pub const INTACT: u32 = u32::MAX;
 
-/// Constants of one bond, fixed when it is made.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct BondSpring {
-    /// Particle pair `[i, j]`, `i < j`.
-    pub pair: [u32; 2],
-    /// Rest length `L0`, m: the centre distance when the bond was made.
-    pub rest_length: f64,
-    /// Normal dashpot coefficient for the tension spring, N·s/m.
-    pub damping: f64,
-}
-
 /// Force of one pair interaction in the last step.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct PairForce {
@@ -52,10 +41,15 @@ struct Chunk {
 /// twice. Bonds added later (re-bonding) are gathered through the incidence lists.
 #[derive(Clone, Debug, Default)]
 pub struct Bonds {
-    /// Constants per bond.
-    pub springs: Vec<BondSpring>,
-    /// Incremental shear displacement in the bond's tangent plane, m.
-    pub shear_displacement: Vec<DVec3>,
+    /// Particle pair `[i, j]`, `i < j`, per bond.
+    pub pairs: Vec<[u32; 2]>,
+    /// Rest length `L0` per bond, m: the centre distance when the bond was made.
+    pub rest_length: Vec<f64>,
+    /// Normal dashpot coefficient of the tension spring per bond, N·s/m.
+    pub damping: Vec<f64>,
+    /// Incremental shear displacement in the bond's tangent plane, m, as x, y and z
+    /// components per bond (see [`Bonds::shear_displacement`]).
+    pub shear: [Vec<f64>; 3],
     /// Step in which the bond broke, or [`INTACT`].
     pub broken_step: Vec<u32>,
     /// Forces of the last step.
@@ -91,12 +85,12 @@ pub fn effective_mass(mi: f64, mj: f64) -> f64 {
 impl Bonds {
     /// Number of bonds, intact and broken.
     pub fn len(&self) -> usize {
-        self.springs.len()
+        self.pairs.len()
     }
 
     /// True when there are no bonds.
     pub fn is_empty(&self) -> bool {
-        self.springs.is_empty()
+        self.pairs.is_empty()
     }
 
     /// Number of intact bonds.
@@ -113,7 +107,21 @@ impl Bonds {
     /// Particles joined by bond `b`.
     #[inline]
     pub fn pair(&self, b: usize) -> [usize; 2] {
-        self.springs[b].pair.map(|v| v as usize)
+        self.pairs[b].map(|v| v as usize)
+    }
+
+    /// Shear displacement of bond `b`, m.
+    #[inline]
+    pub fn shear_displacement(&self, b: usize) -> DVec3 {
+        DVec3::new(self.shear[0][b], self.shear[1][b], self.shear[2][b])
+    }
+
+    /// Set the shear displacement of bond `b`, m.
+    #[inline]
+    pub fn set_shear_displacement(&mut self, b: usize, u: DVec3) {
+        self.shear[0][b] = u.x;
+        self.shear[1][b] = u.y;
+        self.shear[2][b] = u.z;
     }
 
     /// Bond id joining particles `i` and `j`, if any (O(degree)). Where a pair was bonded
@@ -129,7 +137,7 @@ impl Bonds {
             .iter()
             .rev()
             .map(|e| (e & INDEX) as usize)
-            .find(|&b| self.springs[b].pair == [a as u32, c as u32])
+            .find(|&b| self.pairs[b] == [a as u32, c as u32])
     }
 
     /// Ids of all bonds of particle `p`, intact or broken.
@@ -153,14 +161,13 @@ impl Bonds {
         );
         let (a, c) = if i < j { (i, j) } else { (j, i) };
         let d = (particles.position[a] - particles.position[c]).length();
-        let mut spring = BondSpring {
-            pair: [a as u32, c as u32],
-            rest_length: d,
-            damping: 0.0,
-        };
-        set_constants(&mut spring, particles, params);
-        self.springs.push(spring);
-        self.shear_displacement.push(DVec3::ZERO);
+        let pair = [a as u32, c as u32];
+        self.pairs.push(pair);
+        self.rest_length.push(d);
+        self.damping.push(damping(pair, d, particles, params));
+        for u in self.shear.iter_mut() {
+            u.push(0.0);
+        }
         self.broken_step.push(INTACT);
         self.output.push(PairForce::default());
         self.len() - 1
@@ -168,18 +175,17 @@ impl Bonds {
 
     /// Rebuild the per-particle incidence and the pass chunks after bonds were added.
     pub fn rebuild_incidence(&mut self, n_particles: usize) {
-        let m = self.springs.len();
+        let m = self.pairs.len();
         let mut sorted_len = 0;
         while sorted_len < m
-            && (sorted_len == 0
-                || self.springs[sorted_len - 1].pair < self.springs[sorted_len].pair)
+            && (sorted_len == 0 || self.pairs[sorted_len - 1] < self.pairs[sorted_len])
         {
             sorted_len += 1;
         }
         self.sorted_len = sorted_len;
         let mut first_offsets = vec![0u32; n_particles + 1];
-        for s in &self.springs[..sorted_len] {
-            first_offsets[s.pair[0] as usize + 1] += 1;
+        for s in &self.pairs[..sorted_len] {
+            first_offsets[s[0] as usize + 1] += 1;
         }
         for p in 0..n_particles {
             first_offsets[p + 1] += first_offsets[p];
@@ -211,7 +217,7 @@ impl Bonds {
         let mut internal = vec![false; m];
         for c in &chunks {
             for b in c.bonds.clone() {
-                internal[b] = c.particles.contains(&(self.springs[b].pair[1] as usize));
+                internal[b] = c.particles.contains(&(self.pairs[b][1] as usize));
             }
         }
         // Lookup entries: every bond at its second member, bonds outside the prefix also at
@@ -219,12 +225,12 @@ impl Bonds {
         let build = |skip_internal: bool| {
             let mut count = vec![0u32; n_particles + 1];
             let keep = |b: usize| !(skip_internal && internal[b]);
-            for (b, s) in self.springs.iter().enumerate() {
+            for (b, s) in self.pairs.iter().enumerate() {
                 if keep(b) {
-                    count[s.pair[1] as usize + 1] += 1;
+                    count[s[1] as usize + 1] += 1;
                 }
                 if b >= sorted_len {
-                    count[s.pair[0] as usize + 1] += 1;
+                    count[s[0] as usize + 1] += 1;
                 }
             }
             for p in 0..n_particles {
@@ -233,14 +239,14 @@ impl Bonds {
             let offsets = count.clone();
             let mut fill = count;
             let mut entries = vec![0u32; offsets[n_particles] as usize];
-            for (b, s) in self.springs.iter().enumerate() {
+            for (b, s) in self.pairs.iter().enumerate() {
                 if b >= sorted_len {
-                    let a = s.pair[0] as usize;
+                    let a = s[0] as usize;
                     entries[fill[a] as usize] = b as u32;
                     fill[a] += 1;
                 }
                 if keep(b) {
-                    let c = s.pair[1] as usize;
+                    let c = s[1] as usize;
                     entries[fill[c] as usize] = b as u32 | super::incidence::SECOND;
                     fill[c] += 1;
                 }
@@ -264,8 +270,8 @@ impl Bonds {
     /// Recompute every stiffness and dashpot coefficient (after masses or the micro-modulus
     /// changed, e.g. density scaling).
     pub fn refresh_constants(&mut self, particles: &Particles, params: &BondParams) {
-        for s in self.springs.iter_mut() {
-            set_constants(s, particles, params);
+        for b in 0..self.len() {
+            self.damping[b] = damping(self.pairs[b], self.rest_length[b], particles, params);
         }
     }
 
@@ -286,15 +292,15 @@ impl Bonds {
     }
 
     /// Bytes held per bond by these arrays (incidence included).
-    pub const BYTES_PER_BOND: usize = 24 + 24 + 4 + 48 + 4;
+    pub const BYTES_PER_BOND: usize = 8 + 8 + 8 + 24 + 4 + 48 + 4;
 }
 
-fn set_constants(s: &mut BondSpring, particles: &Particles, params: &BondParams) {
-    let [i, j] = s.pair.map(|v| v as usize);
-    let k =
-        params.micro_modulus * bond_area(particles.radius[i], particles.radius[j]) / s.rest_length;
+/// Dashpot coefficient `2 ζ √(k m*)` of a bond between `pair` with rest length `l0`, N·s/m.
+fn damping(pair: [u32; 2], l0: f64, particles: &Particles, params: &BondParams) -> f64 {
+    let [i, j] = pair.map(|v| v as usize);
+    let k = params.micro_modulus * bond_area(particles.radius[i], particles.radius[j]) / l0;
     let m = effective_mass(particles.mass[i], particles.mass[j]);
-    s.damping = 2.0 * params.damping_ratio * (k * m).sqrt();
+    2.0 * params.damping_ratio * (k * m).sqrt()
 }
 
 /// Constants of the bond law shared by every bond in one step.
@@ -309,8 +315,8 @@ pub(crate) struct BondLaw {
     pub shear_strength_pi: f64,
     pub check_shear: bool,
     pub dt: f64,
-    /// The CPU has AVX2 (wider SIMD for the bond law).
-    pub avx2: bool,
+    /// Widest SIMD the CPU offers for the bond law.
+    pub simd: Simd,
 }
 
 impl BondLaw {
@@ -325,22 +331,54 @@ impl BondLaw {
             shear_strength_pi: p.shear_strength.unwrap_or(f64::INFINITY) * PI,
             check_shear: p.shear_strength.is_some(),
             dt,
-            avx2: detect_avx2(),
+            simd: Simd::detect(),
         }
     }
 }
 
-fn detect_avx2() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        static AVX2: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-        *AVX2.get_or_init(|| {
-            std::arch::is_x86_feature_detected!("avx2")
-                && std::env::var_os("DEMCAL_NO_AVX2").is_none()
+/// SIMD instruction sets the bond law can be compiled for, narrowest first.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub(crate) enum Simd {
+    /// SSE2, on every x86-64 (and the portable code elsewhere).
+    Baseline,
+    /// AVX2, 4 lanes of f64.
+    Avx2,
+    /// AVX-512 (F, DQ, VL), 8 lanes of f64.
+    Avx512,
+}
+
+impl Simd {
+    /// The widest set this CPU has. `DEMCAL_SIMD=baseline|avx2` caps it (for comparisons).
+    pub fn detect() -> Self {
+        static CHOICE: std::sync::OnceLock<Simd> = std::sync::OnceLock::new();
+        *CHOICE.get_or_init(|| {
+            let cap = std::env::var("DEMCAL_SIMD").ok();
+            let best = Self::available();
+            match cap.as_deref() {
+                Some("baseline") => Simd::Baseline,
+                Some("avx2") if best == Simd::Avx512 => Simd::Avx2,
+                _ => best,
+            }
         })
     }
-    #[cfg(not(target_arch = "x86_64"))]
-    false
+
+    /// The widest set this CPU reports.
+    pub fn available() -> Self {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f")
+                && std::arch::is_x86_feature_detected!("avx512dq")
+                && std::arch::is_x86_feature_detected!("avx512vl")
+                && std::arch::is_x86_feature_detected!("avx2")
+            {
+                return Simd::Avx512;
+            }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                return Simd::Avx2;
+            }
+        }
+        Simd::Baseline
+    }
 }
 
 /// What one bond pass produced.
@@ -353,18 +391,68 @@ pub(crate) struct BondPassResult {
 const BOND_CHUNK: usize = 2048;
 
 struct BondCtx<'a> {
-    pos: &'a [DVec3],
-    vel: &'a [DVec3],
-    omega: &'a [DVec3],
-    rad: &'a [f64],
+    particles: ParticleView<'a>,
     law: &'a BondLaw,
     step: u32,
     energy: bool,
     record: bool,
 }
 
-/// Compute every intact bond's force into its own slot (parallel over bonds, no shared
-/// writes), updating shear displacements and marking breaks with `step`.
+/// The bonds of one chunk or block: constants shared, state (shear displacement, break step)
+/// mutable.
+struct BondSlice<'a> {
+    pairs: &'a [[u32; 2]],
+    rest_length: &'a [f64],
+    damping: &'a [f64],
+    shear: [&'a mut [f64]; 3],
+    broken: &'a mut [u32],
+}
+
+impl<'a> BondSlice<'a> {
+    fn len(&self) -> usize {
+        self.pairs.len()
+    }
+
+    /// Split off the first `n` bonds.
+    fn split_off_front(&mut self, n: usize) -> BondSlice<'a> {
+        let (p, rest_p) = self.pairs.split_at(n);
+        let (l, rest_l) = self.rest_length.split_at(n);
+        let (g, rest_g) = self.damping.split_at(n);
+        self.pairs = rest_p;
+        self.rest_length = rest_l;
+        self.damping = rest_g;
+        let [ux, uy, uz] = std::mem::take(&mut self.shear).map(|u| u.split_at_mut(n));
+        self.shear = [ux.1, uy.1, uz.1];
+        let (b, rest_b) = std::mem::take(&mut self.broken).split_at_mut(n);
+        self.broken = rest_b;
+        BondSlice {
+            pairs: p,
+            rest_length: l,
+            damping: g,
+            shear: [ux.0, uy.0, uz.0],
+            broken: b,
+        }
+    }
+
+    /// Bonds `range`, borrowed.
+    fn sub(&mut self, range: std::ops::Range<usize>) -> BondSlice<'_> {
+        let [ux, uy, uz] = &mut self.shear;
+        BondSlice {
+            pairs: &self.pairs[range.clone()],
+            rest_length: &self.rest_length[range.clone()],
+            damping: &self.damping[range.clone()],
+            shear: [
+                &mut ux[range.clone()],
+                &mut uy[range.clone()],
+                &mut uz[range.clone()],
+            ],
+            broken: &mut self.broken[range],
+        }
+    }
+}
+
+/// Compute every intact bond's force (parallel over chunks, no shared writes), updating
+/// shear displacements and marking breaks with `step`.
 pub(crate) fn bond_pass(
     bonds: &mut Bonds,
     particles: &Particles,
@@ -374,10 +462,12 @@ pub(crate) fn bond_pass(
     record: bool,
 ) -> BondPassResult {
     let ctx = BondCtx {
-        pos: &particles.position,
-        vel: &particles.velocity,
-        omega: &particles.angular_velocity,
-        rad: &particles.radius,
+        particles: ParticleView {
+            pos: &particles.position,
+            vel: &particles.velocity,
+            omega: &particles.angular_velocity,
+            rad: &particles.radius,
+        },
         law,
         step,
         energy,
@@ -385,34 +475,26 @@ pub(crate) fn bond_pass(
     };
     // Split every array along the chunk boundaries into disjoint mutable pieces.
     let mut work = Vec::with_capacity(bonds.chunks.len());
-    let (mut out, mut shear, mut broken, mut sums) = (
-        &mut bonds.output[..],
-        &mut bonds.shear_displacement[..],
-        &mut bonds.broken_step[..],
-        &mut bonds.first_sum[..],
-    );
+    let [ux, uy, uz] = &mut bonds.shear;
+    let mut all = BondSlice {
+        pairs: &bonds.pairs,
+        rest_length: &bonds.rest_length,
+        damping: &bonds.damping,
+        shear: [&mut ux[..], &mut uy[..], &mut uz[..]],
+        broken: &mut bonds.broken_step,
+    };
+    let (mut out, mut sums) = (&mut bonds.output[..], &mut bonds.first_sum[..]);
     for c in &bonds.chunks {
         let nb = c.bonds.len();
         let (o, rest) = std::mem::take(&mut out).split_at_mut(nb);
         out = rest;
-        let (u, rest) = std::mem::take(&mut shear).split_at_mut(nb);
-        shear = rest;
-        let (st, rest) = std::mem::take(&mut broken).split_at_mut(nb);
-        broken = rest;
         let (sm, rest) = std::mem::take(&mut sums).split_at_mut(c.particles.len());
         sums = rest;
-        work.push((
-            o,
-            &bonds.springs[c.bonds.clone()],
-            u,
-            st,
-            sm,
-            c.particles.start,
-        ));
+        work.push((o, all.split_off_front(nb), sm, c.particles.start));
     }
     let partial: Vec<BondPassResult> = work
         .into_par_iter()
-        .map(|(o, springs, u, st, sm, p0)| bond_chunk(o, springs, u, st, sm, p0, &ctx))
+        .map(|(o, slice, sm, p0)| bond_chunk(o, slice, sm, p0, &ctx))
         .collect();
     partial
         .into_iter()
@@ -422,14 +504,16 @@ pub(crate) fn bond_pass(
         })
 }
 
-/// Bonds evaluated together: gathered into structure-of-arrays blocks so that the bond law
-/// is a straight loop over arrays, which the compiler turns into SIMD code (4 lanes with
-/// AVX2 where the CPU has it, chosen at run time; 2 lanes with the SSE2 of every x86-64).
-/// Both paths do the same IEEE operations in the same order (no fused multiply-add), so
-/// results do not depend on which one runs.
+/// Bonds evaluated together: BLOCK consecutive bonds at a time. The particle data of each
+/// pair are gathered into structure-of-arrays lanes; the bond constants, the shear
+/// displacement and the break state are read and written in place. The bond law is then a
+/// straight loop over arrays, which the compiler turns into SIMD code (8 lanes with AVX-512
+/// or 4 with AVX2 where the CPU has them, chosen at run time; 2 lanes with the SSE2 of every
+/// x86-64). All paths do the same IEEE operations in the same order (no fused multiply-add,
+/// exact selects for masking), so results do not depend on which one runs.
 const BLOCK: usize = 64;
 
-/// One block of bonds in structure-of-arrays form: inputs, then outputs.
+/// The particle data of one block of bonds, lane by lane, and the forces the law produced.
 struct Block {
     dx: [f64; BLOCK],
     dy: [f64; BLOCK],
@@ -440,11 +524,6 @@ struct Block {
     sx: [f64; BLOCK],
     sy: [f64; BLOCK],
     sz: [f64; BLOCK],
-    ux: [f64; BLOCK],
-    uy: [f64; BLOCK],
-    uz: [f64; BLOCK],
-    l0: [f64; BLOCK],
-    gamma: [f64; BLOCK],
     rm: [f64; BLOCK],
     fx: [f64; BLOCK],
     fy: [f64; BLOCK],
@@ -452,16 +531,14 @@ struct Block {
     mx: [f64; BLOCK],
     my: [f64; BLOCK],
     mz: [f64; BLOCK],
-    failed: [bool; BLOCK],
     energy: [f64; BLOCK],
 }
 
 impl Block {
     fn new() -> Box<Self> {
         let z = [0.0; BLOCK];
-        // Unused lanes hold a harmless unit bond.
         Box::new(Block {
-            dx: [1.0; BLOCK],
+            dx: z,
             dy: z,
             dz: z,
             vx: z,
@@ -470,11 +547,6 @@ impl Block {
             sx: z,
             sy: z,
             sz: z,
-            ux: z,
-            uy: z,
-            uz: z,
-            l0: [1.0; BLOCK],
-            gamma: z,
             rm: z,
             fx: z,
             fy: z,
@@ -482,21 +554,60 @@ impl Block {
             mx: z,
             my: z,
             mz: z,
-            failed: [false; BLOCK],
             energy: z,
         })
     }
 
-    /// The bond law (seed §4.1.2; DESIGN "Interaction laws") on every lane.
+    /// Gather the pair data of `pairs` (at most BLOCK bonds) into the lanes.
     #[inline(always)]
-    fn evaluate_lanes(&mut self, law: &BondLaw) {
+    fn gather(&mut self, pairs: &[[u32; 2]], particles: &ParticleView) {
+        let ParticleView {
+            pos,
+            vel,
+            omega,
+            rad,
+        } = *particles;
+        let n = pos.len();
+        let (vel, omega, rad) = (&vel[..n], &omega[..n], &rad[..n]);
+        for (t, pair) in pairs.iter().enumerate().take(BLOCK) {
+            let [i, j] = pair.map(|v| v as usize);
+            assert!(i < n && j < n);
+            let (ri, rj) = (rad[i], rad[j]);
+            let (pi, pj) = (pos[i], pos[j]);
+            let (vi, vj) = (vel[i], vel[j]);
+            let (wi, wj) = (omega[i], omega[j]);
+            self.dx[t] = pi.x - pj.x;
+            self.dy[t] = pi.y - pj.y;
+            self.dz[t] = pi.z - pj.z;
+            self.vx[t] = vi.x - vj.x;
+            self.vy[t] = vi.y - vj.y;
+            self.vz[t] = vi.z - vj.z;
+            self.sx[t] = ri * wi.x + rj * wj.x;
+            self.sy[t] = ri * wi.y + rj * wj.y;
+            self.sz[t] = ri * wi.z + rj * wj.z;
+            self.rm[t] = 0.5 * (ri + rj);
+        }
+    }
+
+    /// The bond law (seed §4.1.2; DESIGN "Interaction laws") on the lanes of `bonds` (at
+    /// most BLOCK). Updates the shear displacements and break steps in place: a bond already
+    /// broken keeps zero force and zero shear displacement; one whose strain first exceeds
+    /// the limit gets `broken = step`. Returns the number of bonds that broke.
+    #[inline(always)]
+    fn evaluate_lanes(&mut self, law: &BondLaw, step: u32, bonds: &mut BondSlice) -> u32 {
         let dt = law.dt;
-        for t in 0..BLOCK {
+        let n = bonds.len().min(BLOCK);
+        let (l0s, gammas) = (&bonds.rest_length[..n], &bonds.damping[..n]);
+        let [ux_s, uy_s, uz_s] = &mut bonds.shear;
+        let (ux_s, uy_s, uz_s) = (&mut ux_s[..n], &mut uy_s[..n], &mut uz_s[..n]);
+        let broken = &mut bonds.broken[..n];
+        let mut newly_broken = 0u32;
+        for t in 0..n {
             let d = (self.dx[t] * self.dx[t] + self.dy[t] * self.dy[t] + self.dz[t] * self.dz[t])
                 .sqrt();
             let inv_d = 1.0 / d;
             let (nx, ny, nz) = (self.dx[t] * inv_d, self.dy[t] * inv_d, self.dz[t] * inv_d);
-            let l0 = self.l0[t];
+            let l0 = l0s[t];
             let stretch = d - l0;
             // Relative velocity of the contact points (seed eq. 2.21–2.22):
             // v_rel = v_i − v_j − (r_i ω_i + r_j ω_j) × n.
@@ -508,7 +619,7 @@ impl Block {
             let (tx, ty, tz) = (vx - vn * nx, vy - vn * ny, vz - vn * nz);
             let rm = self.rm[t];
             let k_t = law.micro_modulus_pi * rm * rm / l0;
-            let gamma = self.gamma[t];
+            let gamma = gammas[t];
             // Tension or compression spring ("Zugfeder" / "Druckfeder").
             let compressed = stretch < 0.0;
             let k_n = if compressed {
@@ -523,10 +634,10 @@ impl Block {
             };
             // Keep the shear displacement in the current tangent plane (projection; the
             // length change is second order in the rotation per step), add this step's part.
-            let un = self.ux[t] * nx + self.uy[t] * ny + self.uz[t] * nz;
-            let ux = self.ux[t] - un * nx + tx * dt;
-            let uy = self.uy[t] - un * ny + ty * dt;
-            let uz = self.uz[t] - un * nz + tz * dt;
+            let un = ux_s[t] * nx + uy_s[t] * ny + uz_s[t] * nz;
+            let ux = ux_s[t] - un * nx + tx * dt;
+            let uy = uy_s[t] - un * ny + ty * dt;
+            let uz = uz_s[t] - un * nz + tz * dt;
             let k_s = k_t * law.shear_ratio;
             let gamma_s = gamma * law.shear_damping_factor;
             let (fsx, fsy, fsz) = (
@@ -535,116 +646,134 @@ impl Block {
                 -k_s * uz - gamma_s * tz,
             );
             let f_n = -(k_n * stretch + gamma_n * vn);
-            self.fx[t] = f_n * nx + fsx;
-            self.fy[t] = f_n * ny + fsy;
-            self.fz[t] = f_n * nz + fsz;
-            self.mx[t] = ny * fsz - nz * fsy;
-            self.my[t] = nz * fsx - nx * fsz;
-            self.mz[t] = nx * fsy - ny * fsx;
-            self.ux[t] = ux;
-            self.uy[t] = uy;
-            self.uz[t] = uz;
             let limit = law.shear_strength_pi * rm * rm;
             // Tension-only failure: a compressed bond never breaks.
-            self.failed[t] = (stretch > law.max_strain * l0)
+            let fails = (stretch > law.max_strain * l0)
                 | (law.check_shear & (fsx * fsx + fsy * fsy + fsz * fsz > limit * limit));
+            let intact = broken[t] == INTACT;
+            let breaks = intact & fails;
+            let acts = intact & !fails;
+            let z = |x: f64| if acts { x } else { 0.0 };
+            self.fx[t] = z(f_n * nx + fsx);
+            self.fy[t] = z(f_n * ny + fsy);
+            self.fz[t] = z(f_n * nz + fsz);
+            self.mx[t] = z(ny * fsz - nz * fsy);
+            self.my[t] = z(nz * fsx - nx * fsz);
+            self.mz[t] = z(nx * fsy - ny * fsx);
+            ux_s[t] = z(ux);
+            uy_s[t] = z(uy);
+            uz_s[t] = z(uz);
             self.energy[t] =
-                0.5 * k_n * stretch * stretch + 0.5 * k_s * (ux * ux + uy * uy + uz * uz);
+                z(0.5 * k_n * stretch * stretch + 0.5 * k_s * (ux * ux + uy * uy + uz * uz));
+            broken[t] = if breaks { step } else { broken[t] };
+            newly_broken += breaks as u32;
         }
+        newly_broken
     }
+}
 
-    /// The same loop compiled for AVX2 (4 lanes).
+/// Positions, velocities, angular velocities and radii of all particles.
+#[derive(Clone, Copy)]
+struct ParticleView<'a> {
+    pos: &'a [DVec3],
+    vel: &'a [DVec3],
+    omega: &'a [DVec3],
+    rad: &'a [f64],
+}
+
+/// Gather and evaluate one block; the same code compiled for each SIMD width.
+#[inline(always)]
+fn block_kernel(
+    block: &mut Block,
+    particles: &ParticleView,
+    law: &BondLaw,
+    step: u32,
+    bonds: &mut BondSlice,
+) -> u32 {
+    block.gather(bonds.pairs, particles);
+    block.evaluate_lanes(law, step, bonds)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn block_kernel_avx2(
+    block: &mut Block,
+    particles: &ParticleView,
+    law: &BondLaw,
+    step: u32,
+    bonds: &mut BondSlice,
+) -> u32 {
+    block_kernel(block, particles, law, step, bonds)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512dq,avx512vl,avx2")]
+unsafe fn block_kernel_avx512(
+    block: &mut Block,
+    particles: &ParticleView,
+    law: &BondLaw,
+    step: u32,
+    bonds: &mut BondSlice,
+) -> u32 {
+    block_kernel(block, particles, law, step, bonds)
+}
+
+/// Gather and evaluate one block with the widest SIMD the CPU offers.
+#[inline(never)]
+fn run_block(
+    block: &mut Block,
+    particles: &ParticleView,
+    law: &BondLaw,
+    step: u32,
+    bonds: &mut BondSlice,
+) -> u32 {
     #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    unsafe fn evaluate_avx2(&mut self, law: &BondLaw) {
-        self.evaluate_lanes(law);
+    match law.simd {
+        // SAFETY: `Simd::Avx512` is chosen only where the CPU reports these features.
+        Simd::Avx512 => return unsafe { block_kernel_avx512(block, particles, law, step, bonds) },
+        // SAFETY: `Simd::Avx2` is chosen only where the CPU reports AVX2.
+        Simd::Avx2 => return unsafe { block_kernel_avx2(block, particles, law, step, bonds) },
+        Simd::Baseline => {}
     }
-
-    /// Evaluate the block with the widest SIMD the CPU offers.
-    #[inline(never)]
-    fn evaluate(&mut self, law: &BondLaw) {
-        #[cfg(target_arch = "x86_64")]
-        if law.avx2 {
-            // SAFETY: `law.avx2` is set only where the CPU reports AVX2.
-            unsafe { self.evaluate_avx2(law) };
-            return;
-        }
-        self.evaluate_lanes(law);
-    }
+    block_kernel(block, particles, law, step, bonds)
 }
 
 /// The bond law for one chunk of bonds, in blocks (kept out of line so profiles name it).
 #[inline(never)]
-#[allow(clippy::too_many_arguments)]
 fn bond_chunk(
     out: &mut [PairForce],
-    springs: &[BondSpring],
-    shear: &mut [DVec3],
-    broken: &mut [u32],
+    mut bonds: BondSlice,
     first_sum: &mut [PairForce],
     first_particle: usize,
     ctx: &BondCtx,
 ) -> BondPassResult {
-    let BondCtx {
-        pos,
-        vel,
-        omega,
-        rad,
-        law,
-        step,
-        energy,
-        record,
-    } = *ctx;
-    let n = pos.len();
-    let (vel, omega, rad) = (&vel[..n], &omega[..n], &rad[..n]);
+    let (law, step, record) = (ctx.law, ctx.step, ctx.record);
     let mut result = BondPassResult::default();
     first_sum.fill(PairForce::default());
+    let owns_sums = !first_sum.is_empty();
     let mut block = Block::new();
-    let mut idx = [0usize; BLOCK];
-    let mut next = 0;
-    while next < out.len() {
-        // Gather up to BLOCK intact bonds.
-        let mut m = 0;
-        while m < BLOCK && next < out.len() {
-            if broken[next] == INTACT {
-                idx[m] = next;
-                let s = &springs[next];
-                let [i, j] = s.pair.map(|v| v as usize);
-                assert!(i < n && j < n);
-                let (ri, rj) = (rad[i], rad[j]);
-                let (pi, pj) = (pos[i], pos[j]);
-                let (vi, vj) = (vel[i], vel[j]);
-                let (wi, wj) = (omega[i], omega[j]);
-                let u = shear[next];
-                block.dx[m] = pi.x - pj.x;
-                block.dy[m] = pi.y - pj.y;
-                block.dz[m] = pi.z - pj.z;
-                block.vx[m] = vi.x - vj.x;
-                block.vy[m] = vi.y - vj.y;
-                block.vz[m] = vi.z - vj.z;
-                block.sx[m] = ri * wi.x + rj * wj.x;
-                block.sy[m] = ri * wi.y + rj * wj.y;
-                block.sz[m] = ri * wi.z + rj * wj.z;
-                block.ux[m] = u.x;
-                block.uy[m] = u.y;
-                block.uz[m] = u.z;
-                block.l0[m] = s.rest_length;
-                block.gamma[m] = s.damping;
-                block.rm[m] = 0.5 * (ri + rj);
-                m += 1;
-            }
-            next += 1;
+    // Running sum of the current first member: in a prefix chunk its second-member terms
+    // (from bonds of lower first members) are all in before its own run of bonds starts, and
+    // nothing else touches it during the run, so keeping it in registers changes no sum.
+    let mut current = usize::MAX;
+    let mut acc = PairForce::default();
+    let mut start = 0;
+    let len = bonds.len();
+    while start < len {
+        let end = (start + BLOCK).min(len);
+        // A block of bonds that are all broken has nothing to do.
+        if bonds.broken[start..end].iter().all(|&s| s != INTACT) {
+            start = end;
+            continue;
         }
-        if m == 0 {
-            break;
-        }
-        block.evaluate(law);
-        for (t, &k) in idx[..m].iter().enumerate() {
-            if block.failed[t] {
-                broken[k] = step;
-                out[k] = PairForce::default();
-                shear[k] = DVec3::ZERO;
-                result.broken += 1;
+        let mut lanes = bonds.sub(start..end);
+        result.broken += run_block(&mut block, &ctx.particles, law, step, &mut lanes) as usize;
+        for (t, (pair, &state)) in lanes.pairs.iter().zip(lanes.broken.iter()).enumerate() {
+            let k = start + t;
+            if state != INTACT {
+                if state == step {
+                    out[k] = PairForce::default();
+                }
                 continue;
             }
             let slot = PairForce {
@@ -655,11 +784,17 @@ fn bond_chunk(
             // member always, the second when it lies in the chunk too. Only bonds reaching
             // outside the chunk need their slot for the gather, unless all are recorded.
             let mut external = true;
-            if !first_sum.is_empty() {
-                let [a, b] = springs[k].pair.map(|v| v as usize - first_particle);
-                let s = &mut first_sum[a];
-                s.force += slot.force;
-                s.moment_axis += slot.moment_axis;
+            if owns_sums {
+                let [a, b] = pair.map(|v| v as usize - first_particle);
+                if a != current {
+                    if current != usize::MAX {
+                        first_sum[current] = acc;
+                    }
+                    current = a;
+                    acc = first_sum[a];
+                }
+                acc.force += slot.force;
+                acc.moment_axis += slot.moment_axis;
                 if b < first_sum.len() {
                     let s = &mut first_sum[b];
                     s.force -= slot.force;
@@ -670,11 +805,18 @@ fn bond_chunk(
             if external || record {
                 out[k] = slot;
             }
-            shear[k] = DVec3::new(block.ux[t], block.uy[t], block.uz[t]);
-            if energy {
-                result.potential_energy += block.energy[t];
+        }
+        if ctx.energy {
+            for (e, &state) in block.energy.iter().zip(lanes.broken.iter()) {
+                if state == INTACT {
+                    result.potential_energy += e;
+                }
             }
         }
+        start = end;
+    }
+    if current != usize::MAX {
+        first_sum[current] = acc;
     }
     result
 }
@@ -718,82 +860,91 @@ mod tests {
     use super::*;
     use crate::util::Rng;
 
-    /// The AVX2 and the baseline build of the bond law give bit-identical results, so runs
-    /// on machines with and without AVX2 agree (trial memoisation depends on it).
+    /// Every SIMD build of the bond kernel gives bit-identical results, so runs on machines
+    /// with and without AVX2 or AVX-512 agree (trial memoisation depends on it). The block
+    /// mixes intact, already broken and breaking bonds, and has a ragged tail.
     #[test]
     fn simd_paths_agree_bit_for_bit() {
         let law = BondLaw::new(
             &BondParams {
-                shear_strength: Some(1e6),
+                shear_strength: Some(3e7),
+                max_strain: 0.01,
                 ..BondParams::default()
             },
             1e-8,
         );
         let mut rng = Rng::new(3);
-        let mut a = Block::new();
-        for t in 0..BLOCK {
-            let r = 1e-3 * rng.range(0.9, 1.1);
-            a.dx[t] = 2e-3 * rng.range(0.95, 1.05);
-            a.dy[t] = 1e-4 * rng.normal();
-            a.dz[t] = 1e-4 * rng.normal();
-            a.vx[t] = rng.normal();
-            a.vy[t] = rng.normal();
-            a.vz[t] = rng.normal();
-            a.sx[t] = r * rng.normal();
-            a.sy[t] = r * rng.normal();
-            a.sz[t] = r * rng.normal();
-            a.ux[t] = 1e-7 * rng.normal();
-            a.uy[t] = 1e-7 * rng.normal();
-            a.uz[t] = 1e-7 * rng.normal();
-            a.l0[t] = 2e-3;
-            a.gamma[t] = rng.range(0.0, 10.0);
-            a.rm[t] = r;
+        let n = 2 * BLOCK;
+        let mut pos = Vec::new();
+        let mut vel = Vec::new();
+        let mut omega = Vec::new();
+        let mut rad = Vec::new();
+        for p in 0..n {
+            pos.push(DVec3::new(
+                1.9e-3 * p as f64 + 2e-5 * rng.normal(),
+                1e-4 * rng.normal(),
+                1e-4 * rng.normal(),
+            ));
+            vel.push(DVec3::new(rng.normal(), rng.normal(), rng.normal()));
+            omega.push(1e3 * DVec3::new(rng.normal(), rng.normal(), rng.normal()));
+            rad.push(1e-3 * rng.range(0.9, 1.1));
         }
-        let copy = |b: &Block| {
-            let mut c = Block::new();
-            c.dx = b.dx;
-            c.dy = b.dy;
-            c.dz = b.dz;
-            c.vx = b.vx;
-            c.vy = b.vy;
-            c.vz = b.vz;
-            c.sx = b.sx;
-            c.sy = b.sy;
-            c.sz = b.sz;
-            c.ux = b.ux;
-            c.uy = b.uy;
-            c.uz = b.uz;
-            c.l0 = b.l0;
-            c.gamma = b.gamma;
-            c.rm = b.rm;
-            c
+        let count = BLOCK - 3;
+        let pairs: Vec<[u32; 2]> = (0..count as u32).map(|b| [b, b + 1]).collect();
+        let rest_length: Vec<f64> = (0..count).map(|_| 1.9e-3 * rng.range(0.985, 1.0)).collect();
+        let damping: Vec<f64> = (0..count).map(|_| rng.range(0.0, 10.0)).collect();
+        let shear0: [Vec<f64>; 3] =
+            std::array::from_fn(|_| (0..count).map(|_| 1e-7 * rng.normal()).collect());
+        let broken0: Vec<u32> = (0..count)
+            .map(|b| if b % 7 == 3 { 5 } else { INTACT })
+            .collect();
+        let view = ParticleView {
+            pos: &pos,
+            vel: &vel,
+            omega: &omega,
+            rad: &rad,
         };
-        let mut b = copy(&a);
-        a.evaluate_lanes(&law);
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: checked just above.
-            unsafe { b.evaluate_avx2(&law) };
-        } else {
-            b.evaluate_lanes(&law);
+        type Outcome = (Vec<u64>, Vec<u32>, u32);
+        let run = |simd: Simd| -> Outcome {
+            let mut block = Block::new();
+            let mut shear = shear0.clone();
+            let mut broken = broken0.clone();
+            let [ux, uy, uz] = &mut shear;
+            let mut bonds = BondSlice {
+                pairs: &pairs,
+                rest_length: &rest_length,
+                damping: &damping,
+                shear: [&mut ux[..], &mut uy[..], &mut uz[..]],
+                broken: &mut broken,
+            };
+            let law = BondLaw { simd, ..law };
+            let k = run_block(&mut block, &view, &law, 9, &mut bonds);
+            let bits = [
+                &block.fx,
+                &block.fy,
+                &block.fz,
+                &block.mx,
+                &block.my,
+                &block.mz,
+                &block.energy,
+            ]
+            .iter()
+            .flat_map(|a| a[..count].iter())
+            .chain(shear.iter().flatten())
+            .map(|x| x.to_bits())
+            .collect();
+            (bits, broken, k)
+        };
+        let baseline = run(Simd::Baseline);
+        let breaks = baseline.2;
+        assert!(
+            breaks > 0 && (breaks as usize) < count - count / 7 - 1,
+            "the block should mix breaking and surviving bonds ({breaks} broke)"
+        );
+        for simd in [Simd::Avx2, Simd::Avx512] {
+            if simd <= Simd::available() {
+                assert!(run(simd) == baseline, "{simd:?} differs from the baseline");
+            }
         }
-        #[cfg(not(target_arch = "x86_64"))]
-        b.evaluate_lanes(&law);
-        for (x, y) in [
-            (&a.fx, &b.fx),
-            (&a.fy, &b.fy),
-            (&a.fz, &b.fz),
-            (&a.mx, &b.mx),
-            (&a.my, &b.my),
-            (&a.mz, &b.mz),
-            (&a.ux, &b.ux),
-            (&a.energy, &b.energy),
-        ] {
-            assert!(x
-                .iter()
-                .zip(y.iter())
-                .all(|(p, q)| p.to_bits() == q.to_bits()));
-        }
-        assert_eq!(a.failed, b.failed);
     }
 }

@@ -59,7 +59,7 @@ impl Contacts {
                 if bonds.is_intact(b) {
                     return None;
                 }
-                reference = reference.min(bonds.springs[b].rest_length);
+                reference = reference.min(bonds.rest_length[b]);
             }
             let cut = reference + skin;
             (d2 < cut * cut).then_some(reference)

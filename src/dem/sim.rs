@@ -511,8 +511,9 @@ impl Simulation {
             p.velocity[i] = v_c + velocity_change + rot * (p.velocity[i] - v_c);
             p.angular_velocity[i] = rot * p.angular_velocity[i];
         }
-        for u in self.bonds.shear_displacement.iter_mut() {
-            *u = rot * *u;
+        for b in 0..self.bonds.len() {
+            let u = self.bonds.shear_displacement(b);
+            self.bonds.set_shear_displacement(b, rot * u);
         }
         for xi in self.contacts.tangential.iter_mut() {
             *xi = rot * *xi;

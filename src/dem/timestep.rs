@@ -163,7 +163,7 @@ pub fn compute(
                 let [a, c] = bonds.pair(b);
                 let q = if a == i { c } else { a };
                 let kt = bp.micro_modulus * bond_area(particles.radius[a], particles.radius[c])
-                    / bonds.springs[b].rest_length;
+                    / bonds.rest_length[b];
                 Some(Spring {
                     n: (x[i] - x[q]).normalize_or(DVec3::Z),
                     kn: kt * bond_kn_factor,

@@ -30,7 +30,7 @@ fn a_bond_breaks_in_the_step_its_strain_first_exceeds_the_limit() {
     // Both particles are kinematic: no free degree of freedom bounds the step, so set one.
     sim.set_time_step(1e-7);
     sim.set_group_velocity(2, DVec3::new(0.05, 0.0, 0.0));
-    let l0 = sim.bonds.springs[0].rest_length;
+    let l0 = sim.bonds.rest_length[0];
     let mut expected = None;
     for _ in 0..100_000 {
         let strain = (sim.particles.position[1] - sim.particles.position[0]).length() / l0 - 1.0;
