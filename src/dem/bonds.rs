@@ -843,6 +843,13 @@ pub(crate) fn gather(
     (f, -radius * m)
 }
 
+impl Bonds {
+    /// Per-particle sums written by the bond pass (the starting values of the gather).
+    pub(crate) fn first_sums(&self) -> &[PairForce] {
+        &self.first_sum
+    }
+}
+
 /// Bond force and torque on particle `p` from the last step.
 #[inline(always)]
 pub(crate) fn bond_load(bonds: &Bonds, p: usize, radius: f64) -> (DVec3, DVec3) {

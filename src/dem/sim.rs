@@ -608,6 +608,9 @@ impl Simulation {
         let track = self.track_energy;
         let (radius, mass, inertia, group) = (&p.radius, &p.mass, &p.inertia, &p.group);
         let (inv_mass, inv_inertia) = (&self.inv_mass, &self.inv_inertia);
+        let first_sums = bonds.first_sums();
+        // Contact gather only where contacts exist (a row walk per particle otherwise).
+        let contact_rows = with_contacts && !contacts.output.is_empty();
         let partial: Vec<ParticlePass> = p
             .position
             .par_chunks_mut(PARTICLE_CHUNK)
@@ -615,12 +618,28 @@ impl Simulation {
             .zip(p.angular_velocity.par_chunks_mut(PARTICLE_CHUNK))
             .enumerate()
             .map(|(ch, ((x, v), w))| {
+                let base = ch * PARTICLE_CHUNK;
+                let len = x.len();
+                let (v, w) = (&mut v[..len], &mut w[..len]);
+                let range = base..base + len;
+                let radius = &radius[range.clone()];
+                let mass = &mass[range.clone()];
+                let inertia = &inertia[range.clone()];
+                let group = &group[range.clone()];
+                let inv_mass = &inv_mass[range.clone()];
+                let inv_inertia = &inv_inertia[range.clone()];
+                let reference = &reference[range.clone()];
+                let sums = &first_sums[range];
                 let mut out = ParticlePass::default();
-                for k in 0..x.len() {
-                    let i = ch * PARTICLE_CHUNK + k;
-                    let r = radius[i];
-                    let (mut f, mut t) = bonds::bond_load(bonds, i, r);
-                    if with_contacts {
+                // Cheap running check; the exact one (which particle, which reason) runs
+                // only when it trips.
+                let mut suspect = false;
+                for k in 0..len {
+                    let i = base + k;
+                    let r = radius[k];
+                    let (mut f, mut t) =
+                        bonds::gather(&bonds.incidence, &bonds.output, sums[k], i, r);
+                    if contact_rows {
                         let (fc, tc) = bonds::gather(
                             &contacts.incidence,
                             &contacts.output,
@@ -635,9 +654,9 @@ impl Simulation {
                         f += wall_force[i];
                         t += wall_torque[i];
                     }
-                    let m = mass[i];
+                    let m = mass[k];
                     f += m * gravity;
-                    let g = group[i];
+                    let g = group[k];
                     if g == FREE {
                         if alpha > 0.0 {
                             f -= alpha * f.abs() * v[k].signum_or_zero();
@@ -645,32 +664,43 @@ impl Simulation {
                         }
                         let v_old = v[k];
                         let w_old = w[k];
-                        v[k] += f * (dt * inv_mass[i]);
-                        w[k] += t * (dt * inv_inertia[i]);
+                        v[k] += f * (dt * inv_mass[k]);
+                        w[k] += t * (dt * inv_inertia[k]);
                         if track {
                             let vs = 0.5 * (v_old + v[k]);
                             let ws = 0.5 * (w_old + w[k]);
                             out.kinetic += 0.5 * m * vs.length_squared()
-                                + 0.5 * inertia[i] * ws.length_squared();
+                                + 0.5 * inertia[k] * ws.length_squared();
                         }
                     } else {
                         v[k] = group_velocity[g as usize];
                         w[k] = DVec3::ZERO;
                     }
                     x[k] += v[k] * dt;
-                    out.max_disp2 = out.max_disp2.max((x[k] - reference[i]).length_squared());
-                    if out.bad.is_none() {
+                    out.max_disp2 = out.max_disp2.max((x[k] - reference[k]).length_squared());
+                    // Any NaN or infinity in a component makes the sum non-finite.
+                    let sum = (x[k] + v[k] + w[k]).element_sum();
+                    let outside = domain
+                        .is_some_and(|(lo, hi)| x[k].cmplt(lo).any() | x[k].cmpgt(hi).any());
+                    suspect |= !sum.is_finite() | outside | (v[k].length_squared() > max_speed2);
+                }
+                if suspect {
+                    out.bad = (0..len).find_map(|k| {
                         let speed2 = v[k].length_squared();
-                        if !(x[k].is_finite() && speed2.is_finite() && w[k].is_finite()) {
-                            out.bad = Some((i, 0));
+                        let kind = if !(x[k].is_finite() && speed2.is_finite() && w[k].is_finite())
+                        {
+                            0
                         } else if domain
                             .is_some_and(|(lo, hi)| x[k].cmplt(lo).any() || x[k].cmpgt(hi).any())
                         {
-                            out.bad = Some((i, 1));
+                            1
                         } else if speed2 > max_speed2 {
-                            out.bad = Some((i, 2));
-                        }
-                    }
+                            2
+                        } else {
+                            return None;
+                        };
+                        Some((base + k, kind))
+                    });
                 }
                 out
             })
