@@ -593,8 +593,14 @@ impl Block {
     /// most BLOCK). Updates the shear displacements and break steps in place: a bond already
     /// broken keeps zero force and zero shear displacement; one whose strain first exceeds
     /// the limit gets `broken = step`. Returns the number of bonds that broke.
+    /// `ENERGY`: also fill `energy`; `SHEAR_LIMIT`: also break on the shear strength.
     #[inline(always)]
-    fn evaluate_lanes(&mut self, law: &BondLaw, step: u32, bonds: &mut BondSlice) -> u32 {
+    fn evaluate_lanes<const ENERGY: bool, const SHEAR_LIMIT: bool>(
+        &mut self,
+        law: &BondLaw,
+        step: u32,
+        bonds: &mut BondSlice,
+    ) -> u32 {
         let dt = law.dt;
         let n = bonds.len().min(BLOCK);
         let (l0s, gammas) = (&bonds.rest_length[..n], &bonds.damping[..n]);
@@ -646,10 +652,12 @@ impl Block {
                 -k_s * uz - gamma_s * tz,
             );
             let f_n = -(k_n * stretch + gamma_n * vn);
-            let limit = law.shear_strength_pi * rm * rm;
             // Tension-only failure: a compressed bond never breaks.
-            let fails = (stretch > law.max_strain * l0)
-                | (law.check_shear & (fsx * fsx + fsy * fsy + fsz * fsz > limit * limit));
+            let mut fails = stretch > law.max_strain * l0;
+            if SHEAR_LIMIT {
+                let limit = law.shear_strength_pi * rm * rm;
+                fails |= fsx * fsx + fsy * fsy + fsz * fsz > limit * limit;
+            }
             let intact = broken[t] == INTACT;
             let breaks = intact & fails;
             let acts = intact & !fails;
@@ -663,8 +671,10 @@ impl Block {
             ux_s[t] = z(ux);
             uy_s[t] = z(uy);
             uz_s[t] = z(uz);
-            self.energy[t] =
-                z(0.5 * k_n * stretch * stretch + 0.5 * k_s * (ux * ux + uy * uy + uz * uz));
+            if ENERGY {
+                self.energy[t] =
+                    z(0.5 * k_n * stretch * stretch + 0.5 * k_s * (ux * ux + uy * uy + uz * uz));
+            }
             broken[t] = if breaks { step } else { broken[t] };
             newly_broken += breaks as u32;
         }
@@ -689,9 +699,15 @@ fn block_kernel(
     law: &BondLaw,
     step: u32,
     bonds: &mut BondSlice,
+    energy: bool,
 ) -> u32 {
     block.gather(bonds.pairs, particles);
-    block.evaluate_lanes(law, step, bonds)
+    match (energy, law.check_shear) {
+        (false, false) => block.evaluate_lanes::<false, false>(law, step, bonds),
+        (false, true) => block.evaluate_lanes::<false, true>(law, step, bonds),
+        (true, false) => block.evaluate_lanes::<true, false>(law, step, bonds),
+        (true, true) => block.evaluate_lanes::<true, true>(law, step, bonds),
+    }
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -702,8 +718,9 @@ unsafe fn block_kernel_avx2(
     law: &BondLaw,
     step: u32,
     bonds: &mut BondSlice,
+    energy: bool,
 ) -> u32 {
-    block_kernel(block, particles, law, step, bonds)
+    block_kernel(block, particles, law, step, bonds, energy)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -714,8 +731,9 @@ unsafe fn block_kernel_avx512(
     law: &BondLaw,
     step: u32,
     bonds: &mut BondSlice,
+    energy: bool,
 ) -> u32 {
-    block_kernel(block, particles, law, step, bonds)
+    block_kernel(block, particles, law, step, bonds, energy)
 }
 
 /// Gather and evaluate one block with the widest SIMD the CPU offers.
@@ -726,16 +744,21 @@ fn run_block(
     law: &BondLaw,
     step: u32,
     bonds: &mut BondSlice,
+    energy: bool,
 ) -> u32 {
     #[cfg(target_arch = "x86_64")]
     match law.simd {
         // SAFETY: `Simd::Avx512` is chosen only where the CPU reports these features.
-        Simd::Avx512 => return unsafe { block_kernel_avx512(block, particles, law, step, bonds) },
+        Simd::Avx512 => {
+            return unsafe { block_kernel_avx512(block, particles, law, step, bonds, energy) }
+        }
         // SAFETY: `Simd::Avx2` is chosen only where the CPU reports AVX2.
-        Simd::Avx2 => return unsafe { block_kernel_avx2(block, particles, law, step, bonds) },
+        Simd::Avx2 => {
+            return unsafe { block_kernel_avx2(block, particles, law, step, bonds, energy) }
+        }
         Simd::Baseline => {}
     }
-    block_kernel(block, particles, law, step, bonds)
+    block_kernel(block, particles, law, step, bonds, energy)
 }
 
 /// The bond law for one chunk of bonds, in blocks (kept out of line so profiles name it).
@@ -767,43 +790,57 @@ fn bond_chunk(
             continue;
         }
         let mut lanes = bonds.sub(start..end);
-        result.broken += run_block(&mut block, &ctx.particles, law, step, &mut lanes) as usize;
-        for (t, (pair, &state)) in lanes.pairs.iter().zip(lanes.broken.iter()).enumerate() {
-            let k = start + t;
+        result.broken += run_block(
+            &mut block,
+            &ctx.particles,
+            law,
+            step,
+            &mut lanes,
+            ctx.energy,
+        ) as usize;
+        let n = lanes.len().min(BLOCK);
+        let out = &mut out[start..start + n];
+        let (pairs, states) = (&lanes.pairs[..n], &lanes.broken[..n]);
+        let (fx, fy, fz) = (&block.fx[..n], &block.fy[..n], &block.fz[..n]);
+        let (mx, my, mz) = (&block.mx[..n], &block.my[..n], &block.mz[..n]);
+        for t in 0..n {
+            let state = states[t];
             if state != INTACT {
                 if state == step {
-                    out[k] = PairForce::default();
+                    out[t] = PairForce::default();
                 }
                 continue;
             }
             let slot = PairForce {
-                force: DVec3::new(block.fx[t], block.fy[t], block.fz[t]),
-                moment_axis: DVec3::new(block.mx[t], block.my[t], block.mz[t]),
+                force: DVec3::new(fx[t], fy[t], fz[t]),
+                moment_axis: DVec3::new(mx[t], my[t], mz[t]),
             };
+            if !owns_sums {
+                out[t] = slot;
+                continue;
+            }
             // Prefix chunks own the sums of their particles (bonds in pair order): the first
             // member always, the second when it lies in the chunk too. Only bonds reaching
             // outside the chunk need their slot for the gather, unless all are recorded.
-            let mut external = true;
-            if owns_sums {
-                let [a, b] = pair.map(|v| v as usize - first_particle);
-                if a != current {
-                    if current != usize::MAX {
-                        first_sum[current] = acc;
-                    }
-                    current = a;
-                    acc = first_sum[a];
+            let [a, b] = pairs[t].map(|v| v as usize - first_particle);
+            if a != current {
+                if let Some(s) = first_sum.get_mut(current) {
+                    *s = acc;
                 }
-                acc.force += slot.force;
-                acc.moment_axis += slot.moment_axis;
-                if b < first_sum.len() {
-                    let s = &mut first_sum[b];
+                current = a;
+                acc = first_sum[a];
+            }
+            acc.force += slot.force;
+            acc.moment_axis += slot.moment_axis;
+            match first_sum.get_mut(b) {
+                Some(s) => {
                     s.force -= slot.force;
                     s.moment_axis += slot.moment_axis;
-                    external = false;
+                    if record {
+                        out[t] = slot;
+                    }
                 }
-            }
-            if external || record {
-                out[k] = slot;
+                None => out[t] = slot,
             }
         }
         if ctx.energy {
@@ -815,8 +852,8 @@ fn bond_chunk(
         }
         start = end;
     }
-    if current != usize::MAX {
-        first_sum[current] = acc;
+    if let Some(s) = first_sum.get_mut(current) {
+        *s = acc;
     }
     result
 }
@@ -912,7 +949,7 @@ mod tests {
             rad: &rad,
         };
         type Outcome = (Vec<u64>, Vec<u32>, u32);
-        let run = |simd: Simd| -> Outcome {
+        let run = |simd: Simd, check_shear: bool, energy: bool| -> Outcome {
             let mut block = Block::new();
             let mut shear = shear0.clone();
             let mut broken = broken0.clone();
@@ -924,16 +961,15 @@ mod tests {
                 shear: [&mut ux[..], &mut uy[..], &mut uz[..]],
                 broken: &mut broken,
             };
-            let law = BondLaw { simd, ..law };
-            let k = run_block(&mut block, &view, &law, 9, &mut bonds);
+            let law = BondLaw {
+                simd,
+                check_shear,
+                ..law
+            };
+            let k = run_block(&mut block, &view, &law, 9, &mut bonds, energy);
+            let energies = if energy { &block.energy } else { &block.fx };
             let bits = [
-                &block.fx,
-                &block.fy,
-                &block.fz,
-                &block.mx,
-                &block.my,
-                &block.mz,
-                &block.energy,
+                &block.fx, &block.fy, &block.fz, &block.mx, &block.my, &block.mz, energies,
             ]
             .iter()
             .flat_map(|a| a[..count].iter())
@@ -942,15 +978,20 @@ mod tests {
             .collect();
             (bits, broken, k)
         };
-        let baseline = run(Simd::Baseline);
-        let breaks = baseline.2;
-        assert!(
-            breaks > 0 && (breaks as usize) < count - count / 7 - 1,
-            "the block should mix breaking and surviving bonds ({breaks} broke)"
-        );
-        for simd in [Simd::Avx2, Simd::Avx512] {
-            if simd <= Simd::available() {
-                assert!(run(simd) == baseline, "{simd:?} differs from the baseline");
+        for (check_shear, energy) in [(true, true), (true, false), (false, true), (false, false)] {
+            let baseline = run(Simd::Baseline, check_shear, energy);
+            let breaks = baseline.2;
+            assert!(
+                breaks > 0 && (breaks as usize) < count - count / 7 - 1,
+                "the block should mix breaking and surviving bonds ({breaks} broke)"
+            );
+            for simd in [Simd::Avx2, Simd::Avx512] {
+                if simd <= Simd::available() {
+                    assert!(
+                        run(simd, check_shear, energy) == baseline,
+                        "{simd:?} differs from the baseline (shear limit {check_shear}, energy {energy})"
+                    );
+                }
             }
         }
     }

@@ -680,8 +680,8 @@ impl Simulation {
                     out.max_disp2 = out.max_disp2.max((x[k] - reference[k]).length_squared());
                     // Any NaN or infinity in a component makes the sum non-finite.
                     let sum = (x[k] + v[k] + w[k]).element_sum();
-                    let outside = domain
-                        .is_some_and(|(lo, hi)| x[k].cmplt(lo).any() | x[k].cmpgt(hi).any());
+                    let outside =
+                        domain.is_some_and(|(lo, hi)| x[k].cmplt(lo).any() | x[k].cmpgt(hi).any());
                     suspect |= !sum.is_finite() | outside | (v[k].length_squared() > max_speed2);
                 }
                 if suspect {
