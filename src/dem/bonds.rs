@@ -190,12 +190,13 @@ impl Bonds {
         for p in 0..n_particles {
             first_offsets[p + 1] += first_offsets[p];
         }
-        // Chunks of about BOND_CHUNK bonds ending on particle boundaries.
+        // Chunks of about `chunk_bonds(m)` bonds ending on particle boundaries.
+        let chunk = chunk_bonds(m);
         let mut chunks = Vec::new();
         let (mut p0, mut b0) = (0usize, 0usize);
         for p in 0..n_particles {
             let end = first_offsets[p + 1] as usize;
-            if end - b0 >= BOND_CHUNK || p + 1 == n_particles {
+            if end - b0 >= chunk || p + 1 == n_particles {
                 chunks.push(Chunk {
                     bonds: b0..end,
                     particles: p0..p + 1,
@@ -206,7 +207,7 @@ impl Bonds {
         }
         let mut b = sorted_len;
         while b < m {
-            let end = (b + BOND_CHUNK).min(m);
+            let end = (b + chunk).min(m);
             chunks.push(Chunk {
                 bonds: b..end,
                 particles: n_particles..n_particles,
@@ -388,7 +389,16 @@ pub(crate) struct BondPassResult {
     pub potential_energy: f64,
 }
 
-const BOND_CHUNK: usize = 2048;
+/// Bonds per chunk of the bond pass for `m` bonds in all. Large chunks keep most bonds inside
+/// one chunk, whose sums the pass accumulates itself (an outside bond costs a slot write and
+/// a scattered read in the gather: at 100k spheres, 2048-bond chunks leave 23 % of the bonds
+/// outside and run 30 % slower than 20k-bond ones). The per-chunk sums (48 B a particle) stay
+/// within a core's L2 cache up to the cap, and there are at least ~16 chunks to share among
+/// threads. The size depends on the bonds only, never on the thread count, so the summation
+/// order, and with it every result, is the same for any number of threads.
+fn chunk_bonds(m: usize) -> usize {
+    (m / 16).clamp(2048, 32768)
+}
 
 struct BondCtx<'a> {
     particles: ParticleView<'a>,
