@@ -542,6 +542,8 @@ struct Block {
     my: [f64; BLOCK],
     mz: [f64; BLOCK],
     energy: [f64; BLOCK],
+    /// Lanes whose bond breaks in this step.
+    breaks: [bool; BLOCK],
 }
 
 impl Block {
@@ -565,6 +567,7 @@ impl Block {
             my: z,
             mz: z,
             energy: z,
+            breaks: [false; BLOCK],
         })
     }
 
@@ -685,8 +688,17 @@ impl Block {
                 self.energy[t] =
                     z(0.5 * k_n * stretch * stretch + 0.5 * k_s * (ux * ux + uy * uy + uz * uz));
             }
-            broken[t] = if breaks { step } else { broken[t] };
+            self.breaks[t] = breaks;
             newly_broken += breaks as u32;
+        }
+        // Breaks are rare: mark them here rather than storing every lane's state (which
+        // would write the whole array back to memory each step).
+        if newly_broken > 0 {
+            for (state, &b) in broken.iter_mut().zip(&self.breaks[..n]) {
+                if b {
+                    *state = step;
+                }
+            }
         }
         newly_broken
     }

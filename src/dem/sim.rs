@@ -609,6 +609,7 @@ impl Simulation {
         let (radius, mass, inertia, group) = (&p.radius, &p.mass, &p.inertia, &p.group);
         let (inv_mass, inv_inertia) = (&self.inv_mass, &self.inv_inertia);
         let first_sums = bonds.first_sums();
+        let has_gravity = gravity != DVec3::ZERO;
         // Contact gather only where contacts exist (a row walk per particle otherwise).
         let contact_rows = with_contacts && !contacts.output.is_empty();
         let partial: Vec<ParticlePass> = p
@@ -654,8 +655,9 @@ impl Simulation {
                         f += wall_force[i];
                         t += wall_torque[i];
                     }
-                    let m = mass[k];
-                    f += m * gravity;
+                    if has_gravity {
+                        f += mass[k] * gravity;
+                    }
                     let g = group[k];
                     if g == FREE {
                         if alpha > 0.0 {
@@ -669,7 +671,7 @@ impl Simulation {
                         if track {
                             let vs = 0.5 * (v_old + v[k]);
                             let ws = 0.5 * (w_old + w[k]);
-                            out.kinetic += 0.5 * m * vs.length_squared()
+                            out.kinetic += 0.5 * mass[k] * vs.length_squared()
                                 + 0.5 * inertia[k] * ws.length_squared();
                         }
                     } else {
