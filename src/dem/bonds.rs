@@ -12,6 +12,7 @@ use super::particles::Particles;
 use glam::DVec3;
 use rayon::prelude::*;
 use std::f64::consts::PI;
+use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
 
 /// `broken_step` value of an intact bond.
 pub const INTACT: u32 = u32::MAX;
@@ -31,6 +32,66 @@ pub struct PairForce {
 struct Chunk {
     bonds: std::ops::Range<usize>,
     particles: std::ops::Range<usize>,
+    /// `[bond, slot]` of the chunk's prefix bonds whose second member lies outside it, in
+    /// bond order: their forces go to that slot of [`Exports`].
+    exports: Vec<[u32; 2]>,
+}
+
+/// Forces of the prefix bonds that reach outside their chunk, stored by second member
+/// (`offsets[p]..offsets[p + 1]` are particle `p`'s, in bond order), so the gather reads
+/// each particle's share in one sequential run instead of from scattered bond slots. Each
+/// slot is written by exactly one bond; relaxed atomics make the concurrent writes of the
+/// pass (to distinct slots) safe at the cost of plain stores.
+#[derive(Debug, Default)]
+pub(crate) struct Exports {
+    offsets: Vec<u32>,
+    slots: Vec<[AtomicU64; 6]>,
+}
+
+impl Clone for Exports {
+    fn clone(&self) -> Self {
+        Self {
+            offsets: self.offsets.clone(),
+            slots: self
+                .slots
+                .iter()
+                .map(|s| std::array::from_fn(|c| AtomicU64::new(s[c].load(Relaxed))))
+                .collect(),
+        }
+    }
+}
+
+impl Exports {
+    /// Store `f` in `slot`.
+    #[inline(always)]
+    fn put(&self, slot: usize, f: &PairForce) {
+        let s = &self.slots[slot];
+        let v = [
+            f.force.x,
+            f.force.y,
+            f.force.z,
+            f.moment_axis.x,
+            f.moment_axis.y,
+            f.moment_axis.z,
+        ];
+        for c in 0..6 {
+            s[c].store(v[c].to_bits(), Relaxed);
+        }
+    }
+
+    /// The exported forces on particle `p`, in bond order.
+    #[inline(always)]
+    fn row(&self, p: usize) -> impl Iterator<Item = PairForce> + '_ {
+        self.slots[self.offsets[p] as usize..self.offsets[p + 1] as usize]
+            .iter()
+            .map(|s| {
+                let v: [f64; 6] = std::array::from_fn(|c| f64::from_bits(s[c].load(Relaxed)));
+                PairForce {
+                    force: DVec3::new(v[0], v[1], v[2]),
+                    moment_axis: DVec3::new(v[3], v[4], v[5]),
+                }
+            })
+    }
 }
 
 /// All bonds, as parallel arrays indexed by bond id.
@@ -54,9 +115,11 @@ pub struct Bonds {
     pub broken_step: Vec<u32>,
     /// Forces of the last step.
     pub output: Vec<PairForce>,
-    /// Per-particle incidence of the slots the gather reads: second members the bond pass
-    /// does not sum itself, and both members of bonds outside the sorted prefix.
+    /// Per-particle incidence of the slots the gather reads: both members of bonds outside
+    /// the sorted prefix (bonds added during a run).
     pub incidence: Incidence,
+    /// Forces of prefix bonds on second members outside their chunk.
+    exports: Exports,
     /// Every bond at its second member (and at its first outside the prefix), for lookups.
     lookup: Incidence,
     /// Length of the sorted prefix.
@@ -200,6 +263,7 @@ impl Bonds {
                 chunks.push(Chunk {
                     bonds: b0..end,
                     particles: p0..p + 1,
+                    exports: Vec::new(),
                 });
                 p0 = p + 1;
                 b0 = end;
@@ -211,6 +275,7 @@ impl Bonds {
             chunks.push(Chunk {
                 bonds: b..end,
                 particles: n_particles..n_particles,
+                exports: Vec::new(),
             });
             b = end;
         }
@@ -221,11 +286,37 @@ impl Bonds {
                 internal[b] = c.particles.contains(&(self.pairs[b][1] as usize));
             }
         }
+        // A prefix bond reaching outside its chunk exports its force to a slot in its second
+        // member's row; rows are filled in bond order.
+        let mut export_offsets = vec![0u32; n_particles + 1];
+        for b in 0..sorted_len {
+            if !internal[b] {
+                export_offsets[self.pairs[b][1] as usize + 1] += 1;
+            }
+        }
+        for p in 0..n_particles {
+            export_offsets[p + 1] += export_offsets[p];
+        }
+        let mut fill = export_offsets.clone();
+        for c in chunks.iter_mut() {
+            for b in c.bonds.clone().filter(|&b| b < sorted_len && !internal[b]) {
+                let j = self.pairs[b][1] as usize;
+                c.exports.push([b as u32, fill[j]]);
+                fill[j] += 1;
+            }
+        }
+        self.exports = Exports {
+            slots: (0..export_offsets[n_particles])
+                .map(|_| std::array::from_fn(|_| AtomicU64::new(0)))
+                .collect(),
+            offsets: export_offsets,
+        };
         // Lookup entries: every bond at its second member, bonds outside the prefix also at
-        // the first. Gather entries: the same without the bonds summed in the pass.
-        let build = |skip_internal: bool| {
+        // the first. Gather entries: only bonds outside the prefix (the pass sums or exports
+        // the others).
+        let build = |lookup: bool| {
             let mut count = vec![0u32; n_particles + 1];
-            let keep = |b: usize| !(skip_internal && internal[b]);
+            let keep = |b: usize| lookup || b >= sorted_len;
             for (b, s) in self.pairs.iter().enumerate() {
                 if keep(b) {
                     count[s[1] as usize + 1] += 1;
@@ -254,8 +345,8 @@ impl Bonds {
             }
             Incidence { offsets, entries }
         };
-        self.lookup = build(false);
-        self.incidence = build(true);
+        self.lookup = build(true);
+        self.incidence = build(false);
         self.first_offsets = first_offsets;
         self.first_sum = vec![PairForce::default(); n_particles];
         self.chunks = chunks;
@@ -500,11 +591,19 @@ pub(crate) fn bond_pass(
         out = rest;
         let (sm, rest) = std::mem::take(&mut sums).split_at_mut(c.particles.len());
         sums = rest;
-        work.push((o, all.split_off_front(nb), sm, c.particles.start));
+        work.push((o, all.split_off_front(nb), sm, c));
     }
+    let exports = &bonds.exports;
     let partial: Vec<BondPassResult> = work
         .into_par_iter()
-        .map(|(o, slice, sm, p0)| bond_chunk(o, slice, sm, p0, &ctx))
+        .map(|(o, slice, sm, c)| {
+            let target = ExportTarget {
+                exports,
+                list: &c.exports,
+                first_bond: c.bonds.start,
+            };
+            bond_chunk(o, slice, sm, c.particles.start, &target, &ctx)
+        })
         .collect();
     partial
         .into_iter()
@@ -783,6 +882,15 @@ fn run_block(
     block_kernel(block, particles, law, step, bonds, energy)
 }
 
+/// Where a chunk's outside-reaching bonds put their forces.
+struct ExportTarget<'a> {
+    exports: &'a Exports,
+    /// The chunk's `[bond, slot]` list.
+    list: &'a [[u32; 2]],
+    /// Id of the chunk's first bond.
+    first_bond: usize,
+}
+
 /// The bond law for one chunk of bonds, in blocks (kept out of line so profiles name it).
 #[inline(never)]
 fn bond_chunk(
@@ -790,8 +898,19 @@ fn bond_chunk(
     mut bonds: BondSlice,
     first_sum: &mut [PairForce],
     first_particle: usize,
+    target: &ExportTarget,
     ctx: &BondCtx,
 ) -> BondPassResult {
+    // Cursor into the export list, which is in bond order like the pass.
+    let mut cursor = 0;
+    let mut export_slot = |k: usize| {
+        let id = (target.first_bond + k) as u32;
+        while target.list[cursor][0] < id {
+            cursor += 1;
+        }
+        debug_assert_eq!(target.list[cursor][0], id);
+        target.list[cursor][1] as usize
+    };
     let (law, step, record) = (ctx.law, ctx.step, ctx.record);
     let mut result = BondPassResult::default();
     first_sum.fill(PairForce::default());
@@ -830,6 +949,11 @@ fn bond_chunk(
             if state != INTACT {
                 if state == step {
                     out[t] = PairForce::default();
+                    if owns_sums && pairs[t][1] as usize - first_particle >= first_sum.len() {
+                        target
+                            .exports
+                            .put(export_slot(start + t), &PairForce::default());
+                    }
                 }
                 continue;
             }
@@ -858,11 +982,11 @@ fn bond_chunk(
                 Some(s) => {
                     s.force -= slot.force;
                     s.moment_axis += slot.moment_axis;
-                    if record {
-                        out[t] = slot;
-                    }
                 }
-                None => out[t] = slot,
+                None => target.exports.put(export_slot(start + t), &slot),
+            }
+            if record {
+                out[t] = slot;
             }
         }
         if ctx.energy {
@@ -903,9 +1027,16 @@ pub(crate) fn gather(
 }
 
 impl Bonds {
-    /// Per-particle sums written by the bond pass (the starting values of the gather).
-    pub(crate) fn first_sums(&self) -> &[PairForce] {
-        &self.first_sum
+    /// The bond pass's own sum on particle `p` plus the forces exported to it, in bond
+    /// order: the starting value of the gather.
+    #[inline(always)]
+    pub(crate) fn pass_sum(&self, p: usize) -> PairForce {
+        let mut s = self.first_sum[p];
+        for e in self.exports.row(p) {
+            s.force -= e.force;
+            s.moment_axis += e.moment_axis;
+        }
+        s
     }
 }
 
@@ -915,7 +1046,7 @@ pub(crate) fn bond_load(bonds: &Bonds, p: usize, radius: f64) -> (DVec3, DVec3) 
     gather(
         &bonds.incidence,
         &bonds.output,
-        bonds.first_sum[p],
+        bonds.pass_sum(p),
         p,
         radius,
     )

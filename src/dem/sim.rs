@@ -341,13 +341,15 @@ impl Simulation {
         self.skin
     }
 
-    /// Append new unstrained bonds (re-bonding) between the given pairs.
+    /// Append new unstrained bonds (re-bonding) between the given pairs. The contact list is
+    /// rebuilt at once (newly bonded pairs leave it), so a time step computed next sees the
+    /// new bonds and not the old contacts.
     pub fn add_bonds(&mut self, pairs: &[(usize, usize)]) {
         for &(i, j) in pairs {
             self.bonds.push(&self.particles, &self.params.bond, i, j);
         }
         self.bonds.rebuild_incidence(self.particles.len());
-        self.neighbours_dirty = true;
+        self.rebuild_contacts();
     }
 
     fn install<R: Send>(&mut self, f: impl FnOnce(&mut Self) -> R + Send) -> R {
@@ -608,7 +610,6 @@ impl Simulation {
         let track = self.track_energy;
         let (radius, mass, inertia, group) = (&p.radius, &p.mass, &p.inertia, &p.group);
         let (inv_mass, inv_inertia) = (&self.inv_mass, &self.inv_inertia);
-        let first_sums = bonds.first_sums();
         let has_gravity = gravity != DVec3::ZERO;
         // Contact gather only where contacts exist (a row walk per particle otherwise).
         let contact_rows = with_contacts && !contacts.output.is_empty();
@@ -630,7 +631,6 @@ impl Simulation {
                 let inv_mass = &inv_mass[range.clone()];
                 let inv_inertia = &inv_inertia[range.clone()];
                 let reference = &reference[range.clone()];
-                let sums = &first_sums[range];
                 let mut out = ParticlePass::default();
                 // Cheap running check; the exact one (which particle, which reason) runs
                 // only when it trips.
@@ -639,7 +639,7 @@ impl Simulation {
                     let i = base + k;
                     let r = radius[k];
                     let (mut f, mut t) =
-                        bonds::gather(&bonds.incidence, &bonds.output, sums[k], i, r);
+                        bonds::gather(&bonds.incidence, &bonds.output, bonds.pass_sum(i), i, r);
                     if contact_rows {
                         let (fc, tc) = bonds::gather(
                             &contacts.incidence,

@@ -142,3 +142,114 @@ fn reruns_and_thread_counts_give_bit_identical_states() {
         one.contacts.active_count()
     );
 }
+
+/// The bar of `pulled_bar`, bonded either at the start (sorted, the fast path) or entirely
+/// through `add_bonds` in shuffled order (the path of bonds made during a run), then pulled
+/// hard enough to break some bonds.
+fn rebonded_bar(threads: usize, shuffled: bool, steps: u64) -> Simulation {
+    let p = pack(&PackSpec {
+        particles: 2000,
+        mean_radius: 1e-3,
+        seed: 21,
+        aspect: [1.0, 1.0, 3.0],
+        ..PackSpec::default()
+    })
+    .unwrap();
+    let particles = Particles::from_spheres(&p.positions, &p.radii, STEEL);
+    let bond = BondParams {
+        max_strain: 0.002,
+        ..BondParams::default()
+    };
+    let sorted = Bonds::within_search_radius(&particles, &bond, 1.2);
+    let params = SimParams {
+        bond,
+        contact: Some(ContactParams::default()),
+        ..SimParams::default()
+    };
+    let mut sim = if shuffled {
+        let mut pairs: Vec<(usize, usize)> = sorted
+            .pairs
+            .iter()
+            .map(|&[i, j]| (j as usize, i as usize))
+            .collect();
+        let mut rng = Rng::new(5);
+        for k in (1..pairs.len()).rev() {
+            pairs.swap(k, (rng.next_u64() % (k as u64 + 1)) as usize);
+        }
+        let mut sim =
+            Simulation::new(particles, Bonds::default(), vec![], params).with_pool(pool(threads));
+        sim.add_bonds(&pairs);
+        sim
+    } else {
+        Simulation::new(particles, sorted, vec![], params).with_pool(pool(threads))
+    };
+    let zmax = sim
+        .particles
+        .position
+        .iter()
+        .map(|x| x.z)
+        .fold(f64::MIN, f64::max);
+    for i in 0..sim.particles.len() {
+        let z = sim.particles.position[i].z;
+        if z < 2e-3 {
+            sim.set_group(i, 1);
+        } else if z > zmax - 2e-3 {
+            sim.set_group(i, 2);
+        }
+    }
+    sim.recompute_time_step();
+    sim.set_group_velocity(2, DVec3::new(0.0, 0.0, 20.0));
+    sim.run(steps).unwrap();
+    sim
+}
+
+/// Bonds added during a run are summed through the incidence lists rather than in the bond
+/// pass's chunks. Stored in another order they must give the same physics (to round-off,
+/// since the sums run in another order), and be bit-identical across thread counts.
+#[test]
+fn bonds_added_during_a_run_act_like_bonds_made_at_the_start() {
+    let elastic = 150;
+    let sorted = rebonded_bar(2, false, elastic);
+    let shuffled = rebonded_bar(2, true, elastic);
+    assert_eq!(sorted.bonds.len(), shuffled.bonds.len());
+    let r = 1e-3;
+    let worst = sorted
+        .particles
+        .position
+        .iter()
+        .zip(&shuffled.particles.position)
+        .map(|(a, b)| (*a - *b).length())
+        .fold(0.0, f64::max);
+    let moved = sorted
+        .particles
+        .position
+        .iter()
+        .zip(&sorted.particles.velocity)
+        .map(|(_, v)| v.length())
+        .fold(0.0, f64::max)
+        * sorted.time();
+    assert!(moved > 1e-3 * r, "the bar must deform ({moved:.3e} m)");
+    assert!(
+        worst < 1e-9 * r,
+        "positions differ by {worst:.3e} m between the two bond orders"
+    );
+    eprintln!("bond order: positions agree to {worst:.3e} m after {moved:.3e} m of motion");
+    // Past the strain limit: bonds break on the added-bond path too, the same for any
+    // number of threads.
+    let one = rebonded_bar(1, true, 500);
+    let two = rebonded_bar(2, true, 500);
+    let broken = one
+        .bonds
+        .broken_step
+        .iter()
+        .filter(|&&s| s != INTACT)
+        .count();
+    assert!(broken > 10, "the pull must break bonds, broke {broken}");
+    assert_eq!(one.bonds.broken_step, two.bonds.broken_step);
+    for (a, b) in one.particles.position.iter().zip(&two.particles.position) {
+        assert_eq!(
+            a.to_array().map(f64::to_bits),
+            b.to_array().map(f64::to_bits)
+        );
+    }
+}
