@@ -51,6 +51,14 @@ fn a_bond_breaks_in_the_step_its_strain_first_exceeds_the_limit() {
 /// A packed bar, bonded, clamped at both ends and pulled apart fast enough to break bonds,
 /// with contacts on and random initial velocities.
 fn pulled_bar(threads: usize, steps: u64) -> Simulation {
+    bar(threads, false, true, steps)
+}
+
+/// The 2 000-sphere bar of these tests, pulled at 20 m/s for `steps` steps. Its bonds are
+/// made at the start (sorted, the bond pass's fast path) or, with `shuffled`, all through
+/// `add_bonds` in shuffled order (the path of bonds made during a run); with `shake` every
+/// particle starts with a small random velocity.
+fn bar(threads: usize, shuffled: bool, shake: bool, steps: u64) -> Simulation {
     let p = pack(&PackSpec {
         particles: 2000,
         mean_radius: 1e-3,
@@ -64,13 +72,29 @@ fn pulled_bar(threads: usize, steps: u64) -> Simulation {
         max_strain: 0.002,
         ..BondParams::default()
     };
-    let bonds = Bonds::within_search_radius(&particles, &bond, 1.2);
+    let sorted = Bonds::within_search_radius(&particles, &bond, 1.2);
     let params = SimParams {
         bond,
         contact: Some(ContactParams::default()),
         ..SimParams::default()
     };
-    let mut sim = Simulation::new(particles, bonds, vec![], params).with_pool(pool(threads));
+    let mut sim = if shuffled {
+        let mut pairs: Vec<(usize, usize)> = sorted
+            .pairs
+            .iter()
+            .map(|&[i, j]| (j as usize, i as usize))
+            .collect();
+        let mut rng = Rng::new(5);
+        for k in (1..pairs.len()).rev() {
+            pairs.swap(k, (rng.next_u64() % (k as u64 + 1)) as usize);
+        }
+        let mut sim =
+            Simulation::new(particles, Bonds::default(), vec![], params).with_pool(pool(threads));
+        sim.add_bonds(&pairs);
+        sim
+    } else {
+        Simulation::new(particles, sorted, vec![], params).with_pool(pool(threads))
+    };
     let zmax = sim
         .particles
         .position
@@ -86,9 +110,11 @@ fn pulled_bar(threads: usize, steps: u64) -> Simulation {
         }
     }
     sim.recompute_time_step();
-    let mut rng = Rng::new(3);
-    for v in sim.particles.velocity.iter_mut() {
-        *v = DVec3::new(rng.normal(), rng.normal(), rng.normal()) * 0.01;
+    if shake {
+        let mut rng = Rng::new(3);
+        for v in sim.particles.velocity.iter_mut() {
+            *v = DVec3::new(rng.normal(), rng.normal(), rng.normal()) * 0.01;
+        }
     }
     sim.set_group_velocity(2, DVec3::new(0.0, 0.0, 20.0));
     sim.run(steps).unwrap();
@@ -143,64 +169,10 @@ fn reruns_and_thread_counts_give_bit_identical_states() {
     );
 }
 
-/// The bar of `pulled_bar`, bonded either at the start (sorted, the fast path) or entirely
-/// through `add_bonds` in shuffled order (the path of bonds made during a run), then pulled
-/// hard enough to break some bonds.
+/// The bar, without the random start velocities, bonded at the start or through
+/// `add_bonds` in shuffled order.
 fn rebonded_bar(threads: usize, shuffled: bool, steps: u64) -> Simulation {
-    let p = pack(&PackSpec {
-        particles: 2000,
-        mean_radius: 1e-3,
-        seed: 21,
-        aspect: [1.0, 1.0, 3.0],
-        ..PackSpec::default()
-    })
-    .unwrap();
-    let particles = Particles::from_spheres(&p.positions, &p.radii, STEEL);
-    let bond = BondParams {
-        max_strain: 0.002,
-        ..BondParams::default()
-    };
-    let sorted = Bonds::within_search_radius(&particles, &bond, 1.2);
-    let params = SimParams {
-        bond,
-        contact: Some(ContactParams::default()),
-        ..SimParams::default()
-    };
-    let mut sim = if shuffled {
-        let mut pairs: Vec<(usize, usize)> = sorted
-            .pairs
-            .iter()
-            .map(|&[i, j]| (j as usize, i as usize))
-            .collect();
-        let mut rng = Rng::new(5);
-        for k in (1..pairs.len()).rev() {
-            pairs.swap(k, (rng.next_u64() % (k as u64 + 1)) as usize);
-        }
-        let mut sim =
-            Simulation::new(particles, Bonds::default(), vec![], params).with_pool(pool(threads));
-        sim.add_bonds(&pairs);
-        sim
-    } else {
-        Simulation::new(particles, sorted, vec![], params).with_pool(pool(threads))
-    };
-    let zmax = sim
-        .particles
-        .position
-        .iter()
-        .map(|x| x.z)
-        .fold(f64::MIN, f64::max);
-    for i in 0..sim.particles.len() {
-        let z = sim.particles.position[i].z;
-        if z < 2e-3 {
-            sim.set_group(i, 1);
-        } else if z > zmax - 2e-3 {
-            sim.set_group(i, 2);
-        }
-    }
-    sim.recompute_time_step();
-    sim.set_group_velocity(2, DVec3::new(0.0, 0.0, 20.0));
-    sim.run(steps).unwrap();
-    sim
+    bar(threads, shuffled, false, steps)
 }
 
 /// Bonds added during a run are summed through the incidence lists rather than in the bond
