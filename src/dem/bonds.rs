@@ -3,8 +3,8 @@
 //!
 //! Bonds are never removed: a broken bond stays in the store with the step it broke
 //! (seed §4.1). New bonds may be appended at any time; nothing has a fixed capacity.
-//! The constants of a bond sit together in one 32-byte record and its output in one 48-byte
-//! record, so that the kernel streams few arrays.
+//! Constants and state are stored as structure-of-arrays, so that the kernel's SIMD loop
+//! reads and writes them in place.
 
 use super::incidence::{Incidence, INDEX};
 use super::params::BondParams;
@@ -96,10 +96,11 @@ impl Exports {
 
 /// All bonds, as parallel arrays indexed by bond id.
 ///
-/// Bonds made at the start are sorted by pair (`within_search_radius`); for that sorted
-/// prefix the force on each pair's first particle is summed during the bond pass, chunk by
-/// chunk along particle boundaries, so the gather reads each such bond's slot once instead of
-/// twice. Bonds added later (re-bonding) are gathered through the incidence lists.
+/// Bonds made at the start are sorted by pair (`within_search_radius`) and cut into chunks
+/// along particle boundaries; each chunk sums its bonds' forces on its own particles itself
+/// and exports those on particles of other chunks to per-particle rows, so the gather reads
+/// one sum and one sequential row per particle. Bonds added later (re-bonding) write per-bond
+/// slots that the gather collects through the incidence lists.
 #[derive(Clone, Debug, Default)]
 pub struct Bonds {
     /// Particle pair `[i, j]`, `i < j`, per bond.
@@ -113,7 +114,8 @@ pub struct Bonds {
     pub shear: [Vec<f64>; 3],
     /// Step in which the bond broke, or [`INTACT`].
     pub broken_step: Vec<u32>,
-    /// Forces of the last step.
+    /// Per-bond forces of the last step: always for bonds added during a run, for the
+    /// others only in steps whose forces are recorded (see `Simulation::set_record_forces`).
     pub output: Vec<PairForce>,
     /// Per-particle incidence of the slots the gather reads: both members of bonds outside
     /// the sorted prefix (bonds added during a run).
@@ -444,13 +446,12 @@ impl Simd {
     pub fn detect() -> Self {
         static CHOICE: std::sync::OnceLock<Simd> = std::sync::OnceLock::new();
         *CHOICE.get_or_init(|| {
-            let cap = std::env::var("DEMCAL_SIMD").ok();
-            let best = Self::available();
-            match cap.as_deref() {
-                Some("baseline") => Simd::Baseline,
-                Some("avx2") if best == Simd::Avx512 => Simd::Avx2,
-                _ => best,
-            }
+            let cap = match std::env::var("DEMCAL_SIMD").as_deref() {
+                Ok("baseline") => Simd::Baseline,
+                Ok("avx2") => Simd::Avx2,
+                _ => Simd::Avx512,
+            };
+            Self::available().min(cap)
         })
     }
 

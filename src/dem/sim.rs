@@ -638,8 +638,7 @@ impl Simulation {
                 for k in 0..len {
                     let i = base + k;
                     let r = radius[k];
-                    let (mut f, mut t) =
-                        bonds::gather(&bonds.incidence, &bonds.output, bonds.pass_sum(i), i, r);
+                    let (mut f, mut t) = bonds::bond_load(bonds, i, r);
                     if contact_rows {
                         let (fc, tc) = bonds::gather(
                             &contacts.incidence,
