@@ -6,8 +6,8 @@
 //! peak shear stress.
 
 use super::properties::{peak_index, window_slope};
-use super::sensors::{DisplacementSensor, ForcePlane};
-use super::tensile::{clamp_ends, ramp, TOP};
+use super::sensors::ForcePlane;
+use super::tensile::{clamp_ends, clamp_probe, drive, layer_pair, Loading, Reading};
 use crate::dem::{Diverged, Simulation};
 use glam::DVec3;
 use serde::Serialize;
@@ -87,48 +87,22 @@ pub struct ShearResult {
 
 /// Run a shear test on `sim`.
 pub fn run_shear(sim: &mut Simulation, spec: &ShearSpec) -> Result<ShearResult, Diverged> {
-    let n = sim.particles.len();
     let (z, free_height) = clamp_ends(sim, spec.clamp_length);
     let dir = spec.velocity.normalize_or_zero();
-    let r_mean = sim.particles.mean_radius();
-    let quarter = 0.25 * free_height;
-    let band = |centre: f64, sim: &Simulation| -> Vec<usize> {
-        (0..n)
-            .filter(|&i| (z[i] - centre).abs() < r_mean && sim.particles.group[i] == 0)
-            .collect()
-    };
-    let lower = DisplacementSensor::new(sim, band(-quarter, sim));
-    let upper = DisplacementSensor::new(sim, band(quarter, sim));
-    let mean_z = |s: &DisplacementSensor| {
-        s.reference.iter().map(|p| p.z).sum::<f64>() / s.reference.len().max(1) as f64
-    };
-    let span = mean_z(&upper) - mean_z(&lower);
+    let (lower, upper, span) = layer_pair(sim, &z, 0.25 * free_height);
     let plane = ForcePlane::z(0.0);
-    let clamp_probe = DisplacementSensor::new(
-        sim,
-        (0..n)
-            .filter(|&i| sim.particles.group[i] == TOP)
-            .take(1)
-            .collect(),
-    );
+    let clamp_probe = clamp_probe(sim);
+    let loading = Loading {
+        velocity: spec.velocity,
+        ramp_time: spec.ramp_time,
+        sample_every: spec.sample_every,
+        max_steps: spec.max_steps,
+        stop_fraction: spec.stop_fraction,
+        max_strain: spec.max_strain,
+        frames: spec.frames.as_ref(),
+    };
     let mut curve = Vec::new();
-    let mut peak = 0.0f64;
-    let mut fractured = false;
-    let mut broken_total = 0usize;
-    let mut step = 0u64;
-    while step < spec.max_steps {
-        sim.set_group_velocity(TOP, spec.velocity * ramp(sim.time(), spec.ramp_time));
-        if (step + 1) % spec.sample_every == 0
-            || spec.frames.as_ref().is_some_and(|f| f.due_next(step))
-        {
-            sim.record_next_step();
-        }
-        broken_total += sim.step()?.bonds_broken;
-        step += 1;
-        super::vtk::write_if_due(spec.frames.as_ref(), sim, step);
-        if step % spec.sample_every != 0 {
-            continue;
-        }
+    let (steps, fractured) = drive(sim, &loading, |sim, broken_total| {
         // The part above pulls the part below along the shear direction.
         let force = plane.read(sim).dot(dir);
         let clamp = clamp_probe.read(sim).dot(dir);
@@ -145,22 +119,18 @@ pub fn run_shear(sim: &mut Simulation, spec: &ShearSpec) -> Result<ShearResult, 
             stress_pa: force / spec.area,
             broken_bonds: broken_total,
         };
-        peak = peak.max(force);
         let clamp_strain = sample.clamp_strain;
         curve.push(sample);
-        if peak > 0.0 && force < spec.stop_fraction * peak && broken_total > 0 {
-            fractured = true;
-            break;
+        Reading {
+            force,
+            clamp_strain,
         }
-        if clamp_strain > spec.max_strain {
-            break;
-        }
-    }
+    })?;
     let properties = extract(&curve, spec);
     Ok(ShearResult {
         curve,
         properties,
-        steps: step,
+        steps,
         fractured,
     })
 }

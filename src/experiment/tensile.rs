@@ -106,58 +106,118 @@ pub(crate) fn ramp(t: f64, ramp_time: f64) -> f64 {
     }
 }
 
-/// Run a tensile test on `sim` (particles, bonds and laws already set up).
-pub fn run_tensile(sim: &mut Simulation, spec: &TensileSpec) -> Result<TensileResult, Diverged> {
-    let n = sim.particles.len();
-    let (z, free_length) = clamp_ends(sim, spec.clamp_length);
+/// Two layers of free particles (one mean radius thick) at `z = ∓offset` and the distance
+/// between their mean reference heights, m: the gauge of an extensometer or a shear-strain
+/// sensor. `z` holds the particles' heights relative to the specimen centre.
+pub(crate) fn layer_pair(
+    sim: &Simulation,
+    z: &[f64],
+    offset: f64,
+) -> (DisplacementSensor, DisplacementSensor, f64) {
     let r_mean = sim.particles.mean_radius();
-    let half = 0.5 * spec.gauge_length;
     let band = |centre: f64| -> Vec<usize> {
-        (0..n)
+        (0..z.len())
             .filter(|&i| (z[i] - centre).abs() < r_mean && sim.particles.group[i] == 0)
             .collect()
     };
-    let lower = DisplacementSensor::new(sim, band(-half));
-    let upper = DisplacementSensor::new(sim, band(half));
-    let gauge_ref = {
-        let mean_z = |s: &DisplacementSensor| {
-            s.reference.iter().map(|p| p.z).sum::<f64>() / s.reference.len().max(1) as f64
-        };
-        mean_z(&upper) - mean_z(&lower)
+    let lower = DisplacementSensor::new(sim, band(-offset));
+    let upper = DisplacementSensor::new(sim, band(offset));
+    let mean_z = |s: &DisplacementSensor| {
+        s.reference.iter().map(|p| p.z).sum::<f64>() / s.reference.len().max(1) as f64
     };
-    let gauge = DisplacementSensor::new(
-        sim,
-        (0..n)
-            .filter(|&i| z[i].abs() < half && sim.particles.group[i] == 0)
-            .collect(),
-    );
-    let planes: Vec<ForcePlane> = spec.sensors.iter().map(|&s| ForcePlane::z(s)).collect();
-    let clamp_probe = DisplacementSensor::new(
-        sim,
-        (0..n)
-            .filter(|&i| sim.particles.group[i] == TOP)
-            .take(1)
-            .collect(),
-    );
+    let span = mean_z(&upper) - mean_z(&lower);
+    (lower, upper, span)
+}
 
-    let mut curve = Vec::new();
-    let mut peak_force = 0.0f64;
-    let mut fractured = false;
+/// A sensor on one particle of the moving clamp: the clamp path.
+pub(crate) fn clamp_probe(sim: &Simulation) -> DisplacementSensor {
+    let one = (0..sim.particles.len())
+        .filter(|&i| sim.particles.group[i] == TOP)
+        .take(1)
+        .collect();
+    DisplacementSensor::new(sim, one)
+}
+
+/// How a clamp-driven test moves its top clamp, samples and stops.
+pub(crate) struct Loading<'a> {
+    pub velocity: DVec3,
+    pub ramp_time: f64,
+    pub sample_every: u64,
+    pub max_steps: u64,
+    pub stop_fraction: f64,
+    pub max_strain: f64,
+    pub frames: Option<&'a super::vtk::Frames>,
+}
+
+/// What one sample of a clamp-driven test reports to the loop.
+pub(crate) struct Reading {
+    /// The load the stop rule follows, N.
+    pub force: f64,
+    /// Clamp-path strain.
+    pub clamp_strain: f64,
+}
+
+/// Drive the top clamp through its ramp, step, and every `sample_every` steps call `sample`
+/// (with the bonds broken so far). Stops at fracture (the load fell below `stop_fraction` of
+/// its peak after a bond broke), at `max_strain` of the clamp path or after `max_steps`.
+/// Returns the steps run and whether it ended by fracture.
+pub(crate) fn drive(
+    sim: &mut Simulation,
+    loading: &Loading,
+    mut sample: impl FnMut(&mut Simulation, usize) -> Reading,
+) -> Result<(u64, bool), Diverged> {
+    let mut peak = 0.0f64;
     let mut broken_total = 0usize;
     let mut step = 0u64;
-    while step < spec.max_steps {
-        sim.set_group_velocity(TOP, spec.velocity * ramp(sim.time(), spec.ramp_time));
-        if (step + 1) % spec.sample_every == 0
-            || spec.frames.as_ref().is_some_and(|f| f.due_next(step))
+    while step < loading.max_steps {
+        sim.set_group_velocity(TOP, loading.velocity * ramp(sim.time(), loading.ramp_time));
+        if (step + 1) % loading.sample_every == 0
+            || loading.frames.is_some_and(|f| f.due_next(step))
         {
             sim.record_next_step();
         }
         broken_total += sim.step()?.bonds_broken;
         step += 1;
-        super::vtk::write_if_due(spec.frames.as_ref(), sim, step);
-        if step % spec.sample_every != 0 {
+        super::vtk::write_if_due(loading.frames, sim, step);
+        if step % loading.sample_every != 0 {
             continue;
         }
+        let reading = sample(sim, broken_total);
+        peak = peak.max(reading.force);
+        if peak > 0.0 && reading.force < loading.stop_fraction * peak && broken_total > 0 {
+            return Ok((step, true));
+        }
+        if reading.clamp_strain > loading.max_strain {
+            break;
+        }
+    }
+    Ok((step, false))
+}
+
+/// Run a tensile test on `sim` (particles, bonds and laws already set up).
+pub fn run_tensile(sim: &mut Simulation, spec: &TensileSpec) -> Result<TensileResult, Diverged> {
+    let (z, free_length) = clamp_ends(sim, spec.clamp_length);
+    let half = 0.5 * spec.gauge_length;
+    let (lower, upper, gauge_ref) = layer_pair(sim, &z, half);
+    let gauge = DisplacementSensor::new(
+        sim,
+        (0..z.len())
+            .filter(|&i| z[i].abs() < half && sim.particles.group[i] == 0)
+            .collect(),
+    );
+    let planes: Vec<ForcePlane> = spec.sensors.iter().map(|&s| ForcePlane::z(s)).collect();
+    let clamp_probe = clamp_probe(sim);
+    let loading = Loading {
+        velocity: spec.velocity,
+        ramp_time: spec.ramp_time,
+        sample_every: spec.sample_every,
+        max_steps: spec.max_steps,
+        stop_fraction: spec.stop_fraction,
+        max_strain: spec.max_strain,
+        frames: spec.frames.as_ref(),
+    };
+    let mut curve = Vec::new();
+    let (steps, fractured) = drive(sim, &loading, |sim, broken_total| {
         let forces: Vec<f64> = planes.iter().map(|p| p.read(sim).z).collect();
         let clamp = clamp_probe.read(sim).z;
         let strain = if gauge_ref > 0.0 {
@@ -165,33 +225,29 @@ pub fn run_tensile(sim: &mut Simulation, spec: &TensileSpec) -> Result<TensileRe
         } else {
             0.0
         };
+        let force = forces.first().copied().unwrap_or(0.0);
         let sample = TensileSample {
             time_s: sim.time(),
             clamp_displacement_m: clamp,
             clamp_strain: clamp / free_length,
             strain,
             lateral_strain: gauge.lateral_strain(sim, DVec3::ZERO),
-            stress_pa: forces.first().copied().unwrap_or(0.0) / spec.area,
+            stress_pa: force / spec.area,
             forces_n: forces,
             broken_bonds: broken_total,
         };
-        let f = sample.forces_n.first().copied().unwrap_or(0.0);
-        peak_force = peak_force.max(f);
         let clamp_strain = sample.clamp_strain;
         curve.push(sample);
-        if peak_force > 0.0 && f < spec.stop_fraction * peak_force && broken_total > 0 {
-            fractured = true;
-            break;
+        Reading {
+            force,
+            clamp_strain,
         }
-        if clamp_strain > spec.max_strain {
-            break;
-        }
-    }
+    })?;
     let properties = extract(&curve, spec);
     Ok(TensileResult {
         curve,
         properties,
-        steps: step,
+        steps,
         fractured,
     })
 }
