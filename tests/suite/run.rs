@@ -32,16 +32,27 @@ fn demcal(args: &[&str]) -> std::process::Output {
 /// Write `text` as an experiment file, run it, and return the temp dir, the run folder and
 /// its summary.
 fn run_experiment(text: &str) -> (tempfile::TempDir, std::path::PathBuf, serde_json::Value) {
+    run_experiment_with(text, &[])
+}
+
+/// As [`run_experiment`], with `extra` arguments to `demcal run`. The file is `t.toml` and
+/// the run folders go to `runs`, both in the temp dir.
+fn run_experiment_with(
+    text: &str,
+    extra: &[&str],
+) -> (tempfile::TempDir, std::path::PathBuf, serde_json::Value) {
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("t.toml");
     std::fs::write(&file, text).unwrap();
     let runs = dir.path().join("runs");
-    let out = demcal(&[
+    let mut args = vec![
         "run",
         file.to_str().unwrap(),
         "--out",
         runs.to_str().unwrap(),
-    ]);
+    ];
+    args.extend_from_slice(extra);
+    let out = demcal(&args);
     assert!(
         out.status.success(),
         "{}",
@@ -65,34 +76,8 @@ fn run_experiment(text: &str) -> (tempfile::TempDir, std::path::PathBuf, serde_j
 
 #[test]
 fn a_tensile_file_makes_a_run_folder_with_its_results() {
-    let dir = tempfile::tempdir().unwrap();
-    let file = dir.path().join("t.toml");
-    std::fs::write(&file, TENSILE).unwrap();
-    let runs = dir.path().join("runs");
-    let out = demcal(&[
-        "run",
-        file.to_str().unwrap(),
-        "--out",
-        runs.to_str().unwrap(),
-        "--threads",
-        "2",
-    ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    // The one run folder, `0001-<experiment>`.
-    let run = std::fs::read_dir(&runs)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .find(|p| {
-            p.file_name()
-                .unwrap()
-                .to_string_lossy()
-                .starts_with("0001-")
-        })
-        .expect("a run folder");
+    let (dir, run, summary) = run_experiment_with(TENSILE, &["--threads", "2"]);
+    let (file, runs) = (dir.path().join("t.toml"), dir.path().join("runs"));
     for f in [
         "experiment.toml",
         "summary.json",
@@ -102,8 +87,6 @@ fn a_tensile_file_makes_a_run_folder_with_its_results() {
     ] {
         assert!(run.join(f).exists(), "{f} missing");
     }
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
     for key in [
         "experiment",
         "particles",
