@@ -204,11 +204,21 @@ impl Store {
             .connect_with(opts)
             .await
             .map_err(ctx(format!("opening {}", path.display())))?;
-        MIGRATOR.run(&pool).await.map_err(|e| StoreError {
-            what: format!("migrating {}", path.display()),
-            source: e.into(),
-        })?;
+        Self::migrate(&pool)
+            .await
+            .map_err(ctx(format!("migrating {}", path.display())))?;
         Ok(Self { pool })
+    }
+
+    /// Apply the pending migrations under one write lock. The SQLite migrator takes no lock
+    /// of its own, so two processes opening a new database at once (a study and a `history`
+    /// query) would both find migration 1 missing and the second would fail on the existing
+    /// tables; `BEGIN IMMEDIATE` makes the check and the apply one step. Migrations run as
+    /// savepoints inside that transaction.
+    async fn migrate(pool: &SqlitePool) -> Result<(), sqlx::Error> {
+        let mut tx = pool.begin_with("BEGIN IMMEDIATE").await?;
+        MIGRATOR.run(&mut *tx).await?;
+        tx.commit().await
     }
 
     /// Open an existing database for reading; a missing file is an error, not a new database.

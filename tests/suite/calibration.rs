@@ -504,3 +504,35 @@ fn a_synthetic_rebound_curve_is_fitted_by_the_viscoelastic_floor() {
     assert!(((a - TRUE_TIME) / TRUE_TIME).abs() < 0.01, "A = {a}");
     assert!(report.quantities.len() == e.len() && report.within_tolerance);
 }
+
+#[test]
+fn processes_opening_a_new_database_at_once_all_succeed() {
+    // A study creates its database and migrates it while `history` queries may already open
+    // the file; every opener must find it migrated exactly once. An empty file is the state
+    // in the first instant.
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    for round in 0..6 {
+        let db = format!("fresh{round}.sqlite");
+        std::fs::write(d.join(&db), b"").unwrap();
+        let children: Vec<_> = (0..6)
+            .map(|_| {
+                Command::new(env!("CARGO_BIN_EXE_demcal"))
+                    .args(["history", "--db", &db, "--format", "json", "nobody"])
+                    .current_dir(d)
+                    .stdout(Stdio::null())
+                    .stderr(Stdio::piped())
+                    .spawn()
+                    .unwrap()
+            })
+            .collect();
+        for child in children {
+            let out = child.wait_with_output().unwrap();
+            let err = String::from_utf8_lossy(&out.stderr);
+            assert!(
+                err.contains("no study named"),
+                "round {round}: a concurrent open failed: {err}"
+            );
+        }
+    }
+}
