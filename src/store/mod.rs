@@ -5,13 +5,24 @@
 //! database later.
 
 use serde::Serialize;
-use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
+use sqlx::sqlite::{SqliteConnectOptions, SqlitePoolOptions, SqliteSynchronous};
 use sqlx::{FromRow, Row, SqlitePool};
 use std::path::Path;
 use std::str::FromStr;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 static MIGRATOR: sqlx::migrate::Migrator = sqlx::migrate!("./migrations");
+
+/// How long a connection waits for another one's lock before giving up.
+const BUSY_TIMEOUT: Duration = Duration::from_secs(30);
+
+/// SQLITE_BUSY in any of its extended forms (recovery, snapshot, timeout).
+fn is_busy(e: &sqlx::Error) -> bool {
+    e.as_database_error()
+        .and_then(|d| d.code())
+        .and_then(|code| code.parse::<i32>().ok())
+        .is_some_and(|code| code & 0xff == 5)
+}
 
 /// A store error, with what was being done.
 #[derive(Debug, thiserror::Error)]
@@ -195,19 +206,46 @@ impl Store {
             .map_err(ctx("database options"))?
             .filename(path)
             .create_if_missing(true)
-            .journal_mode(SqliteJournalMode::Wal)
             .synchronous(SqliteSynchronous::Normal)
-            .busy_timeout(Duration::from_secs(30))
+            .busy_timeout(BUSY_TIMEOUT)
             .foreign_keys(true);
         let pool = SqlitePoolOptions::new()
             .max_connections(4)
             .connect_with(opts)
             .await
             .map_err(ctx(format!("opening {}", path.display())))?;
+        Self::use_wal(&pool)
+            .await
+            .map_err(ctx(format!("setting WAL mode on {}", path.display())))?;
         Self::migrate(&pool)
             .await
             .map_err(ctx(format!("migrating {}", path.display())))?;
         Ok(Self { pool })
+    }
+
+    /// Put the database in WAL mode, so that readers never wait for the study's writes. The
+    /// mode is stored in the file, so this changes something only for a new file; the switch
+    /// needs an exclusive lock that SQLite's busy timeout does not wait for, so a switch
+    /// that finds another process in the file is retried here until the busy timeout.
+    async fn use_wal(pool: &SqlitePool) -> Result<(), sqlx::Error> {
+        let deadline = Instant::now() + BUSY_TIMEOUT;
+        loop {
+            match sqlx::query_scalar::<_, String>("PRAGMA journal_mode = WAL")
+                .fetch_one(pool)
+                .await
+            {
+                Ok(mode) if mode.eq_ignore_ascii_case("wal") => return Ok(()),
+                Ok(mode) => {
+                    return Err(sqlx::Error::Configuration(
+                        format!("the journal mode stays {mode}").into(),
+                    ))
+                }
+                Err(e) if is_busy(&e) && Instant::now() < deadline => {
+                    tokio::time::sleep(Duration::from_millis(20)).await
+                }
+                Err(e) => return Err(e),
+            }
+        }
     }
 
     /// Apply the pending migrations under one write lock. The SQLite migrator takes no lock

@@ -512,10 +512,10 @@ fn processes_opening_a_new_database_at_once_all_succeed() {
     // in the first instant.
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    for round in 0..6 {
+    for round in 0..8 {
         let db = format!("fresh{round}.sqlite");
         std::fs::write(d.join(&db), b"").unwrap();
-        let children: Vec<_> = (0..6)
+        let children: Vec<_> = (0..8)
             .map(|_| {
                 Command::new(env!("CARGO_BIN_EXE_demcal"))
                     .args(["history", "--db", &db, "--format", "json", "nobody"])
