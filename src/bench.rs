@@ -14,8 +14,12 @@ use std::time::Instant;
 pub struct BenchSpec {
     /// Spheres in the bar.
     pub particles: usize,
-    /// Steps to time.
+    /// Steps to time, per run.
     pub steps: u64,
+    /// Timed runs of `steps` steps, one after another on the same bar (at least 1). On a
+    /// shared machine one run is a single sample of a noisy speed; the median of several is
+    /// the figure to compare.
+    pub repeat: usize,
     /// Worker threads (None: all cores).
     pub threads: Option<usize>,
     /// Packing seed.
@@ -35,14 +39,20 @@ pub struct BenchReport {
     pub contacts: usize,
     /// Worker threads.
     pub threads: usize,
-    /// Steps timed.
+    /// Steps timed, per run.
     pub steps: u64,
-    /// Wall time of the timed steps, s.
+    /// Timed runs.
+    pub repeat: usize,
+    /// Wall time of all timed steps, s.
     pub seconds: f64,
-    /// Particles × steps / s.
+    /// Particles × steps / s over all runs.
     pub particle_steps_per_s: f64,
-    /// Bonds × steps / s.
+    /// Bonds × steps / s over all runs.
     pub bond_updates_per_s: f64,
+    /// Bonds × steps / s of each run, in run order.
+    pub bond_updates_per_s_runs: Vec<f64>,
+    /// Median of `bond_updates_per_s_runs`.
+    pub bond_updates_per_s_median: f64,
     /// Time step, s.
     pub time_step_s: f64,
     /// Contact-list rebuilds during the timed steps.
@@ -114,15 +124,25 @@ pub fn run(spec: &BenchSpec) -> Result<BenchReport, String> {
         }
     }
     sim.recompute_time_step();
+    let repeat = spec.repeat.max(1);
+    let total_steps = spec.steps.max(1) * repeat as u64;
     // Pull to a strain of 1e-4 over the timed steps: small, elastic, but everything moves.
-    let speed = 1e-4 * length / (spec.steps.max(1) as f64 * sim.dt());
+    let speed = 1e-4 * length / (total_steps as f64 * sim.dt());
     sim.set_group_velocity(2, DVec3::new(0.0, 0.0, speed));
     let setup_seconds = setup.elapsed().as_secs_f64();
     let rebuilds_before = sim.rebuild_count();
     let times_before = sim.pass_times();
-    let start = Instant::now();
-    sim.run(spec.steps).map_err(|e| e.to_string())?;
-    let seconds = start.elapsed().as_secs_f64();
+    let mut run_seconds = Vec::with_capacity(repeat);
+    for _ in 0..repeat {
+        let start = Instant::now();
+        sim.run(spec.steps).map_err(|e| e.to_string())?;
+        run_seconds.push(start.elapsed().as_secs_f64());
+    }
+    let seconds: f64 = run_seconds.iter().sum();
+    let bond_updates_per_s_runs: Vec<f64> = run_seconds
+        .iter()
+        .map(|s| n_bonds as f64 * spec.steps as f64 / s)
+        .collect();
     let n = sim.particles.len();
     let bytes = n * Particles::BYTES_PER_PARTICLE
         + sim.bonds.len() * Bonds::BYTES_PER_BOND
@@ -135,9 +155,12 @@ pub fn run(spec: &BenchSpec) -> Result<BenchReport, String> {
         contacts: sim.contacts.len(),
         threads,
         steps: spec.steps,
+        repeat,
         seconds,
-        particle_steps_per_s: n as f64 * spec.steps as f64 / seconds,
-        bond_updates_per_s: n_bonds as f64 * spec.steps as f64 / seconds,
+        particle_steps_per_s: n as f64 * total_steps as f64 / seconds,
+        bond_updates_per_s: n_bonds as f64 * total_steps as f64 / seconds,
+        bond_updates_per_s_median: median(&bond_updates_per_s_runs),
+        bond_updates_per_s_runs,
         time_step_s: sim.dt(),
         rebuilds: sim.rebuild_count() - rebuilds_before,
         setup_seconds,
@@ -154,4 +177,16 @@ pub fn run(spec: &BenchSpec) -> Result<BenchReport, String> {
             }
         },
     })
+}
+
+/// Median of a non-empty list (mean of the middle two for an even count).
+fn median(values: &[f64]) -> f64 {
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    let m = v.len() / 2;
+    if v.len() % 2 == 1 {
+        v[m]
+    } else {
+        0.5 * (v[m - 1] + v[m])
+    }
 }

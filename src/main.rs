@@ -86,15 +86,19 @@ enum Command {
     },
     /// Time engine steps on a bonded random bar under a small tensile load.
     #[command(
-        after_help = "Example:\n  demcal bench --particles 20000 --steps 500 --threads 2 --json"
+        after_help = "Examples:\n  demcal bench --particles 20000 --steps 500 --threads 2 --json\n  demcal bench --particles 100000 --steps 300 --repeat 5 --threads 2 --json"
     )]
     Bench {
         /// Spheres in the bar.
         #[arg(long)]
         particles: usize,
-        /// Steps to time.
+        /// Steps to time, per run.
         #[arg(long)]
         steps: u64,
+        /// Timed runs of --steps steps on the same bar; the JSON lists each run's rate and
+        /// their median.
+        #[arg(long, default_value_t = 1)]
+        repeat: usize,
         /// Worker threads (default: all cores).
         #[arg(long)]
         threads: Option<usize>,
@@ -453,6 +457,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
         Command::Bench {
             particles,
             steps,
+            repeat,
             threads,
             seed,
             module,
@@ -464,6 +469,9 @@ fn run(cli: Cli) -> Result<(), Failure> {
             if steps == 0 {
                 return Err(bad("--steps: must be at least 1"));
             }
+            if repeat == 0 {
+                return Err(bad("--repeat: must be at least 1"));
+            }
             if threads == Some(0) {
                 return Err(bad("--threads: must be at least 1"));
             }
@@ -471,6 +479,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
             let report = demcal::bench::run(&demcal::bench::BenchSpec {
                 particles,
                 steps,
+                repeat,
                 threads,
                 seed,
                 module,
@@ -486,14 +495,16 @@ fn run(cli: Cli) -> Result<(), Failure> {
                 );
             } else {
                 say!(
-                    "{} particles, {} bonds, {} threads: {} steps in {:.3} s = {:.3e} particle-steps/s, {:.3e} bond updates/s (dt {:.3e} s, peak RSS {:.1} MiB)",
+                    "{} particles, {} bonds, {} threads: {} × {} steps in {:.3} s = {:.3e} particle-steps/s, {:.3e} bond updates/s (median of the runs {:.3e}; dt {:.3e} s, peak RSS {:.1} MiB)",
                     report.particles,
                     report.bonds,
                     report.threads,
+                    report.repeat,
                     report.steps,
                     report.seconds,
                     report.particle_steps_per_s,
                     report.bond_updates_per_s,
+                    report.bond_updates_per_s_median,
                     report.time_step_s,
                     report.peak_rss_bytes.unwrap_or(0) as f64 / 1048576.0
                 );

@@ -95,6 +95,18 @@ fn bad_arguments_are_one_line_errors_with_exit_code_2() {
         "/nonexistent/module.dem",
     );
     assert_bad(&["bench", "--particles", "100", "--steps", "0"], "--steps");
+    assert_bad(
+        &[
+            "bench",
+            "--particles",
+            "100",
+            "--steps",
+            "5",
+            "--repeat",
+            "0",
+        ],
+        "--repeat",
+    );
     // A real module for the cut errors.
     let ok = demcal(&[
         "pack",
