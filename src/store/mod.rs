@@ -254,9 +254,37 @@ impl Store {
     /// tables; `BEGIN IMMEDIATE` makes the check and the apply one step. Migrations run as
     /// savepoints inside that transaction.
     async fn migrate(pool: &SqlitePool) -> Result<(), sqlx::Error> {
+        if Self::is_migrated(pool).await? {
+            return Ok(());
+        }
         let mut tx = pool.begin_with("BEGIN IMMEDIATE").await?;
         MIGRATOR.run(&mut *tx).await?;
         tx.commit().await
+    }
+
+    /// True when exactly this program's migrations are applied, checksums included: then
+    /// opening takes no write lock (a `history` query does not queue behind the study's
+    /// writes). Anything else, a newer database included, goes to the migrator, which applies
+    /// or reports.
+    async fn is_migrated(pool: &SqlitePool) -> Result<bool, sqlx::Error> {
+        let has_table: i64 = sqlx::query_scalar(
+            "SELECT count(*) FROM sqlite_master WHERE type = 'table' AND name = '_sqlx_migrations'",
+        )
+        .fetch_one(pool)
+        .await?;
+        if has_table == 0 {
+            return Ok(false);
+        }
+        let applied: Vec<(i64, Vec<u8>)> = sqlx::query_as(
+            "SELECT version, checksum FROM _sqlx_migrations WHERE success = TRUE ORDER BY version",
+        )
+        .fetch_all(pool)
+        .await?;
+        Ok(applied.len() == MIGRATOR.iter().count()
+            && MIGRATOR
+                .iter()
+                .zip(&applied)
+                .all(|(m, (version, checksum))| m.version == *version && *m.checksum == **checksum))
     }
 
     /// Open an existing database for reading; a missing file is an error, not a new database.

@@ -535,4 +535,38 @@ fn processes_opening_a_new_database_at_once_all_succeed() {
             );
         }
     }
+    // A database that a newer program has migrated further is refused, not used.
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    rt.block_on(async {
+        let url = format!("sqlite:{}", d.join("fresh0.sqlite").display());
+        let pool = sqlx::SqlitePool::connect(&url).await.unwrap();
+        sqlx::query(
+            "INSERT INTO _sqlx_migrations (version, description, success, checksum, execution_time) \
+             VALUES (9999, 'from the future', TRUE, x'00', 0)",
+        )
+        .execute(&pool)
+        .await
+        .unwrap();
+        pool.close().await;
+    });
+    let out = demcal(
+        &[
+            "history",
+            "--db",
+            "fresh0.sqlite",
+            "--format",
+            "json",
+            "nobody",
+        ],
+        d,
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(matches!(out.status.code(), Some(1 | 2)), "{err}");
+    assert!(
+        err.contains("migrating fresh0.sqlite") && err.contains("9999") && err.lines().count() == 1,
+        "{err}"
+    );
 }
