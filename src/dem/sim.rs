@@ -439,6 +439,7 @@ impl Simulation {
                         &law.for_wall(),
                         track,
                     );
+                    s.timing.walls += t2.elapsed().as_secs_f64();
                 }
             }
             let t3 = std::time::Instant::now();

@@ -56,6 +56,8 @@ fn impact(vn: f64, vt: f64) -> Impact {
             }
         }
     }
+    // The wall pass has its own entry in the pass times (it was once counted nowhere).
+    assert!(sim.pass_times().walls > 0.0);
     let v = sim.particles.velocity[0];
     Impact {
         restitution: v.z / vn,
