@@ -7,7 +7,7 @@ use crate::dem::{
 use crate::experiment::drop::{run_drop, DropSpec};
 use crate::experiment::output::{next_run_dir, write_csv, write_svg_plot};
 use crate::experiment::shear::{run_shear, ShearSpec};
-use crate::experiment::tensile::{run_tensile, TensileSpec};
+use crate::experiment::tensile::{run_tensile, Loading, TensileSpec};
 use crate::specimen::module::Module;
 use crate::specimen::packing::{pack, PackSpec};
 use crate::specimen::shapes::{cut, Shape};
@@ -260,15 +260,17 @@ fn run_replica(
         let (area, _, _) = shape.gauge().expect("a block");
         let spec = ShearSpec {
             clamp_length: t.clamp_length_mm * 1e-3,
-            velocity: DVec3::from(t.velocity_m_per_s),
-            ramp_time: t.ramp_s,
             area,
-            stop_fraction: t.stop_fraction,
-            max_strain: t.max_strain,
-            sample_every: t.sample_every,
             modulus_window: (0.1, 1.0),
-            max_steps: t.max_steps,
-            frames,
+            loading: Loading {
+                velocity: DVec3::from(t.velocity_m_per_s),
+                ramp_time: t.ramp_s,
+                sample_every: t.sample_every,
+                max_steps: t.max_steps,
+                stop_fraction: t.stop_fraction,
+                max_strain: t.max_strain,
+                frames,
+            },
         };
         let r = pool
             .install(|| run_shear(&mut sim, &spec))
@@ -317,17 +319,19 @@ fn run_replica(
         }
         let spec = TensileSpec {
             clamp_length: clamp,
-            velocity: DVec3::from(t.velocity_m_per_s),
-            ramp_time: t.ramp_s,
             gauge_length: t.gauge_length_mm.map_or(gauge_default, |g| g * 1e-3),
             area,
             sensors: sensors.clone(),
-            stop_fraction: t.stop_fraction,
-            max_strain: t.max_strain,
-            sample_every: t.sample_every,
             modulus_window: (0.1, 0.5),
-            max_steps: t.max_steps,
-            frames,
+            loading: Loading {
+                velocity: DVec3::from(t.velocity_m_per_s),
+                ramp_time: t.ramp_s,
+                sample_every: t.sample_every,
+                max_steps: t.max_steps,
+                stop_fraction: t.stop_fraction,
+                max_strain: t.max_strain,
+                frames,
+            },
         };
         let r = pool
             .install(|| run_tensile(&mut sim, &spec))

@@ -9,7 +9,6 @@ use super::properties::{peak_index, window_slope};
 use super::sensors::ForcePlane;
 use super::tensile::{clamp_ends, clamp_probe, drive, layer_pair, Loading, Reading};
 use crate::dem::{Diverged, Simulation};
-use glam::DVec3;
 use serde::Serialize;
 
 /// Settings of a shear test. The block spans z, centred at z = 0.
@@ -17,25 +16,14 @@ use serde::Serialize;
 pub struct ShearSpec {
     /// Thickness of each clamp zone along z, m.
     pub clamp_length: f64,
-    /// Velocity of the top clamp after the ramp, m/s (in the x–y plane).
-    pub velocity: DVec3,
-    /// Duration of the half-cosine velocity ramp, s.
-    pub ramp_time: f64,
     /// Sheared area (the block's cross-section normal to z), m².
     pub area: f64,
-    /// After the peak, stop when the shear force falls below this fraction of it.
-    pub stop_fraction: f64,
-    /// Stop when the clamp-path shear strain exceeds this.
-    pub max_strain: f64,
-    /// Record a sample every this many steps.
-    pub sample_every: u64,
     /// Stress window for G, as fractions of the largest stress before the first bond
     /// breaks (of the peak stress when the first sample already has broken bonds).
     pub modulus_window: (f64, f64),
-    /// Hard limit on steps.
-    pub max_steps: u64,
-    /// ParaView frames, if wanted.
-    pub frames: Option<super::vtk::Frames>,
+    /// Clamp motion (velocity in the x–y plane), sampling and stop rules (the stop rule
+    /// follows the shear force; the strain limit is the clamp-path shear strain).
+    pub loading: Loading,
 }
 
 /// One recorded point.
@@ -88,21 +76,12 @@ pub struct ShearResult {
 /// Run a shear test on `sim`.
 pub fn run_shear(sim: &mut Simulation, spec: &ShearSpec) -> Result<ShearResult, Diverged> {
     let (z, free_height) = clamp_ends(sim, spec.clamp_length);
-    let dir = spec.velocity.normalize_or_zero();
+    let dir = spec.loading.velocity.normalize_or_zero();
     let (lower, upper, span) = layer_pair(sim, &z, 0.25 * free_height);
     let plane = ForcePlane::z(0.0);
     let clamp_probe = clamp_probe(sim);
-    let loading = Loading {
-        velocity: spec.velocity,
-        ramp_time: spec.ramp_time,
-        sample_every: spec.sample_every,
-        max_steps: spec.max_steps,
-        stop_fraction: spec.stop_fraction,
-        max_strain: spec.max_strain,
-        frames: spec.frames.as_ref(),
-    };
     let mut curve = Vec::new();
-    let (steps, fractured) = drive(sim, &loading, |sim, broken_total| {
+    let (steps, fractured) = drive(sim, &spec.loading, |sim, broken_total| {
         // The part above pulls the part below along the shear direction.
         let force = plane.read(sim).dot(dir);
         let clamp = clamp_probe.read(sim).dot(dir);

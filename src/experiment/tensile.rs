@@ -15,28 +15,16 @@ use serde::Serialize;
 pub struct TensileSpec {
     /// Length of each clamp zone along z, m.
     pub clamp_length: f64,
-    /// Velocity of the top clamp after the ramp, m/s (multi-axial allowed).
-    pub velocity: DVec3,
-    /// Duration of the half-cosine velocity ramp, s.
-    pub ramp_time: f64,
     /// Extensometer gauge length L0, centred at z = 0, m.
     pub gauge_length: f64,
     /// Initial cross-section of the gauge section S0, m².
     pub area: f64,
     /// Force planes (z positions, m); the first is the gauge sensor used for stress.
     pub sensors: Vec<f64>,
-    /// After the peak, stop when the gauge force falls below this fraction of it.
-    pub stop_fraction: f64,
-    /// Stop when the clamp-path strain exceeds this.
-    pub max_strain: f64,
-    /// Record a sample every this many steps.
-    pub sample_every: u64,
     /// Rising-branch stress window, as fractions of Rm, for E and ν.
     pub modulus_window: (f64, f64),
-    /// Hard limit on steps.
-    pub max_steps: u64,
-    /// ParaView frames, if wanted.
-    pub frames: Option<super::vtk::Frames>,
+    /// Clamp motion, sampling and stop rules (the stop rule follows the gauge force).
+    pub loading: Loading,
 }
 
 /// One recorded point of the curve.
@@ -138,15 +126,24 @@ pub(crate) fn clamp_probe(sim: &Simulation) -> DisplacementSensor {
     DisplacementSensor::new(sim, one)
 }
 
-/// How a clamp-driven test moves its top clamp, samples and stops.
-pub(crate) struct Loading<'a> {
+/// How a clamp-driven test (tensile or shear) moves its top clamp, samples and stops.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Loading {
+    /// Velocity of the top clamp after the ramp, m/s.
     pub velocity: DVec3,
+    /// Duration of the half-cosine velocity ramp, s.
     pub ramp_time: f64,
+    /// Record a sample every this many steps.
     pub sample_every: u64,
+    /// Hard limit on steps.
     pub max_steps: u64,
+    /// After the peak, stop when the test's load falls below this fraction of it (once a
+    /// bond has broken).
     pub stop_fraction: f64,
+    /// Stop when the clamp-path strain exceeds this.
     pub max_strain: f64,
-    pub frames: Option<&'a super::vtk::Frames>,
+    /// ParaView frames, if wanted.
+    pub frames: Option<super::vtk::Frames>,
 }
 
 /// What one sample of a clamp-driven test reports to the loop.
@@ -172,13 +169,13 @@ pub(crate) fn drive(
     while step < loading.max_steps {
         sim.set_group_velocity(TOP, loading.velocity * ramp(sim.time(), loading.ramp_time));
         if (step + 1) % loading.sample_every == 0
-            || loading.frames.is_some_and(|f| f.due_next(step))
+            || loading.frames.as_ref().is_some_and(|f| f.due_next(step))
         {
             sim.record_next_step();
         }
         broken_total += sim.step()?.bonds_broken;
         step += 1;
-        super::vtk::write_if_due(loading.frames, sim, step);
+        super::vtk::write_if_due(loading.frames.as_ref(), sim, step);
         if step % loading.sample_every != 0 {
             continue;
         }
@@ -207,17 +204,8 @@ pub fn run_tensile(sim: &mut Simulation, spec: &TensileSpec) -> Result<TensileRe
     );
     let planes: Vec<ForcePlane> = spec.sensors.iter().map(|&s| ForcePlane::z(s)).collect();
     let clamp_probe = clamp_probe(sim);
-    let loading = Loading {
-        velocity: spec.velocity,
-        ramp_time: spec.ramp_time,
-        sample_every: spec.sample_every,
-        max_steps: spec.max_steps,
-        stop_fraction: spec.stop_fraction,
-        max_strain: spec.max_strain,
-        frames: spec.frames.as_ref(),
-    };
     let mut curve = Vec::new();
-    let (steps, fractured) = drive(sim, &loading, |sim, broken_total| {
+    let (steps, fractured) = drive(sim, &spec.loading, |sim, broken_total| {
         let forces: Vec<f64> = planes.iter().map(|p| p.read(sim).z).collect();
         let clamp = clamp_probe.read(sim).z;
         let strain = if gauge_ref > 0.0 {
@@ -274,10 +262,9 @@ pub fn extract(curve: &[TensileSample], spec: &TensileSpec) -> TensileProperties
             .map(|f| ((f - g) / g).abs())
             .fold(0.0, f64::max)
     });
-    let after = curve
-        .iter()
-        .skip(peak)
-        .find(|s| s.forces_n.first().copied().unwrap_or(0.0) < spec.stop_fraction * rm * spec.area);
+    let after = curve.iter().skip(peak).find(|s| {
+        s.forces_n.first().copied().unwrap_or(0.0) < spec.loading.stop_fraction * rm * spec.area
+    });
     TensileProperties {
         youngs_modulus_pa: e,
         youngs_modulus_clamp_pa: e_clamp,

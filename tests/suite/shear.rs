@@ -3,6 +3,7 @@
 use crate::util::{bonded, rel};
 use demcal::dem::BondParams;
 use demcal::experiment::shear::{run_shear, ShearSpec};
+use demcal::experiment::tensile::Loading;
 use demcal::specimen::lattice::{lattice_positions, LatticeKind};
 use glam::DVec3;
 use std::f64::consts::PI;
@@ -29,15 +30,17 @@ fn sheared_lattice(nxy: usize, shear_ratio: f64, velocity: f64) -> f64 {
     let side = nxy as f64 * 2.0 * r;
     let spec = ShearSpec {
         clamp_length: 1.5 * r,
-        velocity: DVec3::new(velocity, 0.0, 0.0),
-        ramp_time: 1e-3,
         area: side * side,
-        stop_fraction: 0.5,
-        max_strain: 2e-4,
-        sample_every: 20,
         modulus_window: (0.1, 1.0),
-        max_steps: 2_000_000,
-        frames: None,
+        loading: Loading {
+            velocity: DVec3::new(velocity, 0.0, 0.0),
+            ramp_time: 1e-3,
+            sample_every: 20,
+            max_steps: 2_000_000,
+            stop_fraction: 0.5,
+            max_strain: 2e-4,
+            frames: None,
+        },
     };
     run_shear(&mut sim, &spec)
         .unwrap()

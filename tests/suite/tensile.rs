@@ -3,7 +3,7 @@
 use crate::util::{bonded, rel};
 use demcal::dem::BondParams;
 use demcal::experiment::sensors::ForcePlane;
-use demcal::experiment::tensile::{run_tensile, TensileSpec};
+use demcal::experiment::tensile::{run_tensile, Loading, TensileSpec};
 use demcal::specimen::lattice::{lattice_positions, LatticeKind};
 use demcal::specimen::packing::{pack, PackSpec};
 use glam::DVec3;
@@ -29,17 +29,19 @@ fn elastic(micro_modulus: f64, shear_ratio: f64) -> BondParams {
 fn spec(r: f64, area: f64, gauge_length: f64, sensors: Vec<f64>, velocity: f64) -> TensileSpec {
     TensileSpec {
         clamp_length: 1.5 * r,
-        velocity: DVec3::new(0.0, 0.0, velocity),
-        ramp_time: 0.0,
         gauge_length,
         area,
         sensors,
-        stop_fraction: 0.5,
-        max_strain: 2e-4,
-        sample_every: 20,
         modulus_window: (0.1, 1.0),
-        max_steps: 2_000_000,
-        frames: None,
+        loading: Loading {
+            velocity: DVec3::new(0.0, 0.0, velocity),
+            ramp_time: 0.0,
+            sample_every: 20,
+            max_steps: 2_000_000,
+            stop_fraction: 0.5,
+            max_strain: 2e-4,
+            frames: None,
+        },
     }
 }
 
@@ -61,7 +63,7 @@ fn lattice_bar_modulus_and_sensor_agreement() {
     let sensors = vec![0.0, 8.0 * r, -8.0 * r, 18.0 * r];
     // Slow enough for ~100 wave transits, with a ramp so that no shock wave starts.
     let mut s = spec(r, area, 14.0 * r, sensors, 0.002);
-    s.ramp_time = 1e-3;
+    s.loading.ramp_time = 1e-3;
     let result = run_tensile(&mut sim, &s).unwrap();
     let expected = 1e9 * PI * r * r / (2.0 * r) / (2.0 * r);
     let props = &result.properties;
@@ -193,8 +195,8 @@ fn bar_test(
     let r_mean = rad.iter().sum::<f64>() / rad.len() as f64;
     let mut s = spec(r_mean, side * side, 10e-3, vec![0.0, 6e-3, -6e-3], velocity);
     s.clamp_length = 2e-3;
-    s.max_strain = max_strain;
-    s.ramp_time = 1e-3;
+    s.loading.max_strain = max_strain;
+    s.loading.ramp_time = 1e-3;
     run_tensile(&mut sim, &s).unwrap()
 }
 
