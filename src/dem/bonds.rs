@@ -945,6 +945,47 @@ fn bond_chunk(
         let (pairs, states) = (&lanes.pairs[..n], &lanes.broken[..n]);
         let (fx, fy, fz) = (&block.fx[..n], &block.fy[..n], &block.fz[..n]);
         let (mx, my, mz) = (&block.mx[..n], &block.my[..n], &block.mz[..n]);
+        let all_intact = states.iter().fold(true, |all, &s| all & (s == INTACT));
+        if owns_sums && all_intact && !record {
+            // The common case, without the per-lane state and record tests: the same sums
+            // in the same order as the general loop below.
+            for t in 0..n {
+                let [a, b] = pairs[t].map(|v| (v as usize).wrapping_sub(first_particle));
+                let (f, m) = (
+                    DVec3::new(fx[t], fy[t], fz[t]),
+                    DVec3::new(mx[t], my[t], mz[t]),
+                );
+                if a != current {
+                    if let Some(s) = first_sum.get_mut(current) {
+                        *s = acc;
+                    }
+                    current = a;
+                    acc = first_sum[a];
+                }
+                acc.force += f;
+                acc.moment_axis += m;
+                match first_sum.get_mut(b) {
+                    Some(s) => {
+                        s.force -= f;
+                        s.moment_axis += m;
+                    }
+                    None => target.exports.put(
+                        export_slot(start + t),
+                        &PairForce {
+                            force: f,
+                            moment_axis: m,
+                        },
+                    ),
+                }
+            }
+            if ctx.energy {
+                for e in &block.energy[..n] {
+                    result.potential_energy += e;
+                }
+            }
+            start = end;
+            continue;
+        }
         for t in 0..n {
             let state = states[t];
             if state != INTACT {

@@ -51,14 +51,15 @@ fn a_bond_breaks_in_the_step_its_strain_first_exceeds_the_limit() {
 /// A packed bar, bonded, clamped at both ends and pulled apart fast enough to break bonds,
 /// with contacts on and random initial velocities.
 fn pulled_bar(threads: usize, steps: u64) -> Simulation {
-    bar(threads, false, true, steps)
+    bar(threads, false, true, true, steps)
 }
 
 /// The 2 000-sphere bar of these tests, pulled at 20 m/s for `steps` steps. Its bonds are
 /// made at the start (sorted, the bond pass's fast path) or, with `shuffled`, all through
 /// `add_bonds` in shuffled order (the path of bonds made during a run); with `shake` every
-/// particle starts with a small random velocity.
-fn bar(threads: usize, shuffled: bool, shake: bool, steps: u64) -> Simulation {
+/// particle starts with a small random velocity; `record` keeps every bond's force of every
+/// step (otherwise only the per-particle sums are kept).
+fn bar(threads: usize, shuffled: bool, shake: bool, record: bool, steps: u64) -> Simulation {
     let p = pack(&PackSpec {
         particles: 2000,
         mean_radius: 1e-3,
@@ -109,6 +110,7 @@ fn bar(threads: usize, shuffled: bool, shake: bool, steps: u64) -> Simulation {
             sim.set_group(i, 2);
         }
     }
+    sim.set_record_forces(record);
     sim.recompute_time_step();
     if shake {
         let mut rng = Rng::new(3);
@@ -126,6 +128,9 @@ fn reruns_and_thread_counts_give_bit_identical_states() {
     let one = pulled_bar(1, 500);
     let two = pulled_bar(2, 500);
     let again = pulled_bar(2, 500);
+    // Without per-bond records the pass takes its shorter scatter loop; the sums must not
+    // change by a bit.
+    let unrecorded = bar(2, false, true, false, 500);
     let broken: Vec<u32> = one
         .bonds
         .broken_step
@@ -139,7 +144,7 @@ fn reruns_and_thread_counts_give_bit_identical_states() {
         broken.len()
     );
     assert!(one.contacts.active_count() > 0, "and have contacts");
-    for other in [&two, &again] {
+    for other in [&two, &again, &unrecorded] {
         assert_eq!(
             one.bonds.broken_step, other.bonds.broken_step,
             "same bonds broken at the same steps"
@@ -172,7 +177,7 @@ fn reruns_and_thread_counts_give_bit_identical_states() {
 /// The bar, without the random start velocities, bonded at the start or through
 /// `add_bonds` in shuffled order.
 fn rebonded_bar(threads: usize, shuffled: bool, steps: u64) -> Simulation {
-    bar(threads, shuffled, false, steps)
+    bar(threads, shuffled, false, true, steps)
 }
 
 /// Bonds added during a run are summed through the incidence lists rather than in the bond
