@@ -146,6 +146,7 @@ pub fn run(spec: &BenchSpec) -> Result<BenchReport, String> {
     let n = sim.particles.len();
     let bytes = n * Particles::BYTES_PER_PARTICLE
         + sim.bonds.len() * Bonds::BYTES_PER_BOND
+        + sim.bonds.force_slot_bytes()
         + sim.contacts.len() * (8 + 8 + 24 + 1 + 24 + 24 + 8)
         + 2 * 4 * n
         + 24 * n;

@@ -116,7 +116,9 @@ pub struct Bonds {
     pub broken_step: Vec<u32>,
     /// Per-bond forces of the last step: always for bonds added during a run, for the
     /// others only in steps whose forces are recorded (see `Simulation::set_record_forces`).
-    pub output: Vec<PairForce>,
+    /// Empty until a step needs them (48 B a bond a run without sensors does not hold);
+    /// read through [`Bonds::force`].
+    output: Vec<PairForce>,
     /// Per-particle incidence of the slots the gather reads: both members of bonds outside
     /// the sorted prefix (bonds added during a run).
     pub incidence: Incidence,
@@ -173,6 +175,20 @@ impl Bonds {
     #[inline]
     pub fn pair(&self, b: usize) -> [usize; 2] {
         self.pairs[b].map(|v| v as usize)
+    }
+
+    /// Force of bond `b` on its first particle and its moment axis in the last step whose
+    /// per-bond forces were recorded (zero before any), N.
+    #[inline]
+    pub fn force(&self, b: usize) -> PairForce {
+        self.output.get(b).copied().unwrap_or_default()
+    }
+
+    /// Make room for every bond's force slot (no-op when there is).
+    fn hold_forces(&mut self) {
+        if self.output.len() != self.pairs.len() {
+            self.output.resize(self.pairs.len(), PairForce::default());
+        }
     }
 
     /// Shear displacement of bond `b`, m.
@@ -234,7 +250,6 @@ impl Bonds {
             u.push(0.0);
         }
         self.broken_step.push(INTACT);
-        self.output.push(PairForce::default());
         self.len() - 1
     }
 
@@ -248,6 +263,10 @@ impl Bonds {
             sorted_len += 1;
         }
         self.sorted_len = sorted_len;
+        // Bonds outside the sorted prefix always pass their forces through their slots.
+        if sorted_len < m || !self.output.is_empty() {
+            self.hold_forces();
+        }
         let mut first_offsets = vec![0u32; n_particles + 1];
         for s in &self.pairs[..sorted_len] {
             first_offsets[s[0] as usize + 1] += 1;
@@ -385,8 +404,13 @@ impl Bonds {
         bonds
     }
 
-    /// Bytes held per bond by these arrays (incidence included).
-    pub const BYTES_PER_BOND: usize = 8 + 8 + 8 + 24 + 4 + 48 + 4;
+    /// Bytes held per bond by these arrays (incidence included), without the force slots.
+    pub const BYTES_PER_BOND: usize = 8 + 8 + 8 + 24 + 4 + 4;
+
+    /// Bytes held by the per-bond force slots (zero until a step needs them).
+    pub fn force_slot_bytes(&self) -> usize {
+        self.output.len() * std::mem::size_of::<PairForce>()
+    }
 }
 
 /// Dashpot coefficient `2 ζ √(k m*)` of a bond between `pair` with rest length `l0`, N·s/m.
@@ -575,7 +599,11 @@ pub(crate) fn bond_pass(
         energy,
         record,
     };
-    // Split every array along the chunk boundaries into disjoint mutable pieces.
+    if record {
+        bonds.hold_forces();
+    }
+    // Split every array along the chunk boundaries into disjoint mutable pieces (the force
+    // slots only where they are held).
     let mut work = Vec::with_capacity(bonds.chunks.len());
     let [ux, uy, uz] = &mut bonds.shear;
     let mut all = BondSlice {
@@ -588,7 +616,8 @@ pub(crate) fn bond_pass(
     let (mut out, mut sums) = (&mut bonds.output[..], &mut bonds.first_sum[..]);
     for c in &bonds.chunks {
         let nb = c.bonds.len();
-        let (o, rest) = std::mem::take(&mut out).split_at_mut(nb);
+        let held = nb.min(out.len());
+        let (o, rest) = std::mem::take(&mut out).split_at_mut(held);
         out = rest;
         let (sm, rest) = std::mem::take(&mut sums).split_at_mut(c.particles.len());
         sums = rest;
@@ -941,7 +970,7 @@ fn bond_chunk(
             ctx.energy,
         ) as usize;
         let n = lanes.len().min(BLOCK);
-        let out = &mut out[start..start + n];
+        let out = out.get_mut(start..start + n).unwrap_or_default();
         let (pairs, states) = (&lanes.pairs[..n], &lanes.broken[..n]);
         let (fx, fy, fz) = (&block.fx[..n], &block.fy[..n], &block.fz[..n]);
         let (mx, my, mz) = (&block.mx[..n], &block.my[..n], &block.mz[..n]);
@@ -990,7 +1019,9 @@ fn bond_chunk(
             let state = states[t];
             if state != INTACT {
                 if state == step {
-                    out[t] = PairForce::default();
+                    if let Some(o) = out.get_mut(t) {
+                        *o = PairForce::default();
+                    }
                     if owns_sums && pairs[t][1] as usize - first_particle >= first_sum.len() {
                         target
                             .exports

@@ -309,9 +309,10 @@ impl Simulation {
     }
 
     /// Whether every bond writes its force slot in every step (default). Off, bonds whose
-    /// two particles are summed inside the bond pass skip the slot (less memory traffic);
-    /// then call [`Simulation::record_next_step`] before a step whose per-bond forces are
-    /// read (force sensors).
+    /// two particles are summed inside the bond pass skip the slot (less memory traffic,
+    /// and no slots are held, 48 B a bond, until a step records them); then call
+    /// [`Simulation::record_next_step`] before a step whose per-bond forces are read (force
+    /// sensors).
     pub fn set_record_forces(&mut self, always: bool) {
         self.record_forces = always;
     }

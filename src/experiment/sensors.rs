@@ -45,7 +45,7 @@ impl ForcePlane {
         for b in 0..sim.bonds.len() {
             if sim.bonds.is_intact(b) {
                 let [i, j] = sim.bonds.pair(b);
-                add(i, j, sim.bonds.output[b].force);
+                add(i, j, sim.bonds.force(b).force);
             }
         }
         for c in 0..sim.contacts.len() {

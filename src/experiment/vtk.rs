@@ -58,7 +58,7 @@ pub fn write_frame(sim: &Simulation, path: &Path) -> std::io::Result<()> {
             let d = (p.position[i] - p.position[j]).normalize_or_zero();
             // Axial force: the force on the first sphere along the pair direction, pulling
             // it towards the second in tension.
-            lines.push((i, j, -b.output[k].force.dot(d)));
+            lines.push((i, j, -b.force(k).force.dot(d)));
         } else {
             broken[i] += 1;
             broken[j] += 1;

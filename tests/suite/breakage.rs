@@ -45,7 +45,7 @@ fn a_bond_breaks_in_the_step_its_strain_first_exceeds_the_limit() {
     let expected = expected.expect("the strain limit was reached");
     assert_eq!(sim.bonds.broken_step[0] as u64, expected);
     assert_eq!(sim.bonds.len(), 1, "a broken bond stays in the store");
-    assert_eq!(sim.bonds.output[0].force, DVec3::ZERO);
+    assert_eq!(sim.bonds.force(0).force, DVec3::ZERO);
 }
 
 /// A packed bar, bonded, clamped at both ends and pulled apart fast enough to break bonds,
@@ -171,6 +171,41 @@ fn reruns_and_thread_counts_give_bit_identical_states() {
         "determinism: {} bonds broken, {} contacts active after 500 steps",
         broken.len(),
         one.contacts.active_count()
+    );
+}
+
+/// Without recording, the bar holds no per-bond force slots; one step recorded on request
+/// then gives every bond the force an always-recording run computes, bit for bit.
+#[test]
+fn force_slots_are_held_once_a_step_records_them() {
+    let mut always = bar(1, false, true, true, 300);
+    let mut on_request = bar(1, false, true, false, 300);
+    assert_eq!(
+        on_request.bonds.force_slot_bytes(),
+        0,
+        "no slots without recording"
+    );
+    assert!(always.bonds.force_slot_bytes() >= 48 * always.bonds.len());
+    on_request.record_next_step();
+    always.step().unwrap();
+    on_request.step().unwrap();
+    assert!(on_request.bond_forces_current());
+    let bits = |f: demcal::dem::bonds::PairForce| {
+        [f.force.to_array(), f.moment_axis.to_array()].map(|v| v.map(f64::to_bits))
+    };
+    let mut loaded = 0;
+    for b in 0..always.bonds.len() {
+        assert_eq!(
+            bits(always.bonds.force(b)),
+            bits(on_request.bonds.force(b)),
+            "bond {b}"
+        );
+        loaded += (always.bonds.force(b).force != DVec3::ZERO) as usize;
+    }
+    assert!(
+        loaded > always.bonds.len() / 2,
+        "most bonds carry a force ({loaded} of {})",
+        always.bonds.len()
     );
 }
 

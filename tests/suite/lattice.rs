@@ -73,7 +73,7 @@ fn sc_lattice_bar_has_the_analytic_modulus_and_no_lateral_contraction() {
         let [i, j] = sim.bonds.pair(b);
         let (zi, zj) = (start[i].z, start[j].z);
         if (zi - z_cut) * (zj - z_cut) < 0.0 {
-            let f = sim.bonds.output[b].force.z;
+            let f = sim.bonds.force(b).force.z;
             force += if zi < z_cut { f } else { -f };
         }
     }
