@@ -946,11 +946,12 @@ fn bond_chunk(
     first_sum.fill(PairForce::default());
     let owns_sums = !first_sum.is_empty();
     let mut block = Block::new();
-    // Running sum of the current first member: in a prefix chunk its second-member terms
-    // (from bonds of lower first members) are all in before its own run of bonds starts, and
-    // nothing else touches it during the run, so keeping it in registers changes no sum.
-    let mut current = usize::MAX;
-    let mut acc = PairForce::default();
+    let mut sums = ChunkSums {
+        sums: first_sum,
+        first_particle,
+        current: usize::MAX,
+        acc: PairForce::default(),
+    };
     let mut start = 0;
     let len = bonds.len();
     while start < len {
@@ -979,32 +980,12 @@ fn bond_chunk(
             // The common case, without the per-lane state and record tests: the same sums
             // in the same order as the general loop below.
             for t in 0..n {
-                let [a, b] = pairs[t].map(|v| (v as usize).wrapping_sub(first_particle));
-                let (f, m) = (
-                    DVec3::new(fx[t], fy[t], fz[t]),
-                    DVec3::new(mx[t], my[t], mz[t]),
-                );
-                if a != current {
-                    if let Some(s) = first_sum.get_mut(current) {
-                        *s = acc;
-                    }
-                    current = a;
-                    acc = first_sum[a];
-                }
-                acc.force += f;
-                acc.moment_axis += m;
-                match first_sum.get_mut(b) {
-                    Some(s) => {
-                        s.force -= f;
-                        s.moment_axis += m;
-                    }
-                    None => target.exports.put(
-                        export_slot(start + t),
-                        &PairForce {
-                            force: f,
-                            moment_axis: m,
-                        },
-                    ),
+                let slot = PairForce {
+                    force: DVec3::new(fx[t], fy[t], fz[t]),
+                    moment_axis: DVec3::new(mx[t], my[t], mz[t]),
+                };
+                if sums.add(pairs[t], &slot) {
+                    target.exports.put(export_slot(start + t), &slot);
                 }
             }
             if ctx.energy {
@@ -1022,7 +1003,7 @@ fn bond_chunk(
                     if let Some(o) = out.get_mut(t) {
                         *o = PairForce::default();
                     }
-                    if owns_sums && pairs[t][1] as usize - first_particle >= first_sum.len() {
+                    if owns_sums && sums.is_outside(pairs[t][1]) {
                         target
                             .exports
                             .put(export_slot(start + t), &PairForce::default());
@@ -1038,25 +1019,10 @@ fn bond_chunk(
                 out[t] = slot;
                 continue;
             }
-            // Prefix chunks own the sums of their particles (bonds in pair order): the first
-            // member always, the second when it lies in the chunk too. Only bonds reaching
-            // outside the chunk need their slot for the gather, unless all are recorded.
-            let [a, b] = pairs[t].map(|v| v as usize - first_particle);
-            if a != current {
-                if let Some(s) = first_sum.get_mut(current) {
-                    *s = acc;
-                }
-                current = a;
-                acc = first_sum[a];
-            }
-            acc.force += slot.force;
-            acc.moment_axis += slot.moment_axis;
-            match first_sum.get_mut(b) {
-                Some(s) => {
-                    s.force -= slot.force;
-                    s.moment_axis += slot.moment_axis;
-                }
-                None => target.exports.put(export_slot(start + t), &slot),
+            // Only bonds reaching outside the chunk need their slot for the gather, unless all
+            // are recorded.
+            if sums.add(pairs[t], &slot) {
+                target.exports.put(export_slot(start + t), &slot);
             }
             if record {
                 out[t] = slot;
@@ -1071,10 +1037,59 @@ fn bond_chunk(
         }
         start = end;
     }
-    if let Some(s) = first_sum.get_mut(current) {
-        *s = acc;
-    }
+    sums.finish();
     result
+}
+
+/// The per-particle sums a prefix chunk owns (bonds in pair order): each bond's force goes to
+/// its first member always, and to its second when that lies in the chunk too.
+struct ChunkSums<'a> {
+    sums: &'a mut [PairForce],
+    first_particle: usize,
+    /// The first member whose sum is being accumulated in `acc`: its second-member terms
+    /// (from bonds of lower first members) are all in before its own run of bonds starts, and
+    /// nothing else touches it during the run, so keeping it in registers changes no sum.
+    current: usize,
+    acc: PairForce,
+}
+
+impl ChunkSums<'_> {
+    /// Add the force `slot` of the bond joining `pair`; true when the second member lies
+    /// outside the chunk (its share must then be exported).
+    #[inline(always)]
+    fn add(&mut self, pair: [u32; 2], slot: &PairForce) -> bool {
+        let [a, b] = pair.map(|v| (v as usize).wrapping_sub(self.first_particle));
+        if a != self.current {
+            if let Some(s) = self.sums.get_mut(self.current) {
+                *s = self.acc;
+            }
+            self.current = a;
+            self.acc = self.sums[a];
+        }
+        self.acc.force += slot.force;
+        self.acc.moment_axis += slot.moment_axis;
+        match self.sums.get_mut(b) {
+            Some(s) => {
+                s.force -= slot.force;
+                s.moment_axis += slot.moment_axis;
+                false
+            }
+            None => true,
+        }
+    }
+
+    /// Whether particle `p` lies outside the chunk.
+    #[inline(always)]
+    fn is_outside(&self, p: u32) -> bool {
+        (p as usize).wrapping_sub(self.first_particle) >= self.sums.len()
+    }
+
+    /// Store the running sum of the last first member.
+    fn finish(self) {
+        if let Some(s) = self.sums.get_mut(self.current) {
+            *s = self.acc;
+        }
+    }
 }
 
 /// Sum of the forces and torques in `output` on particle `p` over the entries of
