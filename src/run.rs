@@ -159,6 +159,23 @@ pub struct Replica {
     pub time_step: f64,
 }
 
+/// The [`Loading`] of a tensile or shear file section `$t` (`TensileConfig` and
+/// `ShearConfig` carry the same loading keys, kept flat in the file; `serde(flatten)` does not
+/// combine with `deny_unknown_fields`, so they stay two structs).
+macro_rules! loading_of {
+    ($t:expr, $frames:expr) => {
+        Loading {
+            velocity: DVec3::from($t.velocity_m_per_s),
+            ramp_time: $t.ramp_s,
+            sample_every: $t.sample_every,
+            max_steps: $t.max_steps,
+            stop_fraction: $t.stop_fraction,
+            max_strain: $t.max_strain,
+            frames: $frames,
+        }
+    };
+}
+
 /// Build the simulation of one cut body and run the experiment on it. `frames` names a
 /// folder for ParaView frames when the file asks for them.
 fn run_replica(
@@ -262,15 +279,7 @@ fn run_replica(
             clamp_length: t.clamp_length_mm * 1e-3,
             area,
             modulus_window: (0.1, 1.0),
-            loading: Loading {
-                velocity: DVec3::from(t.velocity_m_per_s),
-                ramp_time: t.ramp_s,
-                sample_every: t.sample_every,
-                max_steps: t.max_steps,
-                stop_fraction: t.stop_fraction,
-                max_strain: t.max_strain,
-                frames,
-            },
+            loading: loading_of!(t, frames),
         };
         let r = pool
             .install(|| run_shear(&mut sim, &spec))
@@ -323,15 +332,7 @@ fn run_replica(
             area,
             sensors: sensors.clone(),
             modulus_window: (0.1, 0.5),
-            loading: Loading {
-                velocity: DVec3::from(t.velocity_m_per_s),
-                ramp_time: t.ramp_s,
-                sample_every: t.sample_every,
-                max_steps: t.max_steps,
-                stop_fraction: t.stop_fraction,
-                max_strain: t.max_strain,
-                frames,
-            },
+            loading: loading_of!(t, frames),
         };
         let r = pool
             .install(|| run_tensile(&mut sim, &spec))
