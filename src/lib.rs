@@ -8,11 +8,9 @@
 
 pub mod bench;
 pub mod calibration;
-pub mod config;
 pub mod dem;
 pub mod experiment;
 pub mod run;
 pub mod specimen;
 pub mod store;
-pub mod target;
 pub mod util;

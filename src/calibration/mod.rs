@@ -6,19 +6,20 @@ pub mod history;
 pub mod objective;
 pub mod optimise;
 pub mod orchestrator;
+pub mod param;
 pub mod report;
 pub mod space;
 pub mod study;
+pub mod target;
 
-use crate::config::ConfigError;
-use crate::run::RunError;
+use crate::run::{ConfigError, RunError};
 use crate::store::{NewStudy, Store, StudyRow};
-use crate::target::Target;
 use objective::Objective;
 use orchestrator::{Evaluator, Orchestrator};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use study::{config_hash, Method, Study};
+use target::Target;
 
 /// Why a calibration did not finish.
 #[derive(Debug, thiserror::Error)]
@@ -58,11 +59,7 @@ pub struct Options {
 }
 
 fn input(file: &Path, field: &str, message: impl Into<String>) -> CalibrateError {
-    CalibrateError::Input(ConfigError {
-        file: file.to_path_buf(),
-        field: field.into(),
-        message: message.into(),
-    })
+    CalibrateError::Input(ConfigError::new(file, field, message))
 }
 
 fn runtime() -> Result<tokio::runtime::Runtime, CalibrateError> {

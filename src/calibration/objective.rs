@@ -1,17 +1,19 @@
 //! The objective: one trial runs every experiment of the study at one parameter vector and
 //! compares what it measures with the target, giving one residual per target quantity and
 //! per point of a target curve: `r = w (sim − target) / scale`, with the target's tolerance
-//! as the scale.
+//! as the scale. Results stay typed here; the orchestrator turns them into JSON for the
+//! store.
 
-use super::study::{get_parameter, set_parameter, Study};
-use crate::run::{evaluate, prepare, Curve, Prepared, RunError};
-use crate::target::{Rebound, Target};
-use serde_json::{json, Value};
+use super::study::Study;
+use super::target::{Rebound, ReboundTarget, Target};
+use crate::run::{
+    evaluate, prepare, Curve, Evaluation, Experiment, ExperimentKind, Prepared, Property, RunError,
+    DROP_GRAVITY,
+};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::Arc;
-
-/// Gravity of the drop test, m/s² (as the experiment uses).
-const GRAVITY: f64 = 9.81;
 
 /// The prepared experiments of a study and the target they are compared with.
 #[derive(Debug)]
@@ -20,27 +22,127 @@ pub struct Objective {
     pub study: Study,
     /// The target.
     pub target: Target,
-    tensile: Option<Prepared>,
-    drop: Option<Prepared>,
+    prepared: BTreeMap<ExperimentKind, Prepared>,
+}
+
+/// One residual: a target quantity, or one point of a target curve.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Residual {
+    /// Name, e.g. `tensile.youngs_modulus_pa` or `rebound.e@0.443m/s`.
+    pub name: String,
+    /// `w (sim − target) / scale` (dimensionless, in tolerances).
+    pub value: f64,
+    /// Target value of the quantity.
+    pub target: f64,
+    /// Simulated value of the quantity.
+    pub simulated: f64,
+}
+
+/// What a tensile test measured in one trial (means over replicas).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct TensileMetrics {
+    /// Young's modulus from the extensometer, Pa.
+    pub youngs_modulus_pa: Option<f64>,
+    /// Its standard deviation over replicas, Pa.
+    pub youngs_modulus_pa_std: Option<f64>,
+    /// Young's modulus from the clamp path, Pa.
+    pub youngs_modulus_clamp_pa: Option<f64>,
+    /// Poisson's ratio.
+    pub poisson_ratio: Option<f64>,
+    /// Tensile strength, Pa.
+    pub tensile_strength_pa: Option<f64>,
+    /// Extensometer strain at the peak.
+    pub strain_at_peak: Option<f64>,
+    /// Strain at break.
+    pub strain_at_break: Option<f64>,
+    /// 0.2 % offset yield strength, Pa.
+    pub rp02_pa: Option<f64>,
+    /// Largest relative difference of the force sensors at the peak.
+    pub sensor_disagreement: Option<f64>,
+    /// Whether the first replica's sensors agreed within 2 %.
+    pub quasi_static: Option<bool>,
+    /// Spheres, bonds, steps.
+    #[serde(flatten)]
+    pub sizes: SizeMetrics,
+}
+
+/// What a drop test measured in one trial.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct DropMetrics {
+    /// Restitution of each bounce.
+    pub restitution: Vec<f64>,
+    /// Impact speed of each bounce, m/s.
+    pub impact_speeds_m_per_s: Vec<f64>,
+    /// Apex height after each bounce, m.
+    pub apex_heights_m: Vec<f64>,
+    /// Drop height, m.
+    pub drop_height_m: Option<f64>,
+    /// Spheres, bonds, steps.
+    #[serde(flatten)]
+    pub sizes: SizeMetrics,
+}
+
+/// What a shear test measured in one trial (means over replicas).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ShearMetrics {
+    /// Shear modulus from the layer strain, Pa.
+    pub shear_modulus_pa: Option<f64>,
+    /// Its standard deviation over replicas, Pa.
+    pub shear_modulus_pa_std: Option<f64>,
+    /// Shear modulus from the clamp path, Pa.
+    pub shear_modulus_clamp_pa: Option<f64>,
+    /// Peak shear stress, Pa.
+    pub shear_strength_pa: Option<f64>,
+    /// Layer strain at the peak.
+    pub strain_at_peak: Option<f64>,
+    /// Spheres, bonds, steps.
+    #[serde(flatten)]
+    pub sizes: SizeMetrics,
+}
+
+/// The size of a trial's run of one experiment.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct SizeMetrics {
+    /// Spheres of the first replica.
+    pub particles: Option<usize>,
+    /// Bonds of the first replica.
+    pub bonds: Option<usize>,
+    /// Steps of all replicas.
+    pub steps: Option<u64>,
+}
+
+/// Everything one trial measured, per experiment; its JSON is the trial's stored metrics.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct TrialMetrics {
+    /// The tensile test, when the study ran one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tensile: Option<TensileMetrics>,
+    /// The drop test, when the study ran one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub drop: Option<DropMetrics>,
+    /// The shear test, when the study ran one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shear: Option<ShearMetrics>,
 }
 
 /// What one trial measured and how far it is from the target.
 #[derive(Clone, Debug)]
 pub struct TrialResult {
-    /// Measured quantities per experiment (JSON object).
-    pub metrics: Value,
-    /// Residual names, in order.
-    pub names: Vec<String>,
-    /// Residuals (dimensionless, in tolerances).
-    pub residuals: Vec<f64>,
-    /// Target value of each residual's quantity.
-    pub targets: Vec<f64>,
-    /// Simulated value of each residual's quantity.
-    pub simulated: Vec<f64>,
+    /// Measured quantities per experiment.
+    pub metrics: TrialMetrics,
+    /// Residuals, in order.
+    pub residuals: Vec<Residual>,
     /// Sum of squared residuals.
     pub cost: f64,
     /// The first replica's curve of each experiment.
-    pub curves: Vec<(String, Curve)>,
+    pub curves: Vec<(ExperimentKind, Curve)>,
+}
+
+impl TrialResult {
+    /// The residual values, in order.
+    pub fn values(&self) -> Vec<f64> {
+        self.residuals.iter().map(|r| r.value).collect()
+    }
 }
 
 /// Linear interpolation of `y(x)` through points sorted by `x`; constant beyond the ends.
@@ -72,16 +174,12 @@ impl Objective {
         study_path: &Path,
         pool: &rayon::ThreadPool,
     ) -> Result<Self, RunError> {
-        let tensile = match &study.tensile {
-            Some(cfg) => Some(prepare(cfg.clone(), study_path, pool)?),
-            None => None,
-        };
-        let drop = match &study.drop {
-            Some(cfg) => {
-                let mut cfg = cfg.clone();
-                let d = cfg.drop.as_mut().expect("validated");
-                match target.rebound.as_ref().map(|r| r.form()) {
-                    Some(Rebound::Curve(points)) => {
+        let mut prepared = BTreeMap::new();
+        for (kind, cfg) in &study.experiments {
+            let mut cfg = cfg.clone();
+            if let (Experiment::Drop(d), Some(rebound)) = (&mut cfg.experiment, &target.rebound) {
+                match rebound.form() {
+                    Rebound::Curve(points) => {
                         let fastest = points
                             .iter()
                             .map(|p| p.impact_speed_m_per_s)
@@ -91,7 +189,7 @@ impl Objective {
                             .map(|p| p.impact_speed_m_per_s)
                             .fold(f64::INFINITY, f64::min);
                         let e_low = points.iter().map(|p| p.restitution).fold(1.0, f64::min);
-                        d.height_mm = fastest * fastest / (2.0 * GRAVITY) * 1e3;
+                        d.height_mm = fastest * fastest / (2.0 * DROP_GRAVITY) * 1e3;
                         // Enough bounces to arrive slower than the slowest point.
                         let needed = if slowest < fastest && e_low < 1.0 {
                             ((slowest / fastest).ln() / e_low.ln()).ceil() as usize + 1
@@ -100,60 +198,59 @@ impl Objective {
                         };
                         d.bounces = d.bounces.max(needed).min(20);
                     }
-                    Some(Rebound::Apexes(h0, apexes)) => {
+                    Rebound::Apexes(h0, apexes) => {
                         d.height_mm = h0 * 1e3;
                         d.bounces = apexes.len();
                     }
-                    _ => {}
+                    Rebound::Constant(_) => {}
                 }
-                Some(prepare(cfg, study_path, pool)?)
             }
-            None => None,
-        };
+            prepared.insert(*kind, prepare(cfg, study_path, pool)?);
+        }
         Ok(Self {
             study,
             target,
-            tensile,
-            drop,
+            prepared,
         })
     }
 
-    /// Parameter names, in order.
+    /// Parameter keys, in order.
     pub fn names(&self) -> Vec<String> {
         self.study
             .parameters
             .iter()
-            .map(|p| p.name.clone())
+            .map(|p| p.name.key().to_string())
             .collect()
     }
 
-    /// The start vector: given starts, else analytic estimates from the target (the seed's
-    /// §5.1: the micro-modulus is E itself for k = E A / l; the contact damping ratio from
-    /// the restitution of a linear spring-dashpot carrying the whole body on one sphere's
-    /// damping), else the experiment file's value.
+    /// The start vector: given starts, else analytic estimates from the target (the thesis,
+    /// Aidi 2009, §5.1: the micro-modulus is E itself for k = E A / l; the contact damping
+    /// ratio from the restitution of a linear spring-dashpot carrying the whole body on one
+    /// sphere's damping), else the value in the first experiment the parameter is set in.
     pub fn start(&self) -> Vec<f64> {
-        let cfg = self.study.tensile.as_ref().or(self.study.drop.as_ref());
+        use super::param::Param;
+        let tensile = self.target.tensile.as_ref();
         self.study
             .parameters
             .iter()
             .map(|p| {
-                let estimate = match p.name.as_str() {
-                    "bond.micro_modulus_pa" => self
-                        .target
-                        .tensile
-                        .as_ref()
+                let estimate = match p.name {
+                    Param::BondMicroModulus => tensile
                         .and_then(|t| t.youngs_modulus_pa.as_ref())
                         .map(|q| q.value),
-                    "contact.damping_ratio" => self.target_restitution().map(|e| {
+                    Param::ContactDampingRatio => self.target_restitution().map(|e| {
                         let l = e.ln();
                         let body = -l / (std::f64::consts::PI.powi(2) + l * l).sqrt();
                         // The floor damps through the sphere that touches it: γ = 2ζ√(k m),
                         // while the body bounces with its whole mass M, so the body's damping
                         // ratio is ζ √(m / M) ≈ ζ / √N for N equal spheres.
-                        let spheres = self.drop.as_ref().map_or(1, |d| d.bodies[0].len());
+                        let spheres = self
+                            .prepared
+                            .get(&ExperimentKind::Drop)
+                            .map_or(1, |d| d.bodies[0].len());
                         body * (spheres as f64).sqrt()
                     }),
-                    "bond.max_strain" => self.target.tensile.as_ref().and_then(|t| {
+                    Param::BondMaxStrain => tensile.and_then(|t| {
                         Some(
                             t.tensile_strength_pa.as_ref()?.value
                                 / t.youngs_modulus_pa.as_ref()?.value,
@@ -161,10 +258,17 @@ impl Objective {
                     }),
                     _ => None,
                 };
+                let in_file = || {
+                    self.study
+                        .experiments
+                        .iter()
+                        .find(|(kind, _)| p.applies_to(**kind))
+                        .and_then(|(_, cfg)| p.name.read(cfg))
+                };
                 let v = p
                     .start
                     .or(estimate)
-                    .or_else(|| cfg.and_then(|c| get_parameter(c, &p.name)))
+                    .or_else(in_file)
                     .unwrap_or(0.5 * (p.min + p.max));
                 // Strictly inside the bounds.
                 let margin = 1e-3 * (p.max - p.min);
@@ -187,154 +291,209 @@ impl Objective {
         })
     }
 
+    /// The prepared experiment with the trial's parameters set where they apply.
+    fn with_params(&self, prep: &Prepared, x: &[f64]) -> Prepared {
+        let mut p = prep.clone();
+        for (param, v) in self.study.parameters.iter().zip(x) {
+            if param.applies_to(p.cfg.kind()) {
+                param.name.apply(&mut p.cfg, *v);
+            }
+        }
+        p
+    }
+
     /// Run one trial at physical parameters `x` on `pool`.
     pub fn run(&self, x: &[f64], pool: &Arc<rayon::ThreadPool>) -> Result<TrialResult, String> {
-        let mut metrics = serde_json::Map::new();
-        let mut names = Vec::new();
+        let mut metrics = TrialMetrics::default();
         let mut residuals = Vec::new();
-        let mut targets = Vec::new();
-        let mut simulated = Vec::new();
         let mut curves = Vec::new();
-        let with_params = |prep: &Prepared| -> Prepared {
-            let mut p = prep.clone();
-            for (param, v) in self.study.parameters.iter().zip(x) {
-                let applies = param
-                    .experiments
-                    .as_ref()
-                    .is_none_or(|list| list.contains(&p.cfg.experiment));
-                if applies {
-                    set_parameter(&mut p.cfg, &param.name, *v);
-                }
-            }
-            p
-        };
-        if let (Some(prep), Some(t)) = (&self.tensile, &self.target.tensile) {
-            let eval = evaluate(&with_params(prep), pool, None);
+        for (kind, prep) in &self.prepared {
+            let eval = evaluate(&self.with_params(prep, x), pool, None);
             if let Some(e) = eval.failure {
-                return Err(format!("tensile: {e}"));
+                return Err(format!("{kind}: {e}"));
             }
-            let s = &eval.summary;
-            let mut m = serde_json::Map::new();
-            for key in [
-                "youngs_modulus_pa",
-                "youngs_modulus_pa_std",
-                "youngs_modulus_clamp_pa",
-                "poisson_ratio",
-                "tensile_strength_pa",
-                "strain_at_peak",
-                "strain_at_break",
-                "rp02_pa",
-                "sensor_disagreement",
-                "quasi_static",
-                "particles",
-                "bonds",
-                "steps",
-            ] {
-                m.insert(key.into(), s.get(key).cloned().unwrap_or(Value::Null));
-            }
-            for (key, q) in t.quantities() {
-                if q.weight == 0.0 {
-                    continue;
+            self.scalar_residuals(*kind, &eval, &mut residuals)?;
+            match kind {
+                ExperimentKind::Tensile => metrics.tensile = Some(tensile_metrics(&eval)),
+                ExperimentKind::Shear => metrics.shear = Some(shear_metrics(&eval)),
+                ExperimentKind::Drop => {
+                    let m = drop_metrics(&eval);
+                    if let Some(rebound) = &self.target.rebound {
+                        let wanted = match &prep.cfg.experiment {
+                            Experiment::Drop(d) => d.bounces,
+                            _ => 1,
+                        };
+                        rebound_residuals(rebound, &m, wanted, &mut residuals)?;
+                    }
+                    metrics.drop = Some(m);
                 }
-                let Some(sim) = s.get(key).and_then(Value::as_f64) else {
-                    return Err(format!(
-                        "tensile: the test gave no {key} (did the bar break? raise \
-                         tensile.max_strain)"
-                    ));
-                };
-                names.push(format!("tensile.{key}"));
-                residuals.push(q.weight * (sim - q.value) / (q.tolerance * q.value.abs()));
-                targets.push(q.value);
-                simulated.push(sim);
             }
-            metrics.insert("tensile".into(), Value::Object(m));
             if let Some(r) = eval.replicas.first() {
-                curves.push(("tensile".to_string(), r.curve.clone()));
+                curves.push((*kind, r.curve.clone()));
             }
         }
-        if let (Some(prep), Some(rb)) = (&self.drop, &self.target.rebound) {
-            let eval = evaluate(&with_params(prep), pool, None);
-            if let Some(e) = eval.failure {
-                return Err(format!("drop: {e}"));
-            }
-            let s = &eval.summary;
-            let floats = |key: &str| -> Vec<f64> {
-                s.get(key)
-                    .and_then(Value::as_array)
-                    .map(|a| a.iter().filter_map(Value::as_f64).collect())
-                    .unwrap_or_default()
-            };
-            let e = floats("restitution");
-            let v = floats("impact_speeds_m_per_s");
-            let apex = floats("apex_heights_m");
-            let wanted = prep.cfg.drop.as_ref().map_or(1, |d| d.bounces);
-            if e.len() < wanted {
-                return Err(format!(
-                    "drop: {} of {wanted} bounces recorded (the body came to rest?)",
-                    e.len()
-                ));
-            }
-            let w = rb.weight;
-            match rb.form() {
-                Rebound::Constant(target) => {
-                    for (i, ei) in e.iter().enumerate() {
-                        names.push(format!("rebound.e[{}]@{:.3}m/s", i + 1, v[i]));
-                        residuals.push(w * (ei - target) / rb.tolerance);
-                        targets.push(target);
-                        simulated.push(*ei);
-                    }
-                }
-                Rebound::Curve(points) => {
-                    let mut sim: Vec<(f64, f64)> =
-                        v.iter().copied().zip(e.iter().copied()).collect();
-                    sim.sort_by(|a, b| a.0.total_cmp(&b.0));
-                    for p in points {
-                        let es = interpolate(&sim, p.impact_speed_m_per_s);
-                        names.push(format!("rebound.e@{:.3}m/s", p.impact_speed_m_per_s));
-                        residuals.push(w * (es - p.restitution) / rb.tolerance);
-                        targets.push(p.restitution);
-                        simulated.push(es);
-                    }
-                }
-                Rebound::Apexes(_, target) => {
-                    for (i, (hs, ht)) in apex.iter().zip(target).enumerate() {
-                        names.push(format!("rebound.apex[{}]", i + 1));
-                        residuals.push(w * (hs - ht) / (rb.tolerance * ht));
-                        targets.push(*ht);
-                        simulated.push(*hs);
-                    }
-                }
-            }
-            metrics.insert(
-                "drop".into(),
-                json!({
-                    "restitution": e,
-                    "impact_speeds_m_per_s": v,
-                    "apex_heights_m": apex,
-                    "drop_height_m": s.get("drop_height_m"),
-                    "particles": s.get("particles"),
-                    "bonds": s.get("bonds"),
-                    "steps": s.get("steps"),
-                }),
-            );
-            if let Some(r) = eval.replicas.first() {
-                curves.push(("drop".to_string(), r.curve.clone()));
-            }
-        }
-        if residuals.iter().any(|r| !r.is_finite()) {
+        if residuals.iter().any(|r| !r.value.is_finite()) {
             return Err("a residual is not finite".into());
         }
-        let cost = residuals.iter().map(|r| r * r).sum();
+        let cost = residuals.iter().map(|r| r.value * r.value).sum();
         Ok(TrialResult {
-            metrics: Value::Object(metrics),
-            names,
+            metrics,
             residuals,
-            targets,
-            simulated,
             cost,
             curves,
         })
     }
+
+    /// One residual per fitted scalar target quantity that experiments of `kind` measure,
+    /// relative to the target value.
+    fn scalar_residuals(
+        &self,
+        kind: ExperimentKind,
+        eval: &Evaluation,
+        out: &mut Vec<Residual>,
+    ) -> Result<(), String> {
+        for (property, q) in self.target.quantities() {
+            if property.experiment() != kind || q.weight == 0.0 {
+                continue;
+            }
+            let Some(sim) = eval.property(property).0 else {
+                return Err(format!(
+                    "{kind}: the test gave no {} ({})",
+                    property.key(),
+                    missing_hint(kind)
+                ));
+            };
+            out.push(Residual {
+                name: format!("{kind}.{}", property.key()),
+                value: q.weight * (sim - q.value) / (q.tolerance * q.value.abs()),
+                target: q.value,
+                simulated: sim,
+            });
+        }
+        Ok(())
+    }
+}
+
+/// What to do when a test gave no value for a target quantity.
+fn missing_hint(kind: ExperimentKind) -> &'static str {
+    match kind {
+        ExperimentKind::Tensile => "did the bar break? raise tensile.max_strain",
+        ExperimentKind::Shear => "did the block reach a peak? raise shear.max_strain",
+        ExperimentKind::Drop => "did the body bounce?",
+    }
+}
+
+fn size_metrics(eval: &Evaluation) -> SizeMetrics {
+    let s = eval.sizes();
+    SizeMetrics {
+        particles: s.particles,
+        bonds: s.bonds,
+        steps: Some(s.steps),
+    }
+}
+
+fn tensile_metrics(eval: &Evaluation) -> TensileMetrics {
+    let mean = |p| eval.property(p).0;
+    let quasi_static = eval.replicas.first().and_then(|r| match &r.measured {
+        crate::run::Measured::Tensile(t) => Some(t.properties.quasi_static),
+        _ => None,
+    });
+    TensileMetrics {
+        youngs_modulus_pa: mean(Property::YoungsModulus),
+        youngs_modulus_pa_std: eval.property(Property::YoungsModulus).1,
+        youngs_modulus_clamp_pa: mean(Property::YoungsModulusClamp),
+        poisson_ratio: mean(Property::PoissonRatio),
+        tensile_strength_pa: mean(Property::TensileStrength),
+        strain_at_peak: mean(Property::StrainAtPeak),
+        strain_at_break: mean(Property::StrainAtBreak),
+        rp02_pa: mean(Property::Rp02),
+        sensor_disagreement: mean(Property::SensorDisagreement),
+        quasi_static,
+        sizes: size_metrics(eval),
+    }
+}
+
+fn shear_metrics(eval: &Evaluation) -> ShearMetrics {
+    let mean = |p| eval.property(p).0;
+    ShearMetrics {
+        shear_modulus_pa: mean(Property::ShearModulus),
+        shear_modulus_pa_std: eval.property(Property::ShearModulus).1,
+        shear_modulus_clamp_pa: mean(Property::ShearModulusClamp),
+        shear_strength_pa: mean(Property::ShearStrength),
+        strain_at_peak: mean(Property::ShearStrainAtPeak),
+        sizes: size_metrics(eval),
+    }
+}
+
+fn drop_metrics(eval: &Evaluation) -> DropMetrics {
+    let drop_height_m = {
+        let heights: Vec<Option<f64>> = eval
+            .drops()
+            .iter()
+            .map(|d| Some(d.drop_height_m).filter(|h| h.is_finite()))
+            .collect();
+        crate::run::measured::over_replicas(&heights).0
+    };
+    DropMetrics {
+        restitution: eval.drop_series(|d| &d.restitution),
+        impact_speeds_m_per_s: eval.drop_series(|d| &d.impact_speeds_m_per_s),
+        apex_heights_m: eval.drop_series(|d| &d.apex_heights_m),
+        drop_height_m,
+        sizes: size_metrics(eval),
+    }
+}
+
+/// The rebound residuals of a drop test that recorded `wanted` bounces, in the target's form.
+fn rebound_residuals(
+    rb: &ReboundTarget,
+    m: &DropMetrics,
+    wanted: usize,
+    out: &mut Vec<Residual>,
+) -> Result<(), String> {
+    let (e, v, apex) = (&m.restitution, &m.impact_speeds_m_per_s, &m.apex_heights_m);
+    if e.len() < wanted {
+        return Err(format!(
+            "drop: {} of {wanted} bounces recorded (the body came to rest?)",
+            e.len()
+        ));
+    }
+    let w = rb.weight;
+    match rb.form() {
+        Rebound::Constant(target) => {
+            for (i, ei) in e.iter().enumerate() {
+                out.push(Residual {
+                    name: format!("rebound.e[{}]@{:.3}m/s", i + 1, v[i]),
+                    value: w * (ei - target) / rb.tolerance,
+                    target,
+                    simulated: *ei,
+                });
+            }
+        }
+        Rebound::Curve(points) => {
+            let mut sim: Vec<(f64, f64)> = v.iter().copied().zip(e.iter().copied()).collect();
+            sim.sort_by(|a, b| a.0.total_cmp(&b.0));
+            for p in points {
+                let es = interpolate(&sim, p.impact_speed_m_per_s);
+                out.push(Residual {
+                    name: format!("rebound.e@{:.3}m/s", p.impact_speed_m_per_s),
+                    value: w * (es - p.restitution) / rb.tolerance,
+                    target: p.restitution,
+                    simulated: es,
+                });
+            }
+        }
+        Rebound::Apexes(_, target) => {
+            for (i, (hs, ht)) in apex.iter().zip(target).enumerate() {
+                out.push(Residual {
+                    name: format!("rebound.apex[{}]", i + 1),
+                    value: w * (hs - ht) / (rb.tolerance * ht),
+                    target: *ht,
+                    simulated: *hs,
+                });
+            }
+        }
+    }
+    Ok(())
 }
 
 #[cfg(test)]

@@ -72,11 +72,12 @@ pub struct StoredResiduals {
 impl StoredResiduals {
     /// The record of a trial result.
     pub fn of(t: &super::objective::TrialResult) -> Self {
+        let r = &t.residuals;
         Self {
-            names: t.names.clone(),
-            values: t.residuals.clone(),
-            target: t.targets.clone(),
-            simulated: t.simulated.clone(),
+            names: r.iter().map(|r| r.name.clone()).collect(),
+            values: r.iter().map(|r| r.value).collect(),
+            target: r.iter().map(|r| r.target).collect(),
+            simulated: r.iter().map(|r| r.simulated).collect(),
         }
     }
 
@@ -306,14 +307,17 @@ impl Orchestrator {
         };
         let result = match outcome {
             Ok(t) => {
-                let metrics = t.metrics.to_string();
+                // Through a Value, so that the stored keys are sorted as they always were.
+                let metrics = serde_json::to_value(&t.metrics)
+                    .expect("serialises")
+                    .to_string();
                 let res = serde_json::to_string(&StoredResiduals::of(&t)).expect("serialises");
                 let curves = t
                     .curves
                     .iter()
-                    .map(|(name, c)| {
+                    .map(|(kind, c)| {
                         (
-                            name.clone(),
+                            kind.name().to_string(),
                             json!(c.columns).to_string(),
                             json!(c.rows).to_string(),
                         )
@@ -333,7 +337,7 @@ impl Orchestrator {
                     .await
                     .map_err(fault)?;
                 Evaluated {
-                    residuals: Ok(t.residuals),
+                    residuals: Ok(t.values()),
                 }
             }
             Err(e) => {

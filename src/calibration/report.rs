@@ -140,7 +140,7 @@ pub async fn build(
     let start = objective.start();
     let mut parameters: Vec<ParameterResult> = (0..p)
         .map(|k| ParameterResult {
-            name: space.parameters[k].name.clone(),
+            name: space.parameters[k].name.key().to_string(),
             value: b.x[k],
             start: start[k],
             std: None,

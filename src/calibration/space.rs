@@ -3,7 +3,8 @@
 //! log-scaled parameters) between the bounds. Every `u` gives a valid parameter, so the
 //! optimiser needs no constraints.
 
-use super::study::{Parameter, Scale};
+use super::param::Scale;
+use super::study::Parameter;
 
 /// The transform of every varied parameter.
 #[derive(Clone, Debug)]
@@ -122,7 +123,7 @@ mod tests {
 
     fn p(name: &str, min: f64, max: f64, scale: Scale) -> Parameter {
         Parameter {
-            name: name.into(),
+            name: crate::calibration::param::Param::from_key(name).unwrap(),
             min,
             max,
             start: None,

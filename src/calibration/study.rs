@@ -1,8 +1,11 @@
 //! Studies (`calibration/*.toml`): which micro-parameters vary and within which bounds, the
 //! values fixed for the rest, the experiments, and the optimiser with its budget.
 
-use crate::config::{toml_error, ConfigError, ExperimentFile};
-use crate::target::{Target, TENSILE_QUANTITIES};
+use super::param::{Param, Scale};
+use super::target::{Target, TargetData};
+use crate::run::check::positive;
+use crate::run::file::toml_error;
+use crate::run::{ConfigError, ExperimentFile, ExperimentKind};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -89,22 +92,12 @@ impl Default for OptimiserConfig {
     }
 }
 
-/// How a parameter is mapped to the optimiser's unbounded space.
-#[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq)]
-#[serde(rename_all = "kebab-case")]
-pub enum Scale {
-    /// logit of the position between the bounds on a log scale (stiffness, strain limits).
-    Log,
-    /// logit of the position between the bounds (ratios, friction, search radius).
-    Linear,
-}
-
 /// One varied parameter.
 #[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct Parameter {
-    /// Experiment-file key, e.g. `bond.micro_modulus_pa` (see [`PARAMETERS`]).
-    pub name: String,
+    /// Which parameter.
+    pub name: Param,
     /// Lower bound (SI).
     pub min: f64,
     /// Upper bound (SI).
@@ -116,63 +109,41 @@ pub struct Parameter {
     /// Scale; default by parameter.
     #[serde(default)]
     pub scale: Option<Scale>,
-    /// Vary only when the target has this quantity (`youngs_modulus_pa`, `rebound`, …);
-    /// otherwise the parameter keeps its experiment-file value.
+    /// Vary only when the target has these data; otherwise the parameter keeps its
+    /// experiment-file value. Resolved when the study is read (always None after).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub when: Option<String>,
-    /// Set the parameter only in these experiments (`tensile`, `drop`); default: all.
-    /// Keeps, e.g., the noisy rebound out of the stiffness column of the Jacobian.
+    pub when: Option<TargetData>,
+    /// Set the parameter only in these experiments; default: all. Keeps, e.g., the noisy
+    /// rebound out of the stiffness column of the Jacobian.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub experiments: Option<Vec<String>>,
+    pub experiments: Option<Vec<ExperimentKind>>,
 }
 
-/// The parameters a study may vary, with their default scale.
-pub const PARAMETERS: &[(&str, Scale)] = &[
-    ("bond.micro_modulus_pa", Scale::Log),
-    ("bond.compression_ratio", Scale::Log),
-    ("bond.shear_ratio", Scale::Log),
-    ("bond.damping_ratio", Scale::Linear),
-    ("bond.max_strain", Scale::Log),
-    ("bond.search_radius", Scale::Linear),
-    ("contact.modulus_pa", Scale::Log),
-    ("contact.damping_ratio", Scale::Linear),
-    ("contact.friction", Scale::Linear),
-    ("contact.viscoelastic_time_s", Scale::Log),
-];
-
-/// Set a parameter (by its key) in an experiment file.
-pub fn set_parameter(cfg: &mut ExperimentFile, name: &str, value: f64) -> bool {
-    match name {
-        "bond.micro_modulus_pa" => cfg.bond.micro_modulus_pa = value,
-        "bond.compression_ratio" => cfg.bond.compression_ratio = value,
-        "bond.shear_ratio" => cfg.bond.shear_ratio = value,
-        "bond.damping_ratio" => cfg.bond.damping_ratio = value,
-        "bond.max_strain" => cfg.bond.max_strain = value,
-        "bond.search_radius" => cfg.bond.search_radius = value,
-        "contact.modulus_pa" => cfg.contact.modulus_pa = Some(value),
-        "contact.damping_ratio" => cfg.contact.damping_ratio = value,
-        "contact.friction" => cfg.contact.friction = value,
-        "contact.viscoelastic_time_s" => cfg.contact.viscoelastic_time_s = Some(value),
-        _ => return false,
+impl Parameter {
+    /// Whether the parameter is set in experiments of this kind.
+    pub fn applies_to(&self, kind: ExperimentKind) -> bool {
+        self.experiments
+            .as_ref()
+            .is_none_or(|list| list.contains(&kind))
     }
-    true
 }
 
-/// Read a parameter (by its key) from an experiment file.
-pub fn get_parameter(cfg: &ExperimentFile, name: &str) -> Option<f64> {
-    Some(match name {
-        "bond.micro_modulus_pa" => cfg.bond.micro_modulus_pa,
-        "bond.compression_ratio" => cfg.bond.compression_ratio,
-        "bond.shear_ratio" => cfg.bond.shear_ratio,
-        "bond.damping_ratio" => cfg.bond.damping_ratio,
-        "bond.max_strain" => cfg.bond.max_strain,
-        "bond.search_radius" => cfg.bond.search_radius,
-        "contact.modulus_pa" => cfg.contact.modulus_pa.unwrap_or(cfg.bond.micro_modulus_pa),
-        "contact.damping_ratio" => cfg.contact.damping_ratio,
-        "contact.friction" => cfg.contact.friction,
-        "contact.viscoelastic_time_s" => cfg.contact.viscoelastic_time_s?,
-        _ => return None,
-    })
+/// A `[[parameter]]` table as written: names as strings, so that an unknown one is reported
+/// at its field.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ParameterFile {
+    name: String,
+    min: f64,
+    max: f64,
+    #[serde(default)]
+    start: Option<f64>,
+    #[serde(default)]
+    scale: Option<Scale>,
+    #[serde(default)]
+    when: Option<String>,
+    #[serde(default)]
+    experiments: Option<Vec<String>>,
 }
 
 /// A study file as written.
@@ -183,7 +154,7 @@ struct StudyFile {
     #[serde(default)]
     optimiser: OptimiserConfig,
     #[serde(rename = "parameter", default)]
-    parameters: Vec<Parameter>,
+    parameters: Vec<ParameterFile>,
     #[serde(default)]
     fixed: BTreeMap<String, f64>,
     experiments: BTreeMap<String, toml::Value>,
@@ -192,7 +163,8 @@ struct StudyFile {
 /// A resolved study: experiments read and validated, parameters checked, fixed values and
 /// the target's density applied. Its JSON form (without the worker count) is the study's
 /// identity: its hash decides which stored trials may be reused.
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(from = "StudyJson", into = "StudyJson")]
 pub struct Study {
     /// Study name from the file (the CLI may override it).
     pub name: Option<String>,
@@ -200,30 +172,70 @@ pub struct Study {
     pub optimiser: OptimiserConfig,
     /// Varied parameters, in order.
     pub parameters: Vec<Parameter>,
-    /// Tensile experiment, when the target has tensile data.
-    pub tensile: Option<ExperimentFile>,
-    /// Drop experiment, when the target has rebound data.
-    pub drop: Option<ExperimentFile>,
+    /// The experiments the target has data for, one per kind.
+    pub experiments: BTreeMap<ExperimentKind, ExperimentFile>,
+}
+
+/// The stored form of a study: one field per experiment kind. Tensile and drop are always
+/// written (null when absent), as before shear became calibratable, so that stored studies
+/// keep their hash; kinds added since are written only when present.
+#[derive(Clone, Debug, Deserialize, Serialize)]
+struct StudyJson {
+    name: Option<String>,
+    optimiser: OptimiserConfig,
+    parameters: Vec<Parameter>,
+    tensile: Option<ExperimentFile>,
+    drop: Option<ExperimentFile>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    shear: Option<ExperimentFile>,
+}
+
+impl From<StudyJson> for Study {
+    fn from(j: StudyJson) -> Self {
+        let experiments = [j.tensile, j.drop, j.shear]
+            .into_iter()
+            .flatten()
+            .map(|f| (f.kind(), f))
+            .collect();
+        Self {
+            name: j.name,
+            optimiser: j.optimiser,
+            parameters: j.parameters,
+            experiments,
+        }
+    }
+}
+
+impl From<Study> for StudyJson {
+    fn from(mut s: Study) -> Self {
+        let mut take = |k| s.experiments.remove(&k);
+        Self {
+            tensile: take(ExperimentKind::Tensile),
+            drop: take(ExperimentKind::Drop),
+            shear: take(ExperimentKind::Shear),
+            name: s.name,
+            optimiser: s.optimiser,
+            parameters: s.parameters,
+        }
+    }
 }
 
 fn err(file: &Path, field: impl Into<String>, message: impl Into<String>) -> ConfigError {
-    ConfigError {
-        file: file.to_path_buf(),
-        field: field.into(),
-        message: message.into(),
-    }
+    ConfigError::new(file, field, message)
 }
 
-/// Whether the target has the quantity named by a parameter's `when`.
-fn target_has(target: &Target, what: &str) -> bool {
-    match what {
-        "rebound" => target.rebound.is_some(),
-        key => target.tensile.as_ref().is_some_and(|t| {
-            t.quantities()
-                .iter()
-                .any(|(k, q)| *k == key && q.weight > 0.0)
-        }),
-    }
+/// The kinds named in a list, or the error naming the first unknown one.
+fn kinds(list: &[String]) -> Result<Vec<ExperimentKind>, String> {
+    list.iter()
+        .map(|name| {
+            ExperimentKind::from_name(name).ok_or_else(|| {
+                format!(
+                    "unknown experiment '{name}' (expected {})",
+                    ExperimentKind::list()
+                )
+            })
+        })
+        .collect()
 }
 
 impl Study {
@@ -246,9 +258,7 @@ impl Study {
             ("optimiser.step", o.step),
             ("optimiser.stagnation", o.stagnation),
         ] {
-            if !(v > 0.0 && v.is_finite()) {
-                return Err(err(path, field, format!("must be positive, got {v}")));
-            }
+            positive(field, v).map_err(|e| e.in_file(path, ""))?;
         }
         if o.step >= 0.5 {
             return Err(err(path, "optimiser.step", "must be below 0.5"));
@@ -256,19 +266,23 @@ impl Study {
         if o.workers == Some(0) {
             return Err(err(path, "optimiser.workers", "must be at least 1"));
         }
-        let mut experiments: BTreeMap<String, ExperimentFile> = BTreeMap::new();
+        let mut experiments: BTreeMap<ExperimentKind, ExperimentFile> = BTreeMap::new();
         for (key, value) in &file.experiments {
             let field = format!("experiments.{key}");
+            let kind = ExperimentKind::from_name(key).ok_or_else(|| {
+                err(
+                    path,
+                    &field,
+                    format!("unknown experiment (expected {})", ExperimentKind::list()),
+                )
+            })?;
             let cfg = match value {
-                toml::Value::String(p) => {
-                    let p = base.join(p);
-                    ExperimentFile::load(&p)?
-                }
+                toml::Value::String(p) => ExperimentFile::load(&base.join(p))?,
                 toml::Value::Table(_) => {
-                    let cfg: ExperimentFile =
-                        value.clone().try_into().map_err(|e: toml::de::Error| {
-                            err(path, &field, e.message().trim().replace('\n', "; "))
-                        })?;
+                    let cfg: ExperimentFile = value
+                        .clone()
+                        .try_into()
+                        .map_err(|e: toml::de::Error| err(path, &field, e.message()))?;
                     cfg.check(path, &format!("{field}."))?;
                     cfg
                 }
@@ -280,53 +294,49 @@ impl Study {
                     ))
                 }
             };
-            if cfg.experiment != *key {
+            if cfg.kind() != kind {
                 return Err(err(
                     path,
                     format!("{field}.experiment"),
-                    format!("is '{}', expected '{key}'", cfg.experiment),
+                    format!("is '{}', expected '{key}'", cfg.kind()),
                 ));
             }
-            experiments.insert(key.clone(), cfg);
+            experiments.insert(kind, cfg);
         }
-        for key in experiments.keys() {
-            if key != "tensile" && key != "drop" {
+        // Only the experiments whose data the target has are run.
+        for kind in ExperimentKind::ALL {
+            if !target.needs(kind) {
+                experiments.remove(&kind);
+            } else if !experiments.contains_key(&kind) {
                 return Err(err(
                     path,
-                    format!("experiments.{key}"),
-                    "unknown experiment (expected tensile or drop)",
+                    format!("experiments.{kind}"),
+                    format!("missing: the target has {kind} data"),
                 ));
             }
         }
-        let needs_tensile = target
-            .tensile
-            .as_ref()
-            .is_some_and(|t| t.quantities().iter().any(|(_, q)| q.weight > 0.0));
-        let needs_drop = target.rebound.as_ref().is_some_and(|r| r.weight > 0.0);
-        let mut tensile = experiments.remove("tensile");
-        let mut drop = experiments.remove("drop");
-        if needs_tensile && tensile.is_none() {
-            return Err(err(
-                path,
-                "experiments.tensile",
-                "missing: the target has tensile data",
-            ));
+        let mut fixed = Vec::new();
+        for (key, value) in &file.fixed {
+            let field = format!("fixed.{key}");
+            let param = Param::from_key(key).ok_or_else(|| {
+                err(
+                    path,
+                    &field,
+                    format!("unknown parameter (known: {})", Param::known()),
+                )
+            })?;
+            if !param.admissible().contains(*value) {
+                return Err(err(
+                    path,
+                    field,
+                    format!("must be {}, got {value}", param.admissible()),
+                ));
+            }
+            fixed.push((param, *value));
         }
-        if needs_drop && drop.is_none() {
-            return Err(err(
-                path,
-                "experiments.drop",
-                "missing: the target has rebound data",
-            ));
-        }
-        if !needs_tensile {
-            tensile = None;
-        }
-        if !needs_drop {
-            drop = None;
-        }
-        // Relative module paths become absolute, so that a stored study runs from anywhere.
-        for cfg in tensile.iter_mut().chain(drop.iter_mut()) {
+        for cfg in experiments.values_mut() {
+            // Relative module paths become absolute, so that a stored study runs from
+            // anywhere.
             if let Some(m) = &cfg.specimen.module {
                 if m.is_relative() {
                     let abs: PathBuf = std::path::absolute(base.join(m)).unwrap_or(base.join(m));
@@ -335,60 +345,50 @@ impl Study {
             }
             cfg.material.density_kg_per_m3 = target.density_kg_per_m3;
             cfg.output.vtk_every = 0;
-            for (name, value) in &file.fixed {
-                if !set_parameter(cfg, name, *value) {
-                    return Err(err(
-                        path,
-                        format!("fixed.{name}"),
-                        format!("unknown parameter (known: {})", known()),
-                    ));
-                }
+            for (param, value) in &fixed {
+                param.apply(cfg, *value);
             }
-            cfg.check(path, &format!("experiments.{}.", cfg.experiment))?;
+            cfg.check(path, &format!("experiments.{}.", cfg.kind()))?;
         }
-        let mut parameters = Vec::new();
+        let mut parameters: Vec<Parameter> = Vec::new();
         for (i, p) in file.parameters.iter().enumerate() {
             let field = format!("parameter[{i}]");
-            let Some((_, scale)) = PARAMETERS.iter().find(|(n, _)| *n == p.name) else {
-                return Err(err(
-                    path,
-                    format!("{field}.name"),
-                    format!("unknown parameter '{}' (known: {})", p.name, known()),
-                ));
-            };
+            let at = |f: &str, m: String| err(path, format!("{field}.{f}"), m);
+            let name = Param::from_key(&p.name).ok_or_else(|| {
+                at(
+                    "name",
+                    format!("unknown parameter '{}' (known: {})", p.name, Param::known()),
+                )
+            })?;
             if !(p.min.is_finite() && p.max.is_finite()) || p.min >= p.max {
-                return Err(err(
-                    path,
-                    format!("{field}.max"),
+                return Err(at(
+                    "max",
                     format!("bounds inverted or empty: min {} ≥ max {}", p.min, p.max),
                 ));
             }
-            let scale = p.scale.unwrap_or(*scale);
-            if scale == Scale::Log && p.min <= 0.0 {
-                return Err(err(
-                    path,
-                    format!("{field}.min"),
-                    format!("must be positive on a log scale, got {}", p.min),
-                ));
+            let range = name.admissible();
+            for (f, v) in [("min", p.min), ("max", p.max)] {
+                if !range.contains(v) {
+                    return Err(at(f, format!("must be {range} for {name}, got {v}")));
+                }
             }
-            if (p.name.starts_with("contact.") || p.name == "bond.damping_ratio") && p.min < 0.0 {
-                return Err(err(
-                    path,
-                    format!("{field}.min"),
-                    format!("must not be negative, got {}", p.min),
+            let scale = p.scale.unwrap_or(name.default_scale());
+            if scale == Scale::Log && p.min <= 0.0 {
+                return Err(at(
+                    "min",
+                    format!("must be positive on a log scale, got {}", p.min),
                 ));
             }
             if let Some(s) = p.start {
                 if !(p.min < s && s < p.max) {
-                    return Err(err(
-                        path,
-                        format!("{field}.start"),
+                    return Err(at(
+                        "start",
                         format!("{s} is not strictly inside [{}, {}]", p.min, p.max),
                     ));
                 }
             }
-            if parameters.iter().any(|q: &Parameter| q.name == p.name) {
-                return Err(err(path, format!("{field}.name"), "given twice"));
+            if parameters.iter().any(|q| q.name == name) {
+                return Err(at("name", "given twice".into()));
             }
             if file.fixed.contains_key(&p.name) {
                 return Err(err(
@@ -397,31 +397,24 @@ impl Study {
                     "is also a varied parameter",
                 ));
             }
-            if let Some(list) = &p.experiments {
-                if let Some(bad) = list.iter().find(|e| *e != "tensile" && *e != "drop") {
-                    return Err(err(
-                        path,
-                        format!("{field}.experiments"),
-                        format!("unknown experiment '{bad}' (expected tensile or drop)"),
-                    ));
-                }
-            }
+            let experiments = match &p.experiments {
+                Some(list) => Some(kinds(list).map_err(|m| at("experiments", m))?),
+                None => None,
+            };
             if let Some(w) = &p.when {
-                if w != "rebound" && !TENSILE_QUANTITIES.contains(&w.as_str()) {
-                    return Err(err(
-                        path,
-                        format!("{field}.when"),
-                        format!("unknown quantity '{w}'"),
-                    ));
-                }
-                if !target_has(target, w) {
+                let data = TargetData::try_from(w.clone()).map_err(|m| at("when", m))?;
+                if !target.has(data) {
                     continue;
                 }
             }
             parameters.push(Parameter {
+                name,
+                min: p.min,
+                max: p.max,
+                start: p.start,
                 scale: Some(scale),
                 when: None,
-                ..p.clone()
+                experiments,
             });
         }
         if parameters.is_empty() {
@@ -435,8 +428,7 @@ impl Study {
             name: file.name,
             optimiser: file.optimiser,
             parameters,
-            tensile,
-            drop,
+            experiments,
         })
     }
 
@@ -449,14 +441,6 @@ impl Study {
     pub fn to_json(&self) -> String {
         serde_json::to_string(self).expect("serialises")
     }
-}
-
-fn known() -> String {
-    PARAMETERS
-        .iter()
-        .map(|(n, _)| *n)
-        .collect::<Vec<_>>()
-        .join(", ")
 }
 
 /// 64-bit FNV-1a of the study and target JSON, hex.

@@ -1,8 +1,8 @@
 //! The calibration service: bad input, recovery of known parameters from a synthetic target
 //! by both optimisers, resume after SIGKILL, and history queries while a study runs.
 
+use demcal::calibration::target::Target;
 use demcal::calibration::{calibrate, objective::Objective, study::Study, Options};
-use demcal::target::Target;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
@@ -85,10 +85,9 @@ fn synthetic_target(dir: &Path) -> PathBuf {
     let t = obj
         .run(&[TRUE_MODULUS, TRUE_STRAIN], &std::sync::Arc::new(pool))
         .unwrap();
-    let e = t.metrics["tensile"]["youngs_modulus_pa"].as_f64().unwrap();
-    let rm = t.metrics["tensile"]["tensile_strength_pa"]
-        .as_f64()
-        .unwrap();
+    let tensile = t.metrics.tensile.as_ref().unwrap();
+    let e = tensile.youngs_modulus_pa.unwrap();
+    let rm = tensile.tensile_strength_pa.unwrap();
     let path = dir.join("synthetic.json");
     std::fs::write(
         &path,
@@ -478,11 +477,13 @@ fn a_synthetic_rebound_curve_is_fitted_by_the_viscoelastic_floor() {
     );
     let obj = Objective::prepare(study, placeholder, &study_path, &pool).unwrap();
     let t = obj.run(&[TRUE_TIME], &pool).unwrap();
-    let e = t.metrics["drop"]["restitution"].as_array().unwrap().clone();
-    let v = t.metrics["drop"]["impact_speeds_m_per_s"]
-        .as_array()
-        .unwrap()
-        .clone();
+    let drop = t.metrics.drop.as_ref().unwrap();
+    let e: Vec<serde_json::Value> = drop.restitution.iter().map(|x| (*x).into()).collect();
+    let v: Vec<serde_json::Value> = drop
+        .impact_speeds_m_per_s
+        .iter()
+        .map(|x| (*x).into())
+        .collect();
     let points: Vec<String> = v
         .iter()
         .zip(&e)

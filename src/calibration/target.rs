@@ -1,7 +1,7 @@
 //! Target materials (`targets/*.json`): what the calibrated model must reproduce, with the
 //! source of every number. Validated on load; every error names the file and the field.
 
-use crate::config::ConfigError;
+use crate::run::{ConfigError, ExperimentKind, Property};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -21,6 +21,10 @@ pub struct Target {
     /// Drop-test (rebound) data.
     #[serde(default)]
     pub rebound: Option<ReboundTarget>,
+    /// Shear-test quantities (left out of the stored JSON when absent, so that targets
+    /// without them keep their identity hash).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shear: Option<ShearTarget>,
 }
 
 /// One measured quantity: the value, how closely it must be met and how much it counts.
@@ -65,30 +69,102 @@ pub struct TensileTarget {
     pub strain_at_break: Option<Quantity>,
 }
 
-/// Summary keys of the tensile quantities a target may give, in the order of
-/// [`TensileTarget::quantities`].
-pub const TENSILE_QUANTITIES: [&str; 4] = [
-    "youngs_modulus_pa",
-    "poisson_ratio",
-    "tensile_strength_pa",
-    "strain_at_break",
-];
-
 impl TensileTarget {
-    /// The quantities given, as (summary key, quantity).
-    pub fn quantities(&self) -> Vec<(&'static str, &Quantity)> {
-        TENSILE_QUANTITIES
-            .into_iter()
-            .zip([
-                &self.youngs_modulus_pa,
-                &self.poisson_ratio,
-                &self.tensile_strength_pa,
-                &self.strain_at_break,
-            ])
-            .filter_map(|(k, q)| q.as_ref().map(|q| (k, q)))
-            .collect()
+    /// The quantities given, as (property, quantity).
+    pub fn quantities(&self) -> Vec<(Property, &Quantity)> {
+        [
+            (Property::YoungsModulus, &self.youngs_modulus_pa),
+            (Property::PoissonRatio, &self.poisson_ratio),
+            (Property::TensileStrength, &self.tensile_strength_pa),
+            (Property::StrainAtBreak, &self.strain_at_break),
+        ]
+        .into_iter()
+        .filter_map(|(k, q)| q.as_ref().map(|q| (k, q)))
+        .collect()
     }
 }
+
+/// Shear-test targets.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ShearTarget {
+    /// Shear modulus G, Pa.
+    #[serde(default)]
+    pub shear_modulus_pa: Option<Quantity>,
+    /// Shear strength (peak shear stress), Pa.
+    #[serde(default)]
+    pub shear_strength_pa: Option<Quantity>,
+}
+
+impl ShearTarget {
+    /// The quantities given, as (property, quantity).
+    pub fn quantities(&self) -> Vec<(Property, &Quantity)> {
+        [
+            (Property::ShearModulus, &self.shear_modulus_pa),
+            (Property::ShearStrength, &self.shear_strength_pa),
+        ]
+        .into_iter()
+        .filter_map(|(k, q)| q.as_ref().map(|q| (k, q)))
+        .collect()
+    }
+}
+
+/// A kind of target data a study parameter can depend on (`when = "…"`): a scalar property,
+/// or the rebound data.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "&'static str")]
+pub enum TargetData {
+    /// A scalar property the target gives.
+    Property(Property),
+    /// Any rebound data.
+    Rebound,
+}
+
+impl TargetData {
+    /// Its name in study files.
+    pub fn name(self) -> &'static str {
+        match self {
+            TargetData::Property(p) => p.name(),
+            TargetData::Rebound => "rebound",
+        }
+    }
+}
+
+impl From<TargetData> for &'static str {
+    fn from(d: TargetData) -> Self {
+        d.name()
+    }
+}
+
+impl TryFrom<String> for TargetData {
+    type Error = String;
+
+    fn try_from(name: String) -> Result<Self, String> {
+        if name == "rebound" {
+            return Ok(TargetData::Rebound);
+        }
+        Property::from_name(&name)
+            .filter(|p| TARGET_PROPERTIES.contains(p))
+            .map(TargetData::Property)
+            .ok_or_else(|| {
+                let names: Vec<&str> = TARGET_PROPERTIES.iter().map(|p| p.name()).collect();
+                format!(
+                    "unknown quantity '{name}' (expected rebound or {})",
+                    names.join(", ")
+                )
+            })
+    }
+}
+
+/// The scalar properties a target may give.
+pub const TARGET_PROPERTIES: [Property; 6] = [
+    Property::YoungsModulus,
+    Property::PoissonRatio,
+    Property::TensileStrength,
+    Property::StrainAtBreak,
+    Property::ShearModulus,
+    Property::ShearStrength,
+];
 
 /// One point of a measured rebound curve.
 #[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq)]
@@ -160,23 +236,54 @@ impl ReboundTarget {
 }
 
 impl Target {
+    /// Every scalar quantity given, with the property it targets, tensile before shear.
+    pub fn quantities(&self) -> Vec<(Property, &Quantity)> {
+        let mut all = self
+            .tensile
+            .as_ref()
+            .map(TensileTarget::quantities)
+            .unwrap_or_default();
+        all.extend(
+            self.shear
+                .as_ref()
+                .map(ShearTarget::quantities)
+                .unwrap_or_default(),
+        );
+        all
+    }
+
+    /// Whether the target has data of this kind that is fitted (weight above zero).
+    pub fn has(&self, data: TargetData) -> bool {
+        match data {
+            TargetData::Rebound => self.rebound.as_ref().is_some_and(|r| r.weight > 0.0),
+            TargetData::Property(p) => self
+                .quantities()
+                .iter()
+                .any(|(k, q)| *k == p && q.weight > 0.0),
+        }
+    }
+
+    /// Whether an experiment of this kind has fitted target data to be compared with.
+    pub fn needs(&self, kind: ExperimentKind) -> bool {
+        match kind {
+            ExperimentKind::Drop => self.has(TargetData::Rebound),
+            _ => self
+                .quantities()
+                .iter()
+                .any(|(p, q)| p.experiment() == kind && q.weight > 0.0),
+        }
+    }
+
     /// Read and validate a target file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
-            file: path.to_path_buf(),
-            field: "file".into(),
-            message: e.to_string(),
-        })?;
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| ConfigError::new(path, "file", e.to_string()))?;
         Self::parse(&text, path)
     }
 
     /// Parse and validate target JSON; `path` names it in errors.
     pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
-        let err = |field: String, message: String| ConfigError {
-            file: path.to_path_buf(),
-            field,
-            message,
-        };
+        let err = |field: String, message: String| ConfigError::new(path, field, message);
         let target: Target = serde_json::from_str(text).map_err(|e| {
             let msg = e.to_string();
             // serde_json says "... at line L column C"; the field is in the message.
@@ -212,10 +319,10 @@ impl Target {
             return Err(("source".into(), "name where the numbers come from".into()));
         }
         positive("density_kg_per_m3", self.density_kg_per_m3)?;
-        if self.tensile.is_none() && self.rebound.is_none() {
+        if self.tensile.is_none() && self.rebound.is_none() && self.shear.is_none() {
             return Err((
                 "tensile".into(),
-                "a target needs tensile or rebound data".into(),
+                "a target needs tensile, shear or rebound data".into(),
             ));
         }
         if let Some(t) = &self.tensile {
@@ -225,25 +332,33 @@ impl Target {
                     "missing: the tensile target needs E".into(),
                 ));
             }
-            for (key, q) in t.quantities() {
-                let f = format!("tensile.{key}");
-                if key == "poisson_ratio" {
-                    if !(q.value > -1.0 && q.value < 0.5) {
-                        return Err((
-                            format!("{f}.value"),
-                            format!("must be in (-1, 0.5), got {}", q.value),
-                        ));
-                    }
-                } else {
-                    positive(&format!("{f}.value"), q.value)?;
-                }
-                positive(&format!("{f}.tolerance"), q.tolerance)?;
-                if !(q.weight >= 0.0 && q.weight.is_finite()) {
+        }
+        if let Some(s) = &self.shear {
+            if s.quantities().is_empty() {
+                return Err((
+                    "shear".into(),
+                    "give shear_modulus_pa or shear_strength_pa".into(),
+                ));
+            }
+        }
+        for (property, q) in self.quantities() {
+            let f = format!("{}.{}", property.experiment(), property.key());
+            if property == Property::PoissonRatio {
+                if !(q.value > -1.0 && q.value < 0.5) {
                     return Err((
-                        format!("{f}.weight"),
-                        format!("must be zero or positive, got {}", q.weight),
+                        format!("{f}.value"),
+                        format!("must be in (-1, 0.5), got {}", q.value),
                     ));
                 }
+            } else {
+                positive(&format!("{f}.value"), q.value)?;
+            }
+            positive(&format!("{f}.tolerance"), q.tolerance)?;
+            if !(q.weight >= 0.0 && q.weight.is_finite()) {
+                return Err((
+                    format!("{f}.weight"),
+                    format!("must be zero or positive, got {}", q.weight),
+                ));
             }
         }
         if let Some(r) = &self.rebound {

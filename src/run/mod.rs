@@ -1,6 +1,14 @@
-//! `demcal run`: an experiment file → specimen → simulation → test → run folder.
+//! The run layer: an experiment file → specimen → simulation → test → typed results, and
+//! `demcal run`'s run folder.
 
-use crate::config::{ConfigError, ExperimentFile};
+pub mod check;
+pub mod file;
+pub mod measured;
+
+pub use check::ConfigError;
+pub use file::{Experiment, ExperimentFile, ExperimentKind};
+pub use measured::{Measured, Property};
+
 use crate::dem::{
     BondParams, Bonds, ContactLaw, ContactParams, Particles, SimParams, Simulation, Wall,
 };
@@ -11,7 +19,10 @@ use crate::experiment::tensile::{run_tensile, Loading, TensileSpec};
 use crate::specimen::module::Module;
 use crate::specimen::packing::{pack, PackSpec};
 use crate::specimen::shapes::{cut, Shape};
+use file::ContactLawName;
 use glam::DVec3;
+use measured::{over_replicas, series_over_replicas, DropMeasured, ShearMeasured, TensileMeasured};
+use serde::{Deserialize, Serialize};
 use serde_json::json;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -29,11 +40,7 @@ pub enum RunError {
 }
 
 fn bad(file: &Path, field: &str, message: impl Into<String>) -> RunError {
-    RunError::Config(ConfigError {
-        file: file.to_path_buf(),
-        field: field.into(),
-        message: message.into(),
-    })
+    RunError::Config(ConfigError::new(file, field, message))
 }
 
 /// Build the (rotated) module and the shape described by the file.
@@ -145,8 +152,8 @@ impl Curve {
 /// What one replica produced.
 #[derive(Clone, Debug)]
 pub struct Replica {
-    /// Measured properties (JSON object; keys as in `summary.json`).
-    pub properties: serde_json::Value,
+    /// What it measured.
+    pub measured: Measured,
     /// The recorded curve.
     pub curve: Curve,
     /// Steps integrated.
@@ -176,6 +183,42 @@ macro_rules! loading_of {
     };
 }
 
+/// Gravity of the drop test, m/s² (downwards along z).
+pub const DROP_GRAVITY: f64 = 9.81;
+
+/// The engine's bond and contact laws from the file's tables.
+fn interaction_laws(cfg: &ExperimentFile) -> (BondParams, ContactParams) {
+    let b = &cfg.bond;
+    let bond = BondParams {
+        micro_modulus: b.micro_modulus_pa,
+        compression_ratio: b.compression_ratio,
+        shear_ratio: b.shear_ratio,
+        damping_ratio: b.damping_ratio,
+        max_strain: b.max_strain,
+        shear_strength: None,
+    };
+    let c = &cfg.contact;
+    let modulus = c.modulus_pa.unwrap_or(b.micro_modulus_pa);
+    let contact = ContactParams {
+        law: match c.law {
+            ContactLawName::Hertz => ContactLaw::Hertz {
+                youngs_modulus: modulus,
+                poisson_ratio: c.poisson_ratio,
+            },
+            ContactLawName::Linear => ContactLaw::Linear {
+                modulus,
+                tangential_ratio: 2.0 / 7.0,
+            },
+        },
+        damping_ratio: c.damping_ratio,
+        viscoelastic_time: c.viscoelastic_time_s,
+        static_friction: c.friction,
+        dynamic_friction: c.friction,
+        allow_attraction: false,
+    };
+    (bond, contact)
+}
+
 /// Build the simulation of one cut body and run the experiment on it. `frames` names a
 /// folder for ParaView frames when the file asks for them.
 fn run_replica(
@@ -187,41 +230,16 @@ fn run_replica(
 ) -> Result<Replica, String> {
     let particles =
         Particles::from_spheres(&body.positions, &body.radii, cfg.material.density_kg_per_m3);
-    let b = &cfg.bond;
-    let bond = BondParams {
-        micro_modulus: b.micro_modulus_pa,
-        compression_ratio: b.compression_ratio,
-        shear_ratio: b.shear_ratio,
-        damping_ratio: b.damping_ratio,
-        max_strain: b.max_strain,
-        shear_strength: None,
-    };
-    let modulus = cfg.contact.modulus_pa.unwrap_or(b.micro_modulus_pa);
-    let contact = ContactParams {
-        law: if cfg.contact.law == "hertz" {
-            ContactLaw::Hertz {
-                youngs_modulus: modulus,
-                poisson_ratio: cfg.contact.poisson_ratio,
-            }
-        } else {
-            ContactLaw::Linear {
-                modulus,
-                tangential_ratio: 2.0 / 7.0,
-            }
-        },
-        damping_ratio: cfg.contact.damping_ratio,
-        viscoelastic_time: cfg.contact.viscoelastic_time_s,
-        static_friction: cfg.contact.friction,
-        dynamic_friction: cfg.contact.friction,
-        allow_attraction: false,
-    };
-    let bonds = pool.install(|| Bonds::within_search_radius(&particles, &bond, b.search_radius));
-    let drop = cfg.experiment == "drop";
+    let (bond, contact) = interaction_laws(cfg);
+    let bonds =
+        pool.install(|| Bonds::within_search_radius(&particles, &bond, cfg.bond.search_radius));
+    // The drop test is the only one under gravity and with a floor.
+    let drop = matches!(cfg.experiment, Experiment::Drop(_));
     let params = SimParams {
         bond,
         contact: Some(contact),
         gravity: if drop {
-            DVec3::new(0.0, 0.0, -9.81)
+            DVec3::new(0.0, 0.0, -DROP_GRAVITY)
         } else {
             DVec3::ZERO
         },
@@ -246,140 +264,146 @@ fn run_replica(
             });
     // Experiments step one at a time; running them inside the pool keeps each step from
     // waking the pool's threads anew.
-    let (properties, steps, curve) = if drop {
-        let d = cfg.drop.as_ref().expect("validated");
-        let spec = DropSpec {
-            bounces: d.bounces,
-            skip_flight: d.skip_flight,
-            frames,
-            ..DropSpec::default()
-        };
-        let r = pool
-            .install(|| run_drop(&mut sim, d.height_mm * 1e-3, &spec))
-            .map_err(|e| e.to_string())?;
-        let curve = Curve {
-            columns: vec!["time_s".into(), "height_m".into()],
-            rows: r.curve.iter().map(|(t, h)| vec![*t, *h]).collect(),
-            title: "Drop test: height of the lowest point".into(),
-            axes: ("time, s".into(), "height, m".into()),
-            series: vec![("height".into(), 0, 1)],
-        };
-        let p = json!({
-            "apex_heights_m": r.apex_heights_m,
-            "restitution": r.restitution,
-            "impact_speeds_m_per_s": r.impact_speeds_m_per_s,
-            "drop_height_m": r.drop_height_m,
-            "skipped_flight_s": r.skipped_s,
-        });
-        (p, r.steps, curve)
-    } else if cfg.experiment == "shear" {
-        let t = cfg.shear.as_ref().expect("validated");
-        let (area, _, _) = shape.gauge().expect("a block");
-        let spec = ShearSpec {
-            clamp_length: t.clamp_length_mm * 1e-3,
-            area,
-            modulus_window: (0.1, 1.0),
-            loading: loading_of!(t, frames),
-        };
-        let r = pool
-            .install(|| run_shear(&mut sim, &spec))
-            .map_err(|e| e.to_string())?;
-        let curve = Curve {
-            columns: [
+    let (measured, steps, curve) = match &cfg.experiment {
+        Experiment::Drop(d) => {
+            let spec = DropSpec {
+                gravity: DROP_GRAVITY,
+                bounces: d.bounces,
+                skip_flight: d.skip_flight,
+                frames,
+                ..DropSpec::default()
+            };
+            let r = pool
+                .install(|| run_drop(&mut sim, d.height_mm * 1e-3, &spec))
+                .map_err(|e| e.to_string())?;
+            let curve = Curve {
+                columns: vec!["time_s".into(), "height_m".into()],
+                rows: r.curve.iter().map(|(t, h)| vec![*t, *h]).collect(),
+                title: "Drop test: height of the lowest point".into(),
+                axes: ("time, s".into(), "height, m".into()),
+                series: vec![("height".into(), 0, 1)],
+            };
+            let m = Measured::Drop(DropMeasured {
+                apex_heights_m: r.apex_heights_m,
+                restitution: r.restitution,
+                impact_speeds_m_per_s: r.impact_speeds_m_per_s,
+                drop_height_m: r.drop_height_m,
+                skipped_flight_s: r.skipped_s,
+            });
+            (m, r.steps, curve)
+        }
+        Experiment::Shear(t) => {
+            let (area, _, _) = shape.gauge().expect("a block");
+            let spec = ShearSpec {
+                clamp_length: t.clamp_length_mm * 1e-3,
+                area,
+                modulus_window: (0.1, 1.0),
+                loading: loading_of!(t, frames),
+            };
+            let r = pool
+                .install(|| run_shear(&mut sim, &spec))
+                .map_err(|e| e.to_string())?;
+            let curve = Curve {
+                columns: [
+                    "time_s",
+                    "clamp_displacement_m",
+                    "clamp_strain",
+                    "shear_strain",
+                    "shear_stress_pa",
+                    "broken_bonds",
+                ]
+                .map(String::from)
+                .to_vec(),
+                rows: r
+                    .curve
+                    .iter()
+                    .map(|s| {
+                        vec![
+                            s.time_s,
+                            s.clamp_displacement_m,
+                            s.clamp_strain,
+                            s.strain,
+                            s.stress_pa,
+                            s.broken_bonds as f64,
+                        ]
+                    })
+                    .collect(),
+                title: "Shear test".into(),
+                axes: ("shear strain".into(), "shear stress, Pa".into()),
+                series: vec![("layers".into(), 3, 4), ("clamp path".into(), 2, 4)],
+            };
+            let m = Measured::Shear(ShearMeasured {
+                properties: r.properties,
+                fractured: r.fractured,
+            });
+            (m, r.steps, curve)
+        }
+        Experiment::Tensile(t) => {
+            let (area, gauge_default, parallel_half) = shape.gauge().expect("checked");
+            let half_z = shape.half_extents().z;
+            let clamp = t.clamp_length_mm * 1e-3;
+            let mut sensors = vec![0.0, 0.9 * parallel_half, -0.9 * parallel_half];
+            let head = 0.5 * (parallel_half + (half_z - clamp));
+            if head > parallel_half {
+                sensors.push(head);
+            }
+            let spec = TensileSpec {
+                clamp_length: clamp,
+                gauge_length: t.gauge_length_mm.map_or(gauge_default, |g| g * 1e-3),
+                area,
+                sensors: sensors.clone(),
+                modulus_window: (0.1, 0.5),
+                loading: loading_of!(t, frames),
+            };
+            let r = pool
+                .install(|| run_tensile(&mut sim, &spec))
+                .map_err(|e| e.to_string())?;
+            let mut columns: Vec<String> = [
                 "time_s",
                 "clamp_displacement_m",
                 "clamp_strain",
-                "shear_strain",
-                "shear_stress_pa",
+                "strain",
+                "lateral_strain",
+                "stress_pa",
                 "broken_bonds",
             ]
             .map(String::from)
-            .to_vec(),
-            rows: r
+            .to_vec();
+            columns.extend(sensors.iter().map(|z| format!("force_n_at_z_{z:.4}")));
+            let rows: Vec<Vec<f64>> = r
                 .curve
                 .iter()
                 .map(|s| {
-                    vec![
+                    let mut row = vec![
                         s.time_s,
                         s.clamp_displacement_m,
                         s.clamp_strain,
                         s.strain,
+                        s.lateral_strain,
                         s.stress_pa,
                         s.broken_bonds as f64,
-                    ]
+                    ];
+                    row.extend(&s.forces_n);
+                    row
                 })
-                .collect(),
-            title: "Shear test".into(),
-            axes: ("shear strain".into(), "shear stress, Pa".into()),
-            series: vec![("layers".into(), 3, 4), ("clamp path".into(), 2, 4)],
-        };
-        let mut p = serde_json::to_value(&r.properties).expect("serialises");
-        p["fractured"] = json!(r.fractured);
-        (p, r.steps, curve)
-    } else {
-        let t = cfg.tensile.as_ref().expect("validated");
-        let (area, gauge_default, parallel_half) = shape.gauge().expect("checked");
-        let half_z = shape.half_extents().z;
-        let clamp = t.clamp_length_mm * 1e-3;
-        let mut sensors = vec![0.0, 0.9 * parallel_half, -0.9 * parallel_half];
-        let head = 0.5 * (parallel_half + (half_z - clamp));
-        if head > parallel_half {
-            sensors.push(head);
+                .collect();
+            let curve = Curve {
+                columns,
+                rows,
+                title: "Tensile test".into(),
+                axes: ("strain".into(), "stress, Pa".into()),
+                series: vec![("extensometer".into(), 3, 5), ("clamp path".into(), 2, 5)],
+            };
+            let m = Measured::Tensile(TensileMeasured {
+                properties: r.properties,
+                fractured: r.fractured,
+                sensor_positions_m: sensors,
+            });
+            (m, r.steps, curve)
         }
-        let spec = TensileSpec {
-            clamp_length: clamp,
-            gauge_length: t.gauge_length_mm.map_or(gauge_default, |g| g * 1e-3),
-            area,
-            sensors: sensors.clone(),
-            modulus_window: (0.1, 0.5),
-            loading: loading_of!(t, frames),
-        };
-        let r = pool
-            .install(|| run_tensile(&mut sim, &spec))
-            .map_err(|e| e.to_string())?;
-        let mut columns: Vec<String> = [
-            "time_s",
-            "clamp_displacement_m",
-            "clamp_strain",
-            "strain",
-            "lateral_strain",
-            "stress_pa",
-            "broken_bonds",
-        ]
-        .map(String::from)
-        .to_vec();
-        columns.extend(sensors.iter().map(|z| format!("force_n_at_z_{z:.4}")));
-        let rows: Vec<Vec<f64>> = r
-            .curve
-            .iter()
-            .map(|s| {
-                let mut row = vec![
-                    s.time_s,
-                    s.clamp_displacement_m,
-                    s.clamp_strain,
-                    s.strain,
-                    s.lateral_strain,
-                    s.stress_pa,
-                    s.broken_bonds as f64,
-                ];
-                row.extend(&s.forces_n);
-                row
-            })
-            .collect();
-        let curve = Curve {
-            columns,
-            rows,
-            title: "Tensile test".into(),
-            axes: ("strain".into(), "stress, Pa".into()),
-            series: vec![("extensometer".into(), 3, 5), ("clamp path".into(), 2, 5)],
-        };
-        let mut p = serde_json::to_value(&r.properties).expect("serialises");
-        p["fractured"] = json!(r.fractured);
-        p["sensor_positions_m"] = json!(sensors);
-        (p, r.steps, curve)
     };
     Ok(Replica {
-        properties,
+        measured,
         curve,
         steps,
         particles: n_particles,
@@ -388,26 +412,14 @@ fn run_replica(
     })
 }
 
-/// Mean and (sample) standard deviation of the numbers of every replica at `key`; arrays
-/// are averaged element by element.
+/// The summary entry of one property key over every replica's JSON: the mean and (sample)
+/// standard deviation of numbers, element by element for arrays, by the rule of
+/// [`measured::over_replicas`]; None for flags and nulls.
 fn mean_and_spread(
-    replicas: &[Replica],
+    replicas: &[serde_json::Value],
     key: &str,
 ) -> Option<(serde_json::Value, serde_json::Value)> {
-    let stats = |xs: &[f64]| -> (f64, f64) {
-        let n = xs.len() as f64;
-        let mean = xs.iter().sum::<f64>() / n;
-        let var = if xs.len() > 1 {
-            xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0)
-        } else {
-            0.0
-        };
-        (mean, var.sqrt())
-    };
-    let values: Vec<&serde_json::Value> = replicas
-        .iter()
-        .filter_map(|r| r.properties.get(key))
-        .collect();
+    let values: Vec<&serde_json::Value> = replicas.iter().filter_map(|r| r.get(key)).collect();
     if values.len() != replicas.len() {
         return None;
     }
@@ -416,7 +428,7 @@ fn mean_and_spread(
         .map(|v| v.as_f64())
         .collect::<Option<Vec<f64>>>()
     {
-        let (m, s) = stats(&xs);
+        let (m, s) = measured::mean_and_std(&xs);
         return Some((json!(m), json!(s)));
     }
     let arrays: Vec<Vec<f64>> = values
@@ -427,10 +439,8 @@ fn mean_and_spread(
         })
         .collect();
     if arrays.len() == values.len() && !arrays.is_empty() {
-        let len = arrays.iter().map(Vec::len).min().unwrap_or(0);
-        let (m, s): (Vec<f64>, Vec<f64>) = (0..len)
-            .map(|i| stats(&arrays.iter().map(|a| a[i]).collect::<Vec<_>>()))
-            .unzip();
+        let slices: Vec<&[f64]> = arrays.iter().map(Vec::as_slice).collect();
+        let (m, s) = series_over_replicas(&slices);
         return Some((json!(m), json!(s)));
     }
     None
@@ -461,14 +471,15 @@ pub fn prepare(
 ) -> Result<Prepared, RunError> {
     let start = Instant::now();
     let (module, shape) = pool.install(|| module_and_shape(&cfg, file))?;
-    if cfg.experiment == "shear" && shape.name() != "shear-block" {
+    let kind = cfg.kind();
+    if kind == ExperimentKind::Shear && shape.name() != "shear-block" {
         return Err(bad(
             file,
             "specimen.shape",
             format!("a shear test needs a shear-block, not {}", shape.name()),
         ));
     }
-    if cfg.experiment == "tensile" && shape.gauge().is_none() {
+    if kind == ExperimentKind::Tensile && shape.gauge().is_none() {
         return Err(bad(
             file,
             "specimen.shape",
@@ -507,15 +518,103 @@ pub fn prepare(
 /// The result of running every replica of a prepared experiment.
 #[derive(Clone, Debug)]
 pub struct Evaluation {
+    /// Which test ran.
+    pub kind: ExperimentKind,
     /// Finished replicas, in order.
     pub replicas: Vec<Replica>,
-    /// The summary: experiment, sizes, each replica's properties, and for every property
-    /// the mean over replicas and `<key>_std`, the sample standard deviation.
-    pub summary: serde_json::Value,
     /// Why the run stopped early (a replica diverged), if it did.
     pub failure: Option<String>,
     /// Log lines.
     pub log: String,
+}
+
+impl Evaluation {
+    /// A scalar property over the replicas: (mean, standard deviation) when every replica
+    /// measured it, else the first replica's value and no spread (as `summary.json` says).
+    pub fn property(&self, property: Property) -> (Option<f64>, Option<f64>) {
+        let values: Vec<Option<f64>> = self
+            .replicas
+            .iter()
+            .map(|r| r.measured.get(property))
+            .collect();
+        over_replicas(&values)
+    }
+
+    /// The drop tests' measurements, one per replica.
+    pub fn drops(&self) -> Vec<&DropMeasured> {
+        self.replicas
+            .iter()
+            .filter_map(|r| match &r.measured {
+                Measured::Drop(d) => Some(d),
+                _ => None,
+            })
+            .collect()
+    }
+
+    /// The element-wise mean over replicas of a series every drop replica measured.
+    pub fn drop_series(&self, series: impl Fn(&DropMeasured) -> &[f64]) -> Vec<f64> {
+        let all: Vec<&[f64]> = self.drops().into_iter().map(series).collect();
+        series_over_replicas(&all).0
+    }
+
+    /// Spheres, bonds and time step of the first replica, and the steps of all.
+    pub fn sizes(&self) -> Sizes {
+        let first = self.replicas.first();
+        Sizes {
+            particles: first.map(|r| r.particles),
+            bonds: first.map(|r| r.bonds),
+            steps: self.replicas.iter().map(|r| r.steps).sum(),
+            time_step_s: first.map(|r| r.time_step),
+        }
+    }
+
+    /// The summary (`summary.json`): experiment, sizes, each replica's properties, and for
+    /// every property the mean over replicas and `<key>_std`, the sample standard deviation.
+    pub fn summary(&self) -> serde_json::Value {
+        let replicas: Vec<serde_json::Value> = self
+            .replicas
+            .iter()
+            .map(|r| serde_json::to_value(&r.measured).expect("serialises"))
+            .collect();
+        let sizes = self.sizes();
+        let mut summary = json!({
+            "experiment": self.kind,
+            "particles": sizes.particles,
+            "bonds": sizes.bonds,
+            "steps": sizes.steps,
+            "time_step_s": sizes.time_step_s,
+            "replicas": replicas,
+        });
+        if let Some(serde_json::Value::Object(map)) = replicas.first() {
+            for key in map.keys() {
+                match mean_and_spread(&replicas, key) {
+                    Some((mean, spread)) => {
+                        summary[key] = mean;
+                        summary[format!("{key}_std")] = spread;
+                    }
+                    // Flags and nulls: the first replica's value.
+                    None => summary[key] = map[key].clone(),
+                }
+            }
+        }
+        if let Some(e) = &self.failure {
+            summary["error"] = json!(e);
+        }
+        summary
+    }
+}
+
+/// How big a run was.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Sizes {
+    /// Spheres of the first replica's specimen.
+    pub particles: Option<usize>,
+    /// Bonds of the first replica's specimen.
+    pub bonds: Option<usize>,
+    /// Steps integrated over all replicas.
+    pub steps: u64,
+    /// Time step of the first replica, s.
+    pub time_step_s: Option<f64>,
 }
 
 /// Run every replica of `prep` on `pool`. `frames_root` is where ParaView frames go, when
@@ -549,35 +648,9 @@ pub fn evaluate(
             }
         }
     }
-    let first = done.first();
-    let mut summary = json!({
-        "experiment": cfg.experiment,
-        "particles": first.map(|r| r.particles),
-        "bonds": first.map(|r| r.bonds),
-        "steps": done.iter().map(|r| r.steps).sum::<u64>(),
-        "time_step_s": first.map(|r| r.time_step),
-        "replicas": done.iter().map(|r| r.properties.clone()).collect::<Vec<_>>(),
-    });
-    if let Some(r) = first {
-        if let serde_json::Value::Object(map) = &r.properties {
-            for key in map.keys() {
-                match mean_and_spread(&done, key) {
-                    Some((mean, spread)) => {
-                        summary[key] = mean;
-                        summary[format!("{key}_std")] = spread;
-                    }
-                    // Flags and nulls: the first replica's value.
-                    None => summary[key] = map[key].clone(),
-                }
-            }
-        }
-    }
-    if let Some(e) = &failure {
-        summary["error"] = json!(e);
-    }
     Evaluation {
+        kind: cfg.kind(),
         replicas: done,
-        summary,
         failure,
         log,
     }
@@ -603,12 +676,12 @@ pub fn run_file(file: &Path, out: &Path, threads: Option<usize>) -> Result<PathB
     );
     let start = Instant::now();
     let prep = prepare(cfg, file, &pool)?;
-    let dir = next_run_dir(out, &prep.cfg.experiment)
+    let dir = next_run_dir(out, prep.cfg.kind().name())
         .map_err(|e| RunError::Failed(format!("{}: {e}", out.display())))?;
     let io = |e: std::io::Error| RunError::Failed(format!("{}: {e}", dir.display()));
     std::fs::copy(file, dir.join("experiment.toml")).map_err(io)?;
     let test_start = Instant::now();
-    let mut eval = evaluate(&prep, &pool, Some(&dir));
+    let eval = evaluate(&prep, &pool, Some(&dir));
     for (k, r) in eval.replicas.iter().enumerate() {
         let s = suffix(k);
         r.curve
@@ -618,7 +691,7 @@ pub fn run_file(file: &Path, out: &Path, threads: Option<usize>) -> Result<PathB
             )
             .map_err(io)?;
     }
-    let summary = &mut eval.summary;
+    let mut summary = eval.summary();
     summary["wall_seconds"] = json!(start.elapsed().as_secs_f64());
     summary["setup_seconds"] = json!(prep.setup_seconds);
     summary["test_seconds"] = json!(test_start.elapsed().as_secs_f64());
@@ -632,7 +705,7 @@ pub fn run_file(file: &Path, out: &Path, threads: Option<usize>) -> Result<PathB
     );
     std::fs::write(
         dir.join("summary.json"),
-        serde_json::to_string_pretty(&eval.summary).expect("serialises"),
+        serde_json::to_string_pretty(&summary).expect("serialises"),
     )
     .map_err(io)?;
     std::fs::write(dir.join("log.txt"), log).map_err(io)?;

@@ -1,0 +1,311 @@
+//! The micro-parameters a study may vary or fix: one type that knows each one's key in study
+//! files, its unit, its default scale, the values it may take, and how to set it on an
+//! experiment. `calibration/README.md` lists them; a test keeps that list and this type
+//! in step.
+
+use crate::run::ExperimentFile;
+use serde::{Deserialize, Serialize};
+
+/// How a parameter is mapped to the optimiser's unbounded space.
+#[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "kebab-case")]
+pub enum Scale {
+    /// logit of the position between the bounds on a log scale (stiffness, strain limits).
+    Log,
+    /// logit of the position between the bounds (ratios, friction, search radius).
+    Linear,
+}
+
+/// A micro-parameter, named in files by its experiment-file key (`bond.micro_modulus_pa`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "&'static str")]
+pub enum Param {
+    /// Bond micro-modulus E_b, Pa (k = E_b A / L0).
+    BondMicroModulus,
+    /// Bond compression-to-tension stiffness ratio k_c / k_t.
+    BondCompressionRatio,
+    /// Bond shear-to-normal stiffness ratio κ = k_s / k_t.
+    BondShearRatio,
+    /// Bond damping ratio ζ.
+    BondDampingRatio,
+    /// Bond tensile strain limit ε_max.
+    BondMaxStrain,
+    /// Bond search radius factor (bond pairs closer than this × (r_i + r_j)).
+    BondSearchRadius,
+    /// Contact micro-modulus (linear) or particle Young's modulus (Hertz), Pa.
+    ContactModulus,
+    /// Contact damping ratio ζ.
+    ContactDampingRatio,
+    /// Coulomb friction coefficient μ.
+    ContactFriction,
+    /// Viscoelastic contact damping time A, s.
+    ContactViscoelasticTime,
+}
+
+impl Param {
+    /// Every parameter, in the order of `calibration/README.md`.
+    pub const ALL: [Param; 10] = {
+        use Param::*;
+        [
+            BondMicroModulus,
+            BondCompressionRatio,
+            BondShearRatio,
+            BondDampingRatio,
+            BondMaxStrain,
+            BondSearchRadius,
+            ContactModulus,
+            ContactDampingRatio,
+            ContactFriction,
+            ContactViscoelasticTime,
+        ]
+    };
+
+    /// The key in study and experiment files.
+    pub fn key(self) -> &'static str {
+        use Param::*;
+        match self {
+            BondMicroModulus => "bond.micro_modulus_pa",
+            BondCompressionRatio => "bond.compression_ratio",
+            BondShearRatio => "bond.shear_ratio",
+            BondDampingRatio => "bond.damping_ratio",
+            BondMaxStrain => "bond.max_strain",
+            BondSearchRadius => "bond.search_radius",
+            ContactModulus => "contact.modulus_pa",
+            ContactDampingRatio => "contact.damping_ratio",
+            ContactFriction => "contact.friction",
+            ContactViscoelasticTime => "contact.viscoelastic_time_s",
+        }
+    }
+
+    /// The parameter with key `key`.
+    pub fn from_key(key: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|p| p.key() == key)
+    }
+
+    /// Every key, for messages.
+    pub fn known() -> String {
+        Self::ALL.map(Param::key).join(", ")
+    }
+
+    /// Unit (`""`: dimensionless).
+    pub fn unit(self) -> &'static str {
+        use Param::*;
+        match self {
+            BondMicroModulus | ContactModulus => "Pa",
+            ContactViscoelasticTime => "s",
+            BondCompressionRatio | BondShearRatio | BondDampingRatio | BondMaxStrain
+            | BondSearchRadius | ContactDampingRatio | ContactFriction => "",
+        }
+    }
+
+    /// The scale the optimiser uses unless the study says otherwise: log for quantities that
+    /// span decades (stiffness, strain limit, times, stiffness ratios), linear for ratios
+    /// bounded by physics.
+    pub fn default_scale(self) -> Scale {
+        use Param::*;
+        match self {
+            BondMicroModulus
+            | BondCompressionRatio
+            | BondShearRatio
+            | BondMaxStrain
+            | ContactModulus
+            | ContactViscoelasticTime => Scale::Log,
+            BondDampingRatio | BondSearchRadius | ContactDampingRatio | ContactFriction => {
+                Scale::Linear
+            }
+        }
+    }
+
+    /// The closed range of values an experiment file accepts (the same limits as its
+    /// validation), so that no trial is refused for its parameters. `lo` is exclusive where
+    /// the value must be positive.
+    pub fn admissible(self) -> Admissible {
+        use Param::*;
+        match self {
+            BondMicroModulus
+            | BondCompressionRatio
+            | BondMaxStrain
+            | ContactModulus
+            | ContactViscoelasticTime => Admissible::Positive,
+            BondShearRatio => Admissible::Closed(0.0, 10.0),
+            BondDampingRatio => Admissible::Closed(0.0, 1.0),
+            BondSearchRadius => Admissible::Closed(1.0, 3.0),
+            ContactDampingRatio => Admissible::Closed(0.0, 0.99),
+            ContactFriction => Admissible::Closed(0.0, 10.0),
+        }
+    }
+
+    /// Set the parameter in an experiment file.
+    pub fn apply(self, cfg: &mut ExperimentFile, value: f64) {
+        use Param::*;
+        match self {
+            BondMicroModulus => cfg.bond.micro_modulus_pa = value,
+            BondCompressionRatio => cfg.bond.compression_ratio = value,
+            BondShearRatio => cfg.bond.shear_ratio = value,
+            BondDampingRatio => cfg.bond.damping_ratio = value,
+            BondMaxStrain => cfg.bond.max_strain = value,
+            BondSearchRadius => cfg.bond.search_radius = value,
+            ContactModulus => cfg.contact.modulus_pa = Some(value),
+            ContactDampingRatio => cfg.contact.damping_ratio = value,
+            ContactFriction => cfg.contact.friction = value,
+            ContactViscoelasticTime => cfg.contact.viscoelastic_time_s = Some(value),
+        }
+    }
+
+    /// The value an experiment file gives the parameter (the contact modulus defaults to
+    /// the bond micro-modulus; no viscoelastic time means none).
+    pub fn read(self, cfg: &ExperimentFile) -> Option<f64> {
+        use Param::*;
+        Some(match self {
+            BondMicroModulus => cfg.bond.micro_modulus_pa,
+            BondCompressionRatio => cfg.bond.compression_ratio,
+            BondShearRatio => cfg.bond.shear_ratio,
+            BondDampingRatio => cfg.bond.damping_ratio,
+            BondMaxStrain => cfg.bond.max_strain,
+            BondSearchRadius => cfg.bond.search_radius,
+            ContactModulus => cfg.contact.modulus_pa.unwrap_or(cfg.bond.micro_modulus_pa),
+            ContactDampingRatio => cfg.contact.damping_ratio,
+            ContactFriction => cfg.contact.friction,
+            ContactViscoelasticTime => cfg.contact.viscoelastic_time_s?,
+        })
+    }
+}
+
+/// The values a parameter may take.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Admissible {
+    /// Any finite value above zero.
+    Positive,
+    /// `[lo, hi]`.
+    Closed(f64, f64),
+}
+
+impl Admissible {
+    /// Whether `v` is admissible.
+    pub fn contains(self, v: f64) -> bool {
+        match self {
+            Admissible::Positive => v > 0.0 && v.is_finite(),
+            Admissible::Closed(lo, hi) => (lo..=hi).contains(&v),
+        }
+    }
+}
+
+impl std::fmt::Display for Admissible {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Admissible::Positive => f.write_str("above 0"),
+            Admissible::Closed(lo, hi) => write!(f, "in [{lo}, {hi}]"),
+        }
+    }
+}
+
+impl std::fmt::Display for Param {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.key())
+    }
+}
+
+impl From<Param> for &'static str {
+    fn from(p: Param) -> Self {
+        p.key()
+    }
+}
+
+impl TryFrom<String> for Param {
+    type Error = String;
+
+    fn try_from(key: String) -> Result<Self, String> {
+        Self::from_key(&key)
+            .ok_or_else(|| format!("unknown parameter '{key}' (known: {})", Self::known()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::run::ExperimentFile;
+    use std::path::Path;
+
+    fn file() -> ExperimentFile {
+        ExperimentFile::parse(
+            r#"
+experiment = "drop"
+[specimen]
+particles = 100
+mean_radius_mm = 0.5
+shape = "sphere"
+[bond]
+search_radius = 1.1
+micro_modulus_pa = 2e11
+max_strain = 0.002
+[drop]
+height_mm = 10
+"#,
+            Path::new("x.toml"),
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn keys_round_trip_and_apply_reads_back_what_it_set() {
+        for p in Param::ALL {
+            assert_eq!(Param::from_key(p.key()), Some(p));
+            let json = serde_json::to_value(p).unwrap();
+            assert_eq!(json, p.key());
+            assert_eq!(serde_json::from_value::<Param>(json).unwrap(), p);
+            // A value inside the admissible range, set and read back, passes validation.
+            let v = match p.admissible() {
+                Admissible::Positive => 0.037,
+                Admissible::Closed(lo, hi) => lo + 0.37 * (hi - lo),
+            };
+            let mut f = file();
+            p.apply(&mut f, v);
+            assert_eq!(p.read(&f), Some(v), "{p}");
+            f.check(Path::new("x.toml"), "").unwrap();
+        }
+    }
+
+    #[test]
+    fn admissible_ranges_are_the_experiment_files_limits() {
+        for p in Param::ALL {
+            let outside = match p.admissible() {
+                Admissible::Positive => 0.0,
+                Admissible::Closed(_, hi) => hi * 1.01 + 0.01,
+            };
+            let mut f = file();
+            p.apply(&mut f, outside);
+            assert!(f.check(Path::new("x.toml"), "").is_err(), "{p} = {outside}");
+        }
+    }
+
+    #[test]
+    fn an_unknown_key_names_the_known_ones() {
+        let e = serde_json::from_value::<Param>(serde_json::json!("bond.colour")).unwrap_err();
+        assert!(e.to_string().contains("bond.micro_modulus_pa"), "{e}");
+    }
+
+    #[test]
+    fn the_readme_lists_every_parameter_with_its_unit() {
+        let readme = include_str!("../../calibration/README.md");
+        for p in Param::ALL {
+            let row = readme
+                .lines()
+                .find(|l| l.starts_with(&format!("| `{}`", p.key())))
+                .unwrap_or_else(|| panic!("calibration/README.md has no row for {p}"));
+            let scale = match p.default_scale() {
+                Scale::Log => "log",
+                Scale::Linear => "linear",
+            };
+            assert!(row.contains(scale), "{p}: {row}");
+        }
+        let rows = readme
+            .lines()
+            .filter(|l| l.starts_with("| `bond.") || l.starts_with("| `contact."))
+            .count();
+        assert_eq!(
+            rows,
+            Param::ALL.len(),
+            "calibration/README.md lists other parameters"
+        );
+    }
+}

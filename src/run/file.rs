@@ -1,0 +1,642 @@
+//! Experiment files (TOML): schema and validation. Units are SI, or millimetres where a key
+//! ends in `_mm`; every key is checked (unknown keys are errors), and every error names the
+//! file and the field.
+//!
+//! The file names its test with `experiment = "tensile"` and holds that test's settings in a
+//! table of the same name (`[tensile]`); in memory the two are one [`Experiment`] value, so a
+//! tensile run cannot be asked for its drop height. The file layout itself is kept by a
+//! private wire struct, so that every file written so far reads unchanged and a study's JSON
+//! (its identity hash) stays what it was.
+
+use super::check::{at_least, positive, within, FieldError};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+pub use super::check::ConfigError;
+
+/// A TOML parse error as a one-line [`ConfigError`] naming the line (the parser's message
+/// names the key).
+pub fn toml_error(path: &Path, text: &str, e: &toml::de::Error) -> ConfigError {
+    let field = e
+        .span()
+        .map(|s| format!("line {}", text[..s.start].lines().count().max(1)))
+        .unwrap_or_else(|| "file".into());
+    ConfigError::new(path, field, e.message().trim())
+}
+
+/// The kinds of virtual test, as named in files (`experiment = "tensile"`), study keys and
+/// parameter `experiments` lists.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ExperimentKind {
+    /// Tensile test of a bar (E, ν, Rm, Rp0.2, strain at break).
+    Tensile,
+    /// Drop of a sphere onto a rigid floor (restitution, apex heights).
+    Drop,
+    /// Shear test of a block between two clamps (G, shear strength).
+    Shear,
+}
+
+impl ExperimentKind {
+    /// Every kind, in the order studies run them.
+    pub const ALL: [ExperimentKind; 3] = [Self::Tensile, Self::Drop, Self::Shear];
+
+    /// The name used in files.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Tensile => "tensile",
+            Self::Drop => "drop",
+            Self::Shear => "shear",
+        }
+    }
+
+    /// The kind named `name`.
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|k| k.name() == name)
+    }
+
+    /// The names of every kind, for messages: `tensile, drop or shear`.
+    pub fn list() -> String {
+        let names: Vec<&str> = Self::ALL.iter().map(|k| k.name()).collect();
+        match names.split_last() {
+            Some((last, rest)) if !rest.is_empty() => format!("{} or {last}", rest.join(", ")),
+            _ => names.join(""),
+        }
+    }
+}
+
+impl std::fmt::Display for ExperimentKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// The test an experiment file asks for, with its own settings.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Experiment {
+    /// A tensile test.
+    Tensile(TensileConfig),
+    /// A drop (rebound) test.
+    Drop(DropConfig),
+    /// A shear test.
+    Shear(ShearConfig),
+}
+
+impl Experiment {
+    /// Which kind of test this is.
+    pub fn kind(&self) -> ExperimentKind {
+        match self {
+            Self::Tensile(_) => ExperimentKind::Tensile,
+            Self::Drop(_) => ExperimentKind::Drop,
+            Self::Shear(_) => ExperimentKind::Shear,
+        }
+    }
+}
+
+/// An experiment file.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(try_from = "FileShape", into = "FileShape")]
+pub struct ExperimentFile {
+    /// The test and its settings.
+    pub experiment: Experiment,
+    /// Specimen.
+    pub specimen: SpecimenConfig,
+    /// Particle material.
+    pub material: MaterialConfig,
+    /// Bond law.
+    pub bond: BondConfig,
+    /// Contact law (also the floor of the drop test).
+    pub contact: ContactConfig,
+    /// Engine settings.
+    pub engine: EngineConfig,
+    /// What to write besides the summary and curves.
+    pub output: OutputConfig,
+}
+
+/// The file as written: the test's name and one optional table per test.
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+struct FileShape {
+    experiment: String,
+    specimen: SpecimenConfig,
+    #[serde(default)]
+    material: MaterialConfig,
+    bond: BondConfig,
+    #[serde(default)]
+    contact: ContactConfig,
+    #[serde(default)]
+    engine: EngineConfig,
+    tensile: Option<TensileConfig>,
+    drop: Option<DropConfig>,
+    shear: Option<ShearConfig>,
+    #[serde(default)]
+    output: OutputConfig,
+}
+
+impl TryFrom<FileShape> for ExperimentFile {
+    type Error = FieldError;
+
+    fn try_from(f: FileShape) -> Result<Self, FieldError> {
+        let kind = ExperimentKind::from_name(&f.experiment).ok_or_else(|| {
+            FieldError::new(
+                "experiment",
+                format!(
+                    "unknown experiment '{}' (expected {})",
+                    f.experiment,
+                    ExperimentKind::list()
+                ),
+            )
+        })?;
+        let missing = |kind: ExperimentKind| {
+            FieldError::new(kind.name(), format!("the [{kind}] table is missing"))
+        };
+        let experiment = match kind {
+            ExperimentKind::Tensile => Experiment::Tensile(f.tensile.ok_or_else(|| missing(kind))?),
+            ExperimentKind::Drop => Experiment::Drop(f.drop.ok_or_else(|| missing(kind))?),
+            ExperimentKind::Shear => Experiment::Shear(f.shear.ok_or_else(|| missing(kind))?),
+        };
+        Ok(Self {
+            experiment,
+            specimen: f.specimen,
+            material: f.material,
+            bond: f.bond,
+            contact: f.contact,
+            engine: f.engine,
+            output: f.output,
+        })
+    }
+}
+
+impl From<ExperimentFile> for FileShape {
+    fn from(f: ExperimentFile) -> Self {
+        let kind = f.experiment.kind();
+        let (mut tensile, mut drop, mut shear) = (None, None, None);
+        match f.experiment {
+            Experiment::Tensile(t) => tensile = Some(t),
+            Experiment::Drop(d) => drop = Some(d),
+            Experiment::Shear(s) => shear = Some(s),
+        }
+        Self {
+            experiment: kind.name().into(),
+            specimen: f.specimen,
+            material: f.material,
+            bond: f.bond,
+            contact: f.contact,
+            engine: f.engine,
+            tensile,
+            drop,
+            shear,
+            output: f.output,
+        }
+    }
+}
+
+/// Optional outputs.
+#[derive(Clone, Debug, Default, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OutputConfig {
+    /// Write a ParaView (VTK) frame every this many steps (0: none).
+    pub vtk_every: u64,
+}
+
+/// Where the spheres come from and which shape is cut.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct SpecimenConfig {
+    /// Reuse this module file (relative to the experiment file) instead of packing.
+    pub module: Option<PathBuf>,
+    /// Spheres of the packed module.
+    pub particles: Option<usize>,
+    /// Mean radius, mm.
+    pub mean_radius_mm: Option<f64>,
+    /// Radius spread (±, relative).
+    #[serde(default = "default_spread")]
+    pub spread: f64,
+    /// Packing seed.
+    #[serde(default = "default_seed")]
+    pub seed: u64,
+    /// Module box side ratios.
+    #[serde(default = "default_aspect")]
+    pub aspect: [f64; 3],
+    /// Shape name (as `demcal cut`).
+    pub shape: String,
+    /// Shape dimensions (`_mm` keys in millimetres).
+    #[serde(default)]
+    pub dims: BTreeMap<String, f64>,
+    /// Rotations of the module before cutting, `axis:degrees`.
+    #[serde(default)]
+    pub rotate: Vec<String>,
+    /// Specimens cut at different places of the module (the thesis, Aidi 2009, asks for at
+    /// least 5); each is tested, the summary gives each and their mean and standard deviation.
+    #[serde(default = "one_replica")]
+    pub replicas: usize,
+}
+
+fn one_replica() -> usize {
+    1
+}
+/// The thesis's radius spread (±5 %).
+fn default_spread() -> f64 {
+    0.05
+}
+fn default_seed() -> u64 {
+    1
+}
+fn default_aspect() -> [f64; 3] {
+    [1.0, 1.0, 1.0]
+}
+
+/// Particle material.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MaterialConfig {
+    /// Density, kg/m³.
+    pub density_kg_per_m3: f64,
+}
+
+impl Default for MaterialConfig {
+    /// Steel.
+    fn default() -> Self {
+        Self {
+            density_kg_per_m3: 7850.0,
+        }
+    }
+}
+
+/// Bond law.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct BondConfig {
+    /// Bond search radius factor (bond pairs closer than this × (r_i + r_j)).
+    pub search_radius: f64,
+    /// Micro-modulus E_b, Pa.
+    pub micro_modulus_pa: f64,
+    /// k_c / k_t.
+    #[serde(default = "one")]
+    pub compression_ratio: f64,
+    /// κ = k_s / k_t.
+    #[serde(default = "half")]
+    pub shear_ratio: f64,
+    /// Damping ratio ζ.
+    #[serde(default = "default_damping_ratio")]
+    pub damping_ratio: f64,
+    /// Tensile strain limit ε_max.
+    pub max_strain: f64,
+}
+
+fn one() -> f64 {
+    1.0
+}
+fn half() -> f64 {
+    0.5
+}
+/// Damping ratio of bonds and contacts when a file gives none.
+fn default_damping_ratio() -> f64 {
+    0.1
+}
+
+/// Which contact law unbonded pairs and the floor follow.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ContactLawName {
+    /// Linear spring-dashpot (the thesis, Aidi 2009, eq. 2.20).
+    #[default]
+    Linear,
+    /// Hertz–Mindlin.
+    Hertz,
+}
+
+/// Contact law: linear spring-dashpot, or Hertz–Mindlin.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ContactConfig {
+    /// `linear` (default) or `hertz`.
+    pub law: ContactLawName,
+    /// Linear: contact micro-modulus E_c, Pa; Hertz: Young's modulus of the particles, Pa
+    /// (default: the bond micro-modulus).
+    pub modulus_pa: Option<f64>,
+    /// Hertz: Poisson's ratio of the particles.
+    pub poisson_ratio: f64,
+    /// Viscoelastic damping time A, s: dashpots `γ = A k(δ)` instead of the damping ratio
+    /// (with Hertz, a restitution that falls with the impact speed).
+    pub viscoelastic_time_s: Option<f64>,
+    /// Damping ratio ζ.
+    pub damping_ratio: f64,
+    /// Coulomb friction μ (static = dynamic).
+    pub friction: f64,
+}
+
+impl Default for ContactConfig {
+    fn default() -> Self {
+        Self {
+            law: ContactLawName::Linear,
+            modulus_pa: None,
+            poisson_ratio: 0.3,
+            viscoelastic_time_s: None,
+            damping_ratio: default_damping_ratio(),
+            friction: 0.3,
+        }
+    }
+}
+
+/// Engine settings.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EngineConfig {
+    /// Fraction of the critical time step used.
+    pub safety_factor: f64,
+    /// Cundall local damping α.
+    pub local_damping: f64,
+    /// Density scaling factor.
+    pub mass_scale: f64,
+}
+
+impl Default for EngineConfig {
+    fn default() -> Self {
+        Self {
+            safety_factor: half(),
+            local_damping: 0.0,
+            mass_scale: one(),
+        }
+    }
+}
+
+/// Tensile test settings.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct TensileConfig {
+    /// Top clamp velocity, m/s.
+    pub velocity_m_per_s: [f64; 3],
+    /// Velocity ramp, s.
+    #[serde(default)]
+    pub ramp_s: f64,
+    /// Clamp zone length, mm.
+    pub clamp_length_mm: f64,
+    /// Extensometer gauge length, mm (default 5 d for round bars, 0.75 of the narrow part
+    /// for dog-bones).
+    pub gauge_length_mm: Option<f64>,
+    /// Stop after the peak when the force falls below this fraction of it.
+    #[serde(default = "stop_fraction")]
+    pub stop_fraction: f64,
+    /// Stop at this clamp-path strain.
+    #[serde(default = "max_strain")]
+    pub max_strain: f64,
+    /// Sample every this many steps.
+    #[serde(default = "sample_every")]
+    pub sample_every: u64,
+    /// Upper limit on steps.
+    #[serde(default = "max_steps")]
+    pub max_steps: u64,
+}
+
+fn stop_fraction() -> f64 {
+    0.3
+}
+fn max_strain() -> f64 {
+    0.05
+}
+fn sample_every() -> u64 {
+    50
+}
+fn max_steps() -> u64 {
+    5_000_000
+}
+
+/// Shear test settings (the loading keys of [`TensileConfig`]: `serde(flatten)` does not
+/// combine with `deny_unknown_fields`, so the two structs declare them each).
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct ShearConfig {
+    /// Top clamp velocity, m/s, parallel to the clamp faces (z component 0).
+    pub velocity_m_per_s: [f64; 3],
+    /// Velocity ramp, s.
+    #[serde(default)]
+    pub ramp_s: f64,
+    /// Clamp zone thickness, mm.
+    pub clamp_length_mm: f64,
+    /// Stop after the peak when the force falls below this fraction of it.
+    #[serde(default = "stop_fraction")]
+    pub stop_fraction: f64,
+    /// Stop at this clamp-path shear strain.
+    #[serde(default = "max_strain")]
+    pub max_strain: f64,
+    /// Sample every this many steps.
+    #[serde(default = "sample_every")]
+    pub sample_every: u64,
+    /// Upper limit on steps.
+    #[serde(default = "max_steps")]
+    pub max_steps: u64,
+}
+
+/// Drop test settings.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct DropConfig {
+    /// Drop height of the lowest point, mm.
+    pub height_mm: f64,
+    /// Bounces to record.
+    #[serde(default = "bounces")]
+    pub bounces: usize,
+    /// Advance free flight analytically.
+    #[serde(default = "yes")]
+    pub skip_flight: bool,
+}
+
+fn bounces() -> usize {
+    3
+}
+fn yes() -> bool {
+    true
+}
+
+impl ExperimentFile {
+    /// Read and validate an experiment file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| ConfigError::new(path, "file", e.to_string()))?;
+        Self::parse(&text, path)
+    }
+
+    /// Parse and validate experiment TOML; `path` names it in errors.
+    pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
+        // Through the wire struct, so that a missing table names its field, not a line.
+        let shape: FileShape = toml::from_str(text).map_err(|e| toml_error(path, text, &e))?;
+        let cfg = ExperimentFile::try_from(shape).map_err(|e| e.in_file(path, ""))?;
+        cfg.check(path, "")?;
+        Ok(cfg)
+    }
+
+    /// Which kind of test the file asks for.
+    pub fn kind(&self) -> ExperimentKind {
+        self.experiment.kind()
+    }
+
+    /// Validate a file built in memory (e.g. from a study); errors name `file` and the
+    /// field under `prefix`.
+    pub fn check(&self, file: &Path, prefix: &str) -> Result<(), ConfigError> {
+        self.validate().map_err(|e| e.in_file(file, prefix))
+    }
+
+    fn validate(&self) -> Result<(), FieldError> {
+        let s = &self.specimen;
+        if s.module.is_none() {
+            match (s.particles, s.mean_radius_mm) {
+                (Some(n), Some(r)) => {
+                    at_least("specimen.particles", n as u64, 2)?;
+                    positive("specimen.mean_radius_mm", r)?;
+                }
+                _ => {
+                    return Err(FieldError::new(
+                        "specimen",
+                        "give either module or particles and mean_radius_mm",
+                    ))
+                }
+            }
+        }
+        within("specimen.spread", s.spread, 0.0, 0.99)?;
+        at_least("specimen.replicas", s.replicas as u64, 1)?;
+        positive(
+            "material.density_kg_per_m3",
+            self.material.density_kg_per_m3,
+        )?;
+        let b = &self.bond;
+        within("bond.search_radius", b.search_radius, 1.0, 3.0)?;
+        positive("bond.micro_modulus_pa", b.micro_modulus_pa)?;
+        positive("bond.compression_ratio", b.compression_ratio)?;
+        within("bond.shear_ratio", b.shear_ratio, 0.0, 10.0)?;
+        within("bond.damping_ratio", b.damping_ratio, 0.0, 1.0)?;
+        positive("bond.max_strain", b.max_strain)?;
+        let c = &self.contact;
+        if let Some(m) = c.modulus_pa {
+            positive("contact.modulus_pa", m)?;
+        }
+        within("contact.poisson_ratio", c.poisson_ratio, -0.99, 0.49)?;
+        if let Some(a) = c.viscoelastic_time_s {
+            positive("contact.viscoelastic_time_s", a)?;
+        }
+        within("contact.damping_ratio", c.damping_ratio, 0.0, 0.99)?;
+        within("contact.friction", c.friction, 0.0, 10.0)?;
+        let e = &self.engine;
+        within("engine.safety_factor", e.safety_factor, 1e-6, 1.0)?;
+        within("engine.local_damping", e.local_damping, 0.0, 0.99)?;
+        positive("engine.mass_scale", e.mass_scale)?;
+        match &self.experiment {
+            Experiment::Tensile(t) => {
+                let v = t.velocity_m_per_s;
+                if v[2] <= 0.0 || v.iter().any(|v| !v.is_finite()) {
+                    return Err(FieldError::new(
+                        "tensile.velocity_m_per_s",
+                        "needs a positive z component (pulling)",
+                    ));
+                }
+                positive("tensile.clamp_length_mm", t.clamp_length_mm)?;
+                if let Some(g) = t.gauge_length_mm {
+                    positive("tensile.gauge_length_mm", g)?;
+                }
+                within("tensile.stop_fraction", t.stop_fraction, 0.0, 1.0)?;
+                positive("tensile.max_strain", t.max_strain)?;
+                at_least("tensile.sample_every", t.sample_every, 1)?;
+            }
+            Experiment::Shear(t) => {
+                let v = t.velocity_m_per_s;
+                if v.iter().any(|x| !x.is_finite()) || v[2] != 0.0 || v[0] == 0.0 && v[1] == 0.0 {
+                    return Err(FieldError::new(
+                        "shear.velocity_m_per_s",
+                        "needs a nonzero x or y component and z = 0 (parallel to the clamps)",
+                    ));
+                }
+                positive("shear.clamp_length_mm", t.clamp_length_mm)?;
+                within("shear.stop_fraction", t.stop_fraction, 0.0, 1.0)?;
+                positive("shear.max_strain", t.max_strain)?;
+                at_least("shear.sample_every", t.sample_every, 1)?;
+            }
+            Experiment::Drop(d) => {
+                positive("drop.height_mm", d.height_mm)?;
+                at_least("drop.bounces", d.bounces as u64, 1)?;
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MINIMAL: &str = r#"
+experiment = "drop"
+[specimen]
+particles = 100
+mean_radius_mm = 0.5
+shape = "sphere"
+dims = { radius_mm = 2 }
+[bond]
+search_radius = 1.1
+micro_modulus_pa = 2e11
+max_strain = 0.002
+[drop]
+height_mm = 10
+"#;
+
+    fn parse(text: &str) -> Result<ExperimentFile, ConfigError> {
+        ExperimentFile::parse(text, Path::new("x.toml"))
+    }
+
+    #[test]
+    fn the_named_test_carries_its_table_and_the_defaults() {
+        let f = parse(MINIMAL).unwrap();
+        assert_eq!(f.kind(), ExperimentKind::Drop);
+        let Experiment::Drop(d) = &f.experiment else {
+            panic!("not a drop test");
+        };
+        assert_eq!((d.height_mm, d.bounces, d.skip_flight), (10.0, 3, true));
+        assert_eq!(f.contact, ContactConfig::default());
+        assert_eq!(f.engine, EngineConfig::default());
+        assert_eq!(f.bond.damping_ratio, 0.1);
+        assert_eq!(f.specimen.spread, 0.05);
+    }
+
+    #[test]
+    fn the_file_layout_survives_a_round_trip() {
+        let f = parse(MINIMAL).unwrap();
+        let json = serde_json::to_value(&f).unwrap();
+        assert_eq!(json["experiment"], "drop");
+        // Every test's table is written, the others as null (the study hash depends on it).
+        assert!(json["tensile"].is_null() && json["shear"].is_null());
+        assert_eq!(json["drop"]["height_mm"], 10.0);
+        let back: ExperimentFile = serde_json::from_value(json).unwrap();
+        assert_eq!(back, f);
+    }
+
+    #[test]
+    fn a_missing_table_an_unknown_test_and_a_bad_value_name_their_field() {
+        let e = parse(&MINIMAL.replace("[drop]\nheight_mm = 10", ""))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("the [drop] table is missing"), "{e}");
+        let e = parse(&MINIMAL.replace("\"drop\"", "\"charpy\""))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("unknown experiment 'charpy'"), "{e}");
+        assert!(e.contains("tensile, drop or shear"), "{e}");
+        let e = parse(&MINIMAL.replace("search_radius = 1.1", "search_radius = 0.5"))
+            .unwrap_err()
+            .to_string();
+        assert_eq!(e, "x.toml: bond.search_radius: must be in [1, 3], got 0.5");
+        let e = parse(&format!("{MINIMAL}\n[contact]\nlaw = \"jkr\"\n"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("x.toml: line "), "{e}");
+        assert!(e.contains("jkr"), "{e}");
+    }
+
+    #[test]
+    fn kinds_round_trip_through_their_names() {
+        for k in ExperimentKind::ALL {
+            assert_eq!(ExperimentKind::from_name(k.name()), Some(k));
+            assert_eq!(serde_json::to_value(k).unwrap(), k.name());
+        }
+        assert_eq!(ExperimentKind::list(), "tensile, drop or shear");
+    }
+}
