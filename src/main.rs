@@ -1,6 +1,7 @@
 //! The `demcal` command line: parse, call the library, print.
 
 use clap::{Parser, Subcommand};
+use demcal::calibration::history::Format;
 use demcal::specimen::lattice::{cells_for, lattice_positions, LatticeKind};
 use demcal::specimen::module::Module;
 use demcal::specimen::packing::{pack, PackSpec};
@@ -40,8 +41,8 @@ enum Command {
         #[arg(long, default_value_t = 1)]
         seed: u64,
         /// Regular lattice instead of a random packing.
-        #[arg(long)]
-        lattice: Option<String>,
+        #[arg(long, value_enum)]
+        lattice: Option<LatticeKind>,
         /// Box side ratios x,y,z.
         #[arg(long, default_value = "1,1,1")]
         aspect: String,
@@ -129,7 +130,7 @@ enum Command {
     /// the same name and configuration).
     #[command(
         after_help = "Examples:\n  demcal calibrate --target targets/steel.json\n  \
-        demcal calibrate --target targets/glass.json --config calibration/glass-drop.toml --workers 2\n  \
+        demcal calibrate --target targets/glass.json --config calibration/default.toml --workers 2\n  \
         demcal calibrate --target targets/steel.json --study steel-nm --config my-study.toml"
     )]
     Calibrate {
@@ -169,9 +170,9 @@ enum Command {
         /// Only the best finished trial.
         #[arg(long)]
         best: bool,
-        /// Output format: table, json or csv.
-        #[arg(long, default_value = "table")]
-        format: String,
+        /// Output format.
+        #[arg(long, value_enum, default_value_t = Format::Table)]
+        format: Format,
     },
     /// Print one trial in full; optionally export its curves as CSV.
     #[command(after_help = "Example:\n  demcal show 12 --curves out/")]
@@ -241,18 +242,6 @@ fn calibration_failure(e: demcal::calibration::CalibrateError) -> Failure {
     }
 }
 
-fn format_arg(s: &str) -> Result<demcal::calibration::history::Format, Failure> {
-    use demcal::calibration::history::Format;
-    match s {
-        "table" => Ok(Format::Table),
-        "json" => Ok(Format::Json),
-        "csv" => Ok(Format::Csv),
-        other => Err(bad(format!(
-            "--format: expected table, json or csv, got '{other}'"
-        ))),
-    }
-}
-
 /// Print a line to stdout; a closed pipe (`demcal info m.dem | head -1`) is not an error.
 macro_rules! say {
     ($($arg:tt)*) => {{
@@ -316,9 +305,6 @@ fn run(cli: Cli) -> Result<(), Failure> {
                 return Err(bad(format!("--spread: must be in [0, 1), got {spread}")));
             }
             let module = if let Some(kind) = lattice {
-                let kind: LatticeKind = kind
-                    .parse()
-                    .map_err(|e: String| bad(format!("--lattice: {e}")))?;
                 let cells = cells_for(kind, particles);
                 let positions = lattice_positions(kind, cells, mean_radius);
                 let edge = match kind {
@@ -555,7 +541,6 @@ fn run(cli: Cli) -> Result<(), Failure> {
             best,
             format,
         } => {
-            let format = format_arg(&format)?;
             let text = match study {
                 None => demcal::calibration::history::studies(&db, format),
                 Some(s) => demcal::calibration::history::trials(&db, &s, best, format),
@@ -592,7 +577,14 @@ fn main() -> ExitCode {
                 .next()
                 .unwrap_or("invalid arguments")
                 .trim_start_matches("error: ");
-            eprintln!("demcal: {first}");
+            // Keep the error on one line, with the values an enumerated option takes.
+            use clap::error::{ContextKind, ContextValue};
+            match e.get(ContextKind::ValidValue) {
+                Some(ContextValue::Strings(valid)) => {
+                    eprintln!("demcal: {first} (expected one of: {})", valid.join(", "))
+                }
+                _ => eprintln!("demcal: {first}"),
+            }
             return ExitCode::from(2);
         }
     };

@@ -1,13 +1,13 @@
 //! `demcal history` and `demcal show`: read-only queries of the store, safe while a study
 //! runs (WAL: readers do not block the writer).
 
-use crate::store::{Store, TrialRow};
+use crate::store::{Store, TrialRow, TrialStatus};
 use serde_json::{json, Value};
 use std::fmt::Write as _;
 use std::path::Path;
 
 /// Output format.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Format {
     /// Aligned text.
     Table,
@@ -152,7 +152,7 @@ pub fn trials(db: &Path, study: &str, best: bool, format: Format) -> Result<Stri
         let mut rows = store.trials(s.id).await.map_err(|e| e.to_string())?;
         store.close().await;
         if best {
-            rows.retain(|t| t.status == "done");
+            rows.retain(|t| t.status == TrialStatus::Done);
             rows.sort_by(|a, b| {
                 a.cost
                     .unwrap_or(f64::INFINITY)

@@ -13,7 +13,7 @@ pub mod study;
 pub mod target;
 
 use crate::run::{ConfigError, RunError};
-use crate::store::{NewStudy, Store, StudyRow};
+use crate::store::{NewStudy, Store, StudyRow, StudyStatus};
 use objective::Objective;
 use orchestrator::{Evaluator, Orchestrator};
 use std::path::{Path, PathBuf};
@@ -259,7 +259,7 @@ fn drive(
     let (best_u, reason, jacobian) = match outcome {
         Ok(x) => x,
         Err(e) => {
-            let _ = rt.block_on(store.set_status(study_id, "failed", Some(&e)));
+            let _ = rt.block_on(store.set_status(study_id, StudyStatus::Failed, Some(&e)));
             return Err(failed(e));
         }
     };
@@ -288,10 +288,10 @@ fn drive(
             &seen,
             best,
             jacobian.as_ref(),
-            &reason,
+            &reason.to_string(),
         ))
         .map_err(failed)?;
-    rt.block_on(store.set_status(study_id, "done", Some(&reason)))
+    rt.block_on(store.set_status(study_id, StudyStatus::Done, Some(&reason.to_string())))
         .map_err(|e| failed(e.to_string()))?;
     let dir = crate::experiment::output::next_run_dir(&opts.out, &format!("calibration-{name}"))
         .map_err(|e| failed(format!("{}: {e}", opts.out.display())))?;

@@ -3,6 +3,7 @@
 //! asks for all its points at once so that they run in parallel; and argmin's Nelder–Mead.
 //! Both see the study only through [`Evaluate`], which memoises every trial in the store.
 
+use crate::store::TrialRole;
 use argmin::core::{
     CostFunction, Error, Executor, IterState, Problem, Solver, State, TerminationReason,
     TerminationStatus, KV,
@@ -52,7 +53,7 @@ pub trait Evaluate {
     /// Evaluate `points` (each with a role such as `jacobian:2`) at `iteration`.
     fn evaluate(
         &self,
-        points: &[(Vec<f64>, String)],
+        points: &[(Vec<f64>, TrialRole)],
         iteration: u64,
     ) -> Result<Vec<Evaluated>, Halt>;
     /// Finite-difference step in `u` of parameter `k` at `u`.
@@ -68,11 +69,11 @@ pub fn jacobian<E: Evaluate>(
 ) -> Result<DMatrix<f64>, Halt> {
     let p = u.len();
     let steps: Vec<f64> = (0..p).map(|k| ev.fd_step(k, u[k])).collect();
-    let points: Vec<(Vec<f64>, String)> = (0..p)
+    let points: Vec<(Vec<f64>, TrialRole)> = (0..p)
         .map(|k| {
             let mut v = u.to_vec();
             v[k] += steps[k];
-            (v, format!("jacobian:{}", k + 1))
+            (v, TrialRole::Jacobian(k + 1))
         })
         .collect();
     let out = ev.evaluate(&points, iteration)?;
@@ -99,6 +100,66 @@ pub struct TrialProblem<'a, E: Evaluate> {
 
 type LmState = IterState<DVector<f64>, (), DMatrix<f64>, (), DVector<f64>, f64>;
 
+/// Why an optimiser stopped.
+#[derive(Clone, Debug, PartialEq)]
+pub enum StopReason {
+    /// The start point already met the target.
+    TargetMetAtStart,
+    /// √cost fell to `stop_at` or below (at `root_cost`, where the solver knows it).
+    TargetMet {
+        /// √cost reached, if known.
+        root_cost: Option<f64>,
+        /// The study's `stop_at`.
+        stop_at: f64,
+    },
+    /// An accepted step lowered the cost by less than the stagnation fraction.
+    Stagnated {
+        /// The fraction by which the cost fell.
+        gain: f64,
+    },
+    /// The study's trial budget was spent.
+    BudgetExhausted,
+    /// No damped step lowered the cost.
+    LocalMinimum,
+    /// Any other reason argmin gives (its own wording).
+    Solver(String),
+}
+
+impl StopReason {
+    fn from_argmin(reason: Option<&TerminationReason>, stop_at: f64) -> Self {
+        match reason {
+            Some(TerminationReason::TargetCostReached) => StopReason::TargetMet {
+                root_cost: None,
+                stop_at,
+            },
+            Some(t) => StopReason::Solver(t.text().to_string()),
+            None => StopReason::Solver("stopped".into()),
+        }
+    }
+}
+
+impl std::fmt::Display for StopReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            StopReason::TargetMetAtStart => f.write_str("target met at the start"),
+            StopReason::TargetMet {
+                root_cost: Some(c),
+                stop_at,
+            } => write!(f, "target met (√cost {c:.3} ≤ {stop_at})"),
+            StopReason::TargetMet {
+                root_cost: None,
+                stop_at,
+            } => write!(f, "target met (√cost ≤ {stop_at})"),
+            StopReason::Stagnated { gain } => {
+                write!(f, "stagnated (cost fell by {gain:.2e} of itself)")
+            }
+            StopReason::BudgetExhausted => f.write_str("trial budget spent"),
+            StopReason::LocalMinimum => f.write_str("no step lowers the cost (a local minimum)"),
+            StopReason::Solver(s) => f.write_str(s),
+        }
+    }
+}
+
 /// Levenberg–Marquardt: solve `(JᵀJ + λ (diag JᵀJ + ε)) δ = −Jᵀr`, accept `u + δ` when it
 /// lowers the cost (λ ÷ 3, new Jacobian), else λ × 4 and solve again (at most 8 times).
 #[derive(Clone, Debug)]
@@ -110,7 +171,7 @@ pub struct LevenbergMarquardt {
     /// Stop when an accepted step lowers the cost by less than this fraction.
     pub stagnation: f64,
     residuals: DVector<f64>,
-    stop: Option<String>,
+    stop: Option<StopReason>,
 }
 
 impl LevenbergMarquardt {
@@ -143,7 +204,7 @@ impl<E: Evaluate> Solver<TrialProblem<'_, E>, LmState> for LevenbergMarquardt {
         let ev = problem.problem.as_ref().expect("problem").ev;
         let u = state.get_param().expect("start").clone();
         let start = ev
-            .evaluate(&[(u.as_slice().to_vec(), "start".into())], 0)
+            .evaluate(&[(u.as_slice().to_vec(), TrialRole::Start)], 0)
             .map_err(to_argmin)?;
         let r = match &start[0].residuals {
             Ok(r) => DVector::from_vec(r.clone()),
@@ -160,7 +221,7 @@ impl<E: Evaluate> Solver<TrialProblem<'_, E>, LmState> for LevenbergMarquardt {
             let j = jacobian(ev, u.as_slice(), r.as_slice(), 0).map_err(to_argmin)?;
             state = state.jacobian(j);
         } else {
-            self.stop = Some("target met at the start".into());
+            self.stop = Some(StopReason::TargetMetAtStart);
         }
         Ok((state, None))
     }
@@ -190,10 +251,11 @@ impl<E: Evaluate> Solver<TrialProblem<'_, E>, LmState> for LevenbergMarquardt {
                 continue;
             };
             let trial = &u + &delta;
-            let out = match ev.evaluate(&[(trial.as_slice().to_vec(), "step".into())], iteration) {
+            let out = match ev.evaluate(&[(trial.as_slice().to_vec(), TrialRole::Step)], iteration)
+            {
                 Ok(out) => out,
                 Err(Halt::Budget) => {
-                    self.stop = Some("trial budget spent".into());
+                    self.stop = Some(StopReason::BudgetExhausted);
                     return Ok((state.jacobian(j), None));
                 }
                 Err(h) => return Err(to_argmin(h)),
@@ -209,20 +271,19 @@ impl<E: Evaluate> Solver<TrialProblem<'_, E>, LmState> for LevenbergMarquardt {
                     .cost(new_cost)
                     .residuals(r_new.clone());
                 if new_cost.sqrt() <= self.stop_at {
-                    self.stop = Some(format!(
-                        "target met (√cost {:.3} ≤ {})",
-                        new_cost.sqrt(),
-                        self.stop_at
-                    ));
+                    self.stop = Some(StopReason::TargetMet {
+                        root_cost: Some(new_cost.sqrt()),
+                        stop_at: self.stop_at,
+                    });
                 } else if gain < self.stagnation {
-                    self.stop = Some(format!("stagnated (cost fell by {:.2e} of itself)", gain));
+                    self.stop = Some(StopReason::Stagnated { gain });
                 }
                 // The Jacobian at the accepted point is needed for the next step and, at
                 // the end, for the confidence intervals.
                 match jacobian(ev, trial.as_slice(), r_new.as_slice(), iteration) {
                     Ok(j_new) => state = state.jacobian(j_new),
                     Err(Halt::Budget) => {
-                        self.stop.get_or_insert("trial budget spent".into());
+                        self.stop.get_or_insert(StopReason::BudgetExhausted);
                         state = state.jacobian(j);
                     }
                     Err(h) => return Err(to_argmin(h)),
@@ -234,7 +295,7 @@ impl<E: Evaluate> Solver<TrialProblem<'_, E>, LmState> for LevenbergMarquardt {
             // Each rejected step is a whole trial: after a few, the damped steps are too
             // short to matter.
             if rejected >= 8 || self.lambda > 1e10 {
-                self.stop = Some("no step lowers the cost (a local minimum)".into());
+                self.stop = Some(StopReason::LocalMinimum);
                 return Ok((state.jacobian(j), None));
             }
         }
@@ -242,7 +303,7 @@ impl<E: Evaluate> Solver<TrialProblem<'_, E>, LmState> for LevenbergMarquardt {
 
     fn terminate(&mut self, _state: &LmState) -> TerminationStatus {
         match &self.stop {
-            Some(s) => TerminationStatus::Terminated(TerminationReason::SolverExit(s.clone())),
+            Some(s) => TerminationStatus::Terminated(TerminationReason::SolverExit(s.to_string())),
             None => TerminationStatus::NotTerminated,
         }
     }
@@ -255,7 +316,7 @@ impl<E: Evaluate> CostFunction for TrialProblem<'_, E> {
     fn cost(&self, u: &Self::Param) -> Result<f64, Error> {
         let out = self
             .ev
-            .evaluate(&[(u.as_slice().to_vec(), "simplex".into())], 0)
+            .evaluate(&[(u.as_slice().to_vec(), TrialRole::Simplex)], 0)
             .map_err(to_argmin)?;
         // A failed trial is a bad point, not an error; a large finite cost keeps the
         // simplex arithmetic finite.
@@ -273,7 +334,7 @@ pub struct Outcome {
     /// Jacobian at the best point, when known.
     pub jacobian: Option<DMatrix<f64>>,
     /// Why it stopped.
-    pub reason: String,
+    pub reason: StopReason,
 }
 
 /// Run Levenberg–Marquardt from `u0`.
@@ -291,11 +352,9 @@ pub fn levenberg_marquardt<E: Evaluate>(
         .run();
     match res {
         Ok(mut r) => {
-            let reason = match r.state.get_termination_reason() {
-                Some(TerminationReason::SolverExit(s)) => s.clone(),
-                Some(t) => t.text().to_string(),
-                None => "stopped".into(),
-            };
+            let reason = r.solver.stop.clone().unwrap_or_else(|| {
+                StopReason::from_argmin(r.state.get_termination_reason(), stop_at)
+            });
             let best = r.state.get_param().expect("param").as_slice().to_vec();
             let jac = r.state.take_jacobian();
             Ok(Outcome {
@@ -320,13 +379,13 @@ pub fn nelder_mead<E: Evaluate>(
     size: f64,
     stop_at: f64,
     max_iters: u64,
-) -> Result<(Vec<f64>, String), String> {
+) -> Result<(Vec<f64>, StopReason), String> {
     let p = u0.len();
-    let mut vertices = vec![(u0.clone(), "simplex:0".to_string())];
+    let mut vertices = vec![(u0.clone(), TrialRole::SimplexVertex(0))];
     for k in 0..p {
         let mut v = u0.clone();
         v[k] += ev.fd_step(k, u0[k]) * size;
-        vertices.push((v, format!("simplex:{}", k + 1)));
+        vertices.push((v, TrialRole::SimplexVertex(k + 1)));
     }
     ev.evaluate(&vertices, 0).map_err(|e| e.to_string())?;
     let simplex: Vec<DVector<f64>> = vertices
@@ -342,13 +401,7 @@ pub fn nelder_mead<E: Evaluate>(
         .run();
     match res {
         Ok(r) => {
-            let reason = match r.state.get_termination_reason() {
-                Some(TerminationReason::TargetCostReached) => {
-                    format!("target met (√cost ≤ {stop_at})")
-                }
-                Some(t) => t.text().to_string(),
-                None => "stopped".into(),
-            };
+            let reason = StopReason::from_argmin(r.state.get_termination_reason(), stop_at);
             let best = r
                 .state
                 .get_best_param()
@@ -359,7 +412,7 @@ pub fn nelder_mead<E: Evaluate>(
             Ok((best, reason))
         }
         Err(e) => match e.downcast_ref::<Halt>() {
-            Some(Halt::Budget) => Ok((Vec::new(), "trial budget spent".into())),
+            Some(Halt::Budget) => Ok((Vec::new(), StopReason::BudgetExhausted)),
             _ => Err(e.to_string()),
         },
     }

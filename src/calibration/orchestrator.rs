@@ -6,7 +6,7 @@
 use super::objective::Objective;
 use super::optimise::{Evaluate, Evaluated, Halt};
 use super::space::Space;
-use crate::store::{Finished, Store};
+use crate::store::{Finished, Store, TrialRole, TrialStatus};
 use serde_json::json;
 use std::collections::HashMap;
 use std::panic::AssertUnwindSafe;
@@ -148,11 +148,11 @@ impl Orchestrator {
     /// Evaluate a batch: stored trials are reused, the rest run at once on free workers.
     pub async fn batch(
         self: &Arc<Self>,
-        points: Vec<(Vec<f64>, String)>,
+        points: Vec<(Vec<f64>, TrialRole)>,
         iteration: u64,
     ) -> Result<Vec<Evaluated>, Halt> {
         let names = self.objective.names();
-        let keyed: Vec<(Vec<f64>, Vec<f64>, String, String)> = points
+        let keyed: Vec<(Vec<f64>, Vec<f64>, String, TrialRole)> = points
             .into_iter()
             .map(|(u, role)| {
                 let x = self.space.to_physical(&u);
@@ -185,8 +185,8 @@ impl Orchestrator {
                 .find_trial(self.study_id, &self.hash, &key)
                 .await
                 .map_err(|e| Halt::Fault(e.to_string()))?;
-            if let Some(t) = stored.filter(|t| t.status == "done" || t.status == "failed") {
-                let residuals = if t.status == "done" {
+            if let Some(t) = stored.filter(|t| t.status.is_finished()) {
+                let residuals = if t.status == TrialStatus::Done {
                     match t.residuals_json.as_deref().and_then(StoredResiduals::parse) {
                         Some(r) => Ok(r.values),
                         None => Err(format!("trial {} has unreadable residuals", t.id)),
@@ -213,7 +213,7 @@ impl Orchestrator {
             let me = Arc::clone(self);
             let pjson = params_json(&names, &x);
             tasks.spawn(async move {
-                let r = me.run_one(&x, &key, &pjson, iteration, &role).await;
+                let r = me.run_one(&x, &key, &pjson, iteration, role).await;
                 (slot, key, r)
             });
         }
@@ -260,7 +260,7 @@ impl Orchestrator {
         key: &str,
         pjson: &str,
         iteration: u64,
-        role: &str,
+        role: TrialRole,
     ) -> Result<(i64, Evaluated), Halt> {
         let fault = |e: crate::store::StoreError| Halt::Fault(e.to_string());
         let _permit = self
@@ -377,7 +377,7 @@ pub struct Evaluator {
 impl Evaluate for Evaluator {
     fn evaluate(
         &self,
-        points: &[(Vec<f64>, String)],
+        points: &[(Vec<f64>, TrialRole)],
         iteration: u64,
     ) -> Result<Vec<Evaluated>, Halt> {
         self.handle

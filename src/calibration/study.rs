@@ -456,3 +456,143 @@ pub fn config_hash(study_json: &str, target_json: &str) -> String {
     }
     format!("{h:016x}")
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn target(json: &str) -> Target {
+        Target::parse(json, Path::new("t.json")).unwrap()
+    }
+
+    fn steel() -> Target {
+        target(
+            r#"{"material":"m","source":"s","density_kg_per_m3":7850,
+                "tensile":{"youngs_modulus_pa":{"value":2.1e11}}}"#,
+        )
+    }
+
+    const SHEAR_STUDY: &str = r#"
+[[parameter]]
+name = "bond.shear_ratio"
+min = 0.1
+max = 2.0
+when = "shear_modulus_pa"
+experiments = ["shear"]
+
+[fixed]
+"bond.max_strain" = 0.004
+
+[experiments.shear]
+experiment = "shear"
+[experiments.shear.specimen]
+particles = 600
+mean_radius_mm = 0.5
+shape = "shear-block"
+dims = { x_mm = 8, y_mm = 8, z_mm = 8 }
+[experiments.shear.bond]
+search_radius = 1.2
+micro_modulus_pa = 2e11
+max_strain = 0.002
+[experiments.shear.shear]
+velocity_m_per_s = [0.2, 0.0, 0.0]
+clamp_length_mm = 1.5
+"#;
+
+    #[test]
+    fn the_default_study_varies_only_what_the_target_identifies() {
+        let s = Study::default_for(&steel()).unwrap();
+        let names: Vec<Param> = s.parameters.iter().map(|p| p.name).collect();
+        assert_eq!(names, vec![Param::BondMicroModulus]);
+        assert_eq!(
+            s.experiments.keys().copied().collect::<Vec<_>>(),
+            vec![ExperimentKind::Tensile]
+        );
+        // The target's density replaces the experiment's.
+        let t = &s.experiments[&ExperimentKind::Tensile];
+        assert_eq!(t.material.density_kg_per_m3, 7850.0);
+    }
+
+    #[test]
+    fn the_stored_form_is_stable_and_reads_back() {
+        let s = Study::default_for(&steel()).unwrap();
+        let json: serde_json::Value = serde_json::from_str(&s.to_json()).unwrap();
+        // Tensile and drop are always written (the hash of stored studies depends on it),
+        // kinds added later only when present.
+        assert!(json["drop"].is_null() && json.get("drop").is_some());
+        assert!(json.get("shear").is_none());
+        assert_eq!(json["parameters"][0]["name"], "bond.micro_modulus_pa");
+        let back: Study = serde_json::from_str(&s.to_json()).unwrap();
+        assert_eq!(back, s);
+    }
+
+    #[test]
+    fn a_shear_target_calibrates_with_a_shear_experiment() {
+        let t = target(
+            r#"{"material":"m","source":"s","density_kg_per_m3":7850,
+                "shear":{"shear_modulus_pa":{"value":8e10}}}"#,
+        );
+        let s = Study::parse(SHEAR_STUDY, Path::new("s.toml"), &t).unwrap();
+        assert_eq!(s.parameters[0].name, Param::BondShearRatio);
+        assert_eq!(
+            s.parameters[0].experiments,
+            Some(vec![ExperimentKind::Shear])
+        );
+        let cfg = &s.experiments[&ExperimentKind::Shear];
+        assert_eq!(cfg.bond.max_strain, 0.004, "fixed values are applied");
+        let json: serde_json::Value = serde_json::from_str(&s.to_json()).unwrap();
+        assert_eq!(json["shear"]["experiment"], "shear");
+        assert_eq!(serde_json::from_str::<Study>(&s.to_json()).unwrap(), s);
+    }
+
+    #[test]
+    fn bad_studies_name_the_field() {
+        let t = target(
+            r#"{"material":"m","source":"s","density_kg_per_m3":7850,
+                "shear":{"shear_modulus_pa":{"value":8e10}}}"#,
+        );
+        let cases = [
+            (
+                "\"bond.shear_ratio\"",
+                "\"bond.colour\"",
+                "parameter[0].name",
+            ),
+            ("max = 2.0", "max = 20.0", "parameter[0].max"),
+            (
+                "\"bond.max_strain\" = 0.004",
+                "\"bond.hue\" = 1",
+                "fixed.bond.hue",
+            ),
+            (
+                "\"bond.max_strain\" = 0.004",
+                "\"bond.max_strain\" = -1",
+                "fixed.bond.max_strain",
+            ),
+            ("[\"shear\"]", "[\"charpy\"]", "parameter[0].experiments"),
+            (
+                "when = \"shear_modulus_pa\"",
+                "when = \"colour\"",
+                "parameter[0].when",
+            ),
+            (
+                "[experiments.shear]\nexperiment = \"shear\"",
+                "[experiments.shear]\nexperiment = \"drop\"",
+                "experiments.shear",
+            ),
+        ];
+        for (from, to, field) in cases {
+            let text = SHEAR_STUDY.replace(from, to);
+            assert_ne!(text, SHEAR_STUDY, "{from}");
+            let e = Study::parse(&text, Path::new("s.toml"), &t)
+                .unwrap_err()
+                .to_string();
+            assert!(e.starts_with(&format!("s.toml: {field}")), "{field}: {e}");
+            assert_eq!(e.lines().count(), 1, "{e}");
+        }
+        // A target with tensile data needs a tensile experiment.
+        let e = Study::parse(SHEAR_STUDY, Path::new("s.toml"), &steel())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("experiments.tensile: missing"), "{e}");
+    }
+}

@@ -431,3 +431,91 @@ impl Target {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(json: &str) -> Result<Target, ConfigError> {
+        Target::parse(json, Path::new("t.json"))
+    }
+
+    #[test]
+    fn quantities_come_in_a_fixed_order_with_their_properties() {
+        let t = parse(
+            r#"{"material":"m","source":"s","density_kg_per_m3":2500,
+                "tensile":{"youngs_modulus_pa":{"value":7e10},
+                           "poisson_ratio":{"value":0.2,"weight":0}},
+                "shear":{"shear_strength_pa":{"value":5e7}}}"#,
+        )
+        .unwrap();
+        let props: Vec<Property> = t.quantities().iter().map(|(p, _)| *p).collect();
+        assert_eq!(
+            props,
+            vec![
+                Property::YoungsModulus,
+                Property::PoissonRatio,
+                Property::ShearStrength
+            ]
+        );
+        assert!(t.has(TargetData::Property(Property::YoungsModulus)));
+        // Weight 0: reported, not fitted.
+        assert!(!t.has(TargetData::Property(Property::PoissonRatio)));
+        assert!(t.needs(ExperimentKind::Shear) && !t.needs(ExperimentKind::Drop));
+    }
+
+    #[test]
+    fn a_target_without_shear_keeps_its_stored_form() {
+        let t = parse(
+            r#"{"material":"m","source":"s","density_kg_per_m3":7850,
+                "tensile":{"youngs_modulus_pa":{"value":2.1e11}}}"#,
+        )
+        .unwrap();
+        let json = serde_json::to_value(&t).unwrap();
+        assert!(json.get("shear").is_none());
+        assert!(json.get("rebound").is_some(), "written as before, null");
+    }
+
+    #[test]
+    fn bad_targets_name_the_field() {
+        for (json, field) in [
+            (
+                r#"{"material":"m","source":"s","density_kg_per_m3":7850,"shear":{}}"#,
+                "shear",
+            ),
+            (
+                r#"{"material":"m","source":"s","density_kg_per_m3":7850,
+                    "shear":{"shear_modulus_pa":{"value":-1}}}"#,
+                "shear.shear_modulus_pa.value",
+            ),
+            (
+                r#"{"material":"m","source":"s","density_kg_per_m3":7850,
+                    "tensile":{"youngs_modulus_pa":{"value":2e11},
+                               "poisson_ratio":{"value":0.7}}}"#,
+                "tensile.poisson_ratio.value",
+            ),
+            (
+                r#"{"material":"m","source":"s","density_kg_per_m3":7850}"#,
+                "tensile",
+            ),
+        ] {
+            let e = parse(json).unwrap_err();
+            assert_eq!(e.field, field, "{e}");
+        }
+    }
+
+    #[test]
+    fn target_data_names_parse_and_unknown_ones_list_the_known() {
+        assert_eq!(
+            TargetData::try_from("rebound".to_string()),
+            Ok(TargetData::Rebound)
+        );
+        assert_eq!(
+            TargetData::try_from("shear_modulus_pa".to_string()),
+            Ok(TargetData::Property(Property::ShearModulus))
+        );
+        // A property that no target gives is not a valid `when`.
+        let e = TargetData::try_from("rp02_pa".to_string()).unwrap_err();
+        assert!(e.contains("youngs_modulus_pa"), "{e}");
+    }
+}

@@ -132,11 +132,23 @@ pub struct PassTimes {
 
 const PARTICLE_CHUNK: usize = 1024;
 
+/// What the particle pass found wrong with a particle; the step turns it into a
+/// [`Divergence`] with the particle's state.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Fault {
+    /// A position, velocity or spin is NaN or infinite.
+    NonFinite,
+    /// The particle left the domain.
+    Escaped,
+    /// The particle is faster than the speed limit.
+    Runaway,
+}
+
 #[derive(Clone, Copy, Default)]
 struct ParticlePass {
     max_disp2: f64,
     kinetic: f64,
-    bad: Option<(usize, u8)>,
+    bad: Option<(usize, Fault)>,
 }
 
 impl Simulation {
@@ -471,12 +483,12 @@ impl Simulation {
         self.time += dt;
         if let Some((p, kind)) = pp.bad {
             let reason = match kind {
-                0 => Divergence::NonFinite { particle: p },
-                1 => Divergence::Escaped {
+                Fault::NonFinite => Divergence::NonFinite { particle: p },
+                Fault::Escaped => Divergence::Escaped {
                     particle: p,
                     position: self.particles.position[p].to_array(),
                 },
-                _ => Divergence::Runaway {
+                Fault::Runaway => Divergence::Runaway {
                     particle: p,
                     speed: self.particles.velocity[p].length(),
                     limit: self.params.max_speed,
@@ -692,13 +704,13 @@ impl Simulation {
                         let speed2 = v[k].length_squared();
                         let kind = if !(x[k].is_finite() && speed2.is_finite() && w[k].is_finite())
                         {
-                            0
+                            Fault::NonFinite
                         } else if domain
                             .is_some_and(|(lo, hi)| x[k].cmplt(lo).any() || x[k].cmpgt(hi).any())
                         {
-                            1
+                            Fault::Escaped
                         } else if speed2 > max_speed2 {
-                            2
+                            Fault::Runaway
                         } else {
                             return None;
                         };

@@ -4,24 +4,13 @@ use glam::DVec3;
 use serde::{Deserialize, Serialize};
 
 /// Lattice type.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum LatticeKind {
     /// Simple cubic, spacing 2r (6 touching neighbours).
     Sc,
     /// Face-centred cubic, cube edge 2√2 r (12 touching neighbours).
     Fcc,
-}
-
-impl std::str::FromStr for LatticeKind {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "sc" => Ok(Self::Sc),
-            "fcc" => Ok(Self::Fcc),
-            other => Err(format!("unknown lattice '{other}' (expected sc or fcc)")),
-        }
-    }
 }
 
 /// Centres of a lattice of touching spheres of radius `r` with `cells` unit cells along x, y,

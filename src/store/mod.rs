@@ -4,7 +4,7 @@
 //! protocol lives here, not in the orchestrator, so that workers elsewhere could share one
 //! database later.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use sqlx::sqlite::{SqliteConnectOptions, SqlitePoolOptions, SqliteSynchronous};
 use sqlx::{FromRow, Row, SqlitePool};
 use std::path::Path;
@@ -63,14 +63,112 @@ pub struct StudyRow {
     pub program_version: String,
     /// `gauss-newton` or `nelder-mead`.
     pub optimiser: String,
-    /// running, done, stopped or failed.
-    pub status: String,
+    /// Where it stands.
+    pub status: StudyStatus,
     /// Why it ended.
     pub stop_reason: Option<String>,
     /// Creation time (UTC, RFC 3339).
     pub created_at: String,
     /// Last change (UTC, RFC 3339).
     pub updated_at: String,
+}
+
+/// Where a study stands (the `studies.status` column).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, sqlx::Type)]
+#[serde(rename_all = "lowercase")]
+#[sqlx(rename_all = "lowercase")]
+pub enum StudyStatus {
+    /// Being run (or interrupted: a study killed mid-run still reads running).
+    Running,
+    /// Ended by its optimiser.
+    Done,
+    /// Stopped on request.
+    Stopped,
+    /// Ended by an error; `stop_reason` says which.
+    Failed,
+}
+
+/// Where a trial stands (the `trials.status` column).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, sqlx::Type)]
+#[serde(rename_all = "lowercase")]
+#[sqlx(rename_all = "lowercase")]
+pub enum TrialStatus {
+    /// Queued, not claimed.
+    Pending,
+    /// Claimed by a worker.
+    Running,
+    /// Finished with results.
+    Done,
+    /// Finished without results; `error` says why.
+    Failed,
+}
+
+impl TrialStatus {
+    /// Whether the trial has ended (a stored result, good or bad, that a resumed study
+    /// reuses).
+    pub fn is_finished(self) -> bool {
+        matches!(self, TrialStatus::Done | TrialStatus::Failed)
+    }
+}
+
+/// Why the optimiser asked for a trial (the `trials.role` column).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum TrialRole {
+    /// The start point.
+    Start,
+    /// A proposed step.
+    Step,
+    /// A finite-difference point along parameter `k` (from 1).
+    Jacobian(usize),
+    /// Vertex `k` (from 0) of the initial simplex.
+    SimplexVertex(usize),
+    /// A point proposed by a simplex iteration.
+    Simplex,
+}
+
+impl std::fmt::Display for TrialRole {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            TrialRole::Start => f.write_str("start"),
+            TrialRole::Step => f.write_str("step"),
+            TrialRole::Jacobian(k) => write!(f, "jacobian:{k}"),
+            TrialRole::SimplexVertex(k) => write!(f, "simplex:{k}"),
+            TrialRole::Simplex => f.write_str("simplex"),
+        }
+    }
+}
+
+impl std::str::FromStr for TrialRole {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        let number = |k: &str| {
+            k.parse::<usize>()
+                .map_err(|_| format!("unknown trial role '{s}'"))
+        };
+        match s.split_once(':') {
+            None if s == "start" => Ok(TrialRole::Start),
+            None if s == "step" => Ok(TrialRole::Step),
+            None if s == "simplex" => Ok(TrialRole::Simplex),
+            Some(("jacobian", k)) => number(k).map(TrialRole::Jacobian),
+            Some(("simplex", k)) => number(k).map(TrialRole::SimplexVertex),
+            _ => Err(format!("unknown trial role '{s}'")),
+        }
+    }
+}
+
+impl TryFrom<String> for TrialRole {
+    type Error = String;
+
+    fn try_from(s: String) -> Result<Self, String> {
+        s.parse()
+    }
+}
+
+impl Serialize for TrialRole {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_str(self)
+    }
 }
 
 /// A trial row.
@@ -84,16 +182,17 @@ pub struct TrialRow {
     pub sequence: i64,
     /// Optimiser iteration that first asked for it.
     pub iteration: i64,
-    /// Why it was run: start, step, jacobian:k, simplex, …
-    pub role: String,
+    /// Why it was run.
+    #[sqlx(try_from = "String")]
+    pub role: TrialRole,
     /// Parameters in physical units, JSON object name → value.
     pub params_json: String,
     /// Bit pattern of the parameter vector (hex), the lookup key.
     pub params_key: String,
     /// Study hash it was run under.
     pub config_hash: String,
-    /// pending, running, done or failed.
-    pub status: String,
+    /// Where it stands.
+    pub status: TrialStatus,
     /// Measured quantities (JSON).
     pub metrics_json: Option<String>,
     /// Residuals, JSON object name → value.
@@ -131,7 +230,7 @@ pub struct StudySummary {
     /// Name.
     pub name: String,
     /// Status.
-    pub status: String,
+    pub status: StudyStatus,
     /// Target path.
     pub target_path: String,
     /// Trials stored.
@@ -357,7 +456,7 @@ impl Store {
     pub async fn set_status(
         &self,
         id: i64,
-        status: &str,
+        status: StudyStatus,
         reason: Option<&str>,
     ) -> Result<(), StoreError> {
         sqlx::query("UPDATE studies SET status = ?, stop_reason = ?, updated_at = ? WHERE id = ?")
@@ -399,7 +498,7 @@ impl Store {
         params_key: &str,
         params_json: &str,
         iteration: i64,
-        role: &str,
+        role: TrialRole,
         worker: i64,
     ) -> Result<(i64, i64), StoreError> {
         let mut tx = self
@@ -449,7 +548,7 @@ impl Store {
                 .bind(study_id)
                 .bind(sequence)
                 .bind(iteration)
-                .bind(role)
+                .bind(role.to_string())
                 .bind(params_json)
                 .bind(params_key)
                 .bind(config_hash)
@@ -560,5 +659,72 @@ impl Store {
     /// Close the pool (checkpoints the WAL).
     pub async fn close(self) {
         self.pool.close().await;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn trial_roles_round_trip_through_their_stored_text() {
+        for role in [
+            TrialRole::Start,
+            TrialRole::Step,
+            TrialRole::Jacobian(3),
+            TrialRole::SimplexVertex(0),
+            TrialRole::Simplex,
+        ] {
+            assert_eq!(role.to_string().parse::<TrialRole>(), Ok(role));
+        }
+        assert_eq!(TrialRole::Jacobian(2).to_string(), "jacobian:2");
+        assert!("jacobian:x".parse::<TrialRole>().is_err());
+        assert!("restart".parse::<TrialRole>().is_err());
+    }
+
+    #[test]
+    fn statuses_are_stored_in_lower_case() {
+        assert_eq!(serde_json::to_value(TrialStatus::Done).unwrap(), "done");
+        assert_eq!(serde_json::to_value(StudyStatus::Failed).unwrap(), "failed");
+        assert!(TrialStatus::Failed.is_finished() && !TrialStatus::Running.is_finished());
+    }
+
+    #[tokio::test]
+    async fn a_trial_is_claimed_finished_and_read_back_with_typed_status_and_role() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = Store::open(&dir.path().join("t.sqlite")).await.unwrap();
+        let study = store
+            .create_study(&NewStudy {
+                name: "s",
+                target_path: "t.json",
+                target_json: "{}",
+                config_json: "{}",
+                config_hash: "h",
+                optimiser: "gauss-newton",
+            })
+            .await
+            .unwrap();
+        assert_eq!(study.status, StudyStatus::Running);
+        let (id, sequence) = store
+            .claim_trial(study.id, "h", "k", "{}", 2, TrialRole::Jacobian(1), 1)
+            .await
+            .unwrap();
+        assert_eq!(sequence, 1);
+        let running = store.find_trial(study.id, "h", "k").await.unwrap().unwrap();
+        assert_eq!(
+            (running.status, running.role),
+            (TrialStatus::Running, TrialRole::Jacobian(1))
+        );
+        store.fail_trial(id, "diverged", 0.5).await.unwrap();
+        let failed = store.find_trial(study.id, "h", "k").await.unwrap().unwrap();
+        assert_eq!(failed.status, TrialStatus::Failed);
+        assert_eq!(failed.error.as_deref(), Some("diverged"));
+        store
+            .set_status(study.id, StudyStatus::Done, Some("trial budget spent"))
+            .await
+            .unwrap();
+        let row = store.study("s").await.unwrap().unwrap();
+        assert_eq!(row.status, StudyStatus::Done);
+        store.close().await;
     }
 }

@@ -1,19 +1,12 @@
 //! The calibration service: bad input, recovery of known parameters from a synthetic target
 //! by both optimisers, resume after SIGKILL, and history queries while a study runs.
 
+use crate::util::demcal_in;
 use demcal::calibration::target::Target;
 use demcal::calibration::{calibrate, objective::Objective, study::Study, Options};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
-
-fn demcal(args: &[&str], dir: &Path) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_demcal"))
-        .args(args)
-        .current_dir(dir)
-        .output()
-        .expect("runs")
-}
 
 /// A small bar pulled to fracture: E identifies the micro-modulus, Rm the bond strain limit.
 fn study_text(method: &str, max_trials: usize, stop_at: f64) -> String {
@@ -187,7 +180,7 @@ fn bad_targets_and_studies_are_one_line_errors_and_create_no_study() {
     ];
     for (name, text, field) in cases {
         std::fs::write(d.join(name), text).unwrap();
-        let out = demcal(&["calibrate", "--target", name], d);
+        let out = demcal_in(&["calibrate", "--target", name], d);
         let err = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(2), "{name}: {err}");
         assert_eq!(err.trim().lines().count(), 1, "{name}: {err}");
@@ -202,7 +195,7 @@ fn bad_targets_and_studies_are_one_line_errors_and_create_no_study() {
         ("inverted.toml", "parameter[0].max"),
         ("unknown.toml", "colour"),
     ] {
-        let out = demcal(&["calibrate", "--target", "good.json", "--config", name], d);
+        let out = demcal_in(&["calibrate", "--target", "good.json", "--config", name], d);
         let err = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(2), "{name}: {err}");
         assert_eq!(err.trim().lines().count(), 1, "{name}: {err}");
@@ -213,7 +206,7 @@ fn bad_targets_and_studies_are_one_line_errors_and_create_no_study() {
 }
 
 fn best_json(dir: &Path, db: &str) -> serde_json::Value {
-    let out = demcal(
+    let out = demcal_in(
         &[
             "history",
             "synthetic",
@@ -289,7 +282,7 @@ fn a_killed_study_resumes_without_rerunning_and_ends_bit_identical() {
         if !d.join("killed.sqlite").exists() {
             continue;
         }
-        let out = demcal(
+        let out = demcal_in(
             &[
                 "history",
                 "synthetic",
@@ -328,7 +321,7 @@ fn a_killed_study_resumes_without_rerunning_and_ends_bit_identical() {
         "the study ended before it was killed"
     );
 
-    let resumed = demcal(
+    let resumed = demcal_in(
         &[
             "resume",
             "synthetic",
@@ -348,7 +341,7 @@ fn a_killed_study_resumes_without_rerunning_and_ends_bit_identical() {
     // Every trial finished before the kill was taken from the store, not run again.
     let stored = out.lines().filter(|l| l.contains("] stored:")).count();
     assert!(stored >= done_before.len(), "{out}");
-    let after = demcal(
+    let after = demcal_in(
         &[
             "history",
             "synthetic",
@@ -553,7 +546,7 @@ fn processes_opening_a_new_database_at_once_all_succeed() {
         .unwrap();
         pool.close().await;
     });
-    let out = demcal(
+    let out = demcal_in(
         &[
             "history",
             "--db",
@@ -570,4 +563,102 @@ fn processes_opening_a_new_database_at_once_all_succeed() {
         err.contains("migrating fresh0.sqlite") && err.contains("9999") && err.lines().count() == 1,
         "{err}"
     );
+}
+
+/// A small random block sheared into its elastic range only: G identifies κ = k_s / k_t.
+const SHEAR_STUDY: &str = r#"
+[optimiser]
+method = "gauss-newton"
+max_trials = 12
+stop_at = 0.1
+
+[[parameter]]
+name = "bond.shear_ratio"
+min = 0.1
+max = 2.0
+start = 0.3
+when = "shear_modulus_pa"
+
+[experiments.shear]
+experiment = "shear"
+[experiments.shear.specimen]
+particles = 1200
+mean_radius_mm = 0.4
+seed = 3
+aspect = [2.0, 2.0, 1.0]
+shape = "shear-block"
+dims = { x_mm = 8.0, y_mm = 8.0, z_mm = 4.0 }
+[experiments.shear.bond]
+search_radius = 1.2
+micro_modulus_pa = 2e11
+max_strain = 0.01
+[experiments.shear.contact]
+friction = 0.3
+[experiments.shear.shear]
+velocity_m_per_s = [0.2, 0.0, 0.0]
+ramp_s = 2e-5
+clamp_length_mm = 1.0
+max_strain = 0.0015
+sample_every = 20
+"#;
+
+#[test]
+fn a_shear_modulus_target_is_met_through_the_shear_ratio() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let study_path = d.join("shear.toml");
+    std::fs::write(&study_path, SHEAR_STUDY).unwrap();
+    // The modulus the block has at κ = 0.8 becomes the target; the study starts at 0.3.
+    let placeholder = Target::parse(
+        r#"{"material":"synthetic","source":"placeholder","density_kg_per_m3":7850,
+            "shear":{"shear_modulus_pa":{"value":1e10}}}"#,
+        Path::new("placeholder.json"),
+    )
+    .unwrap();
+    let study = Study::load(&study_path, &placeholder).unwrap();
+    let pool = std::sync::Arc::new(
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap(),
+    );
+    let obj = Objective::prepare(study, placeholder, &study_path, &pool).unwrap();
+    let at = |kappa: f64| {
+        let t = obj.run(&[kappa], &pool).unwrap();
+        assert_eq!(t.residuals[0].name, "shear.shear_modulus_pa");
+        t.metrics.shear.unwrap().shear_modulus_pa.unwrap()
+    };
+    let (g_low, g_true) = (at(0.3), at(0.8));
+    // Stiffer shear springs give a stiffer block (G grows with κ, as G = κE/2 does for
+    // the simple cubic lattice).
+    assert!(
+        g_true > 1.2 * g_low,
+        "G(0.3) = {g_low:e}, G(0.8) = {g_true:e}"
+    );
+    let target = d.join("shear.json");
+    std::fs::write(
+        &target,
+        format!(
+            r#"{{"material":"synthetic","source":"demcal at kappa = 0.8","density_kg_per_m3":7850,
+                "shear":{{"shear_modulus_pa":{{"value":{g_true:e},"tolerance":0.01}}}}}}"#
+        ),
+    )
+    .unwrap();
+    let opts = Options {
+        db: d.join("shear.sqlite"),
+        workers: Some(1),
+        threads_per_worker: Some(2),
+        out: d.join("runs"),
+        report: None,
+        allow_changed_config: false,
+        quiet: true,
+    };
+    let report = calibrate(&target, Some(&study_path), Some("shear"), &opts).unwrap();
+    let kappa = report.parameters[0].value;
+    assert!(
+        (kappa - 0.8).abs() < 0.02,
+        "κ = {kappa}\n{}",
+        report.table()
+    );
+    assert!(report.trials <= 12, "{} trials", report.trials);
 }

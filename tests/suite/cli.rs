@@ -1,13 +1,6 @@
 //! The command line: bad input is one line naming the argument, exit code 2.
 
-use std::process::{Command, Output};
-
-fn demcal(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_demcal"))
-        .args(args)
-        .output()
-        .unwrap()
-}
+use crate::util::demcal;
 
 fn assert_bad(args: &[&str], needle: &str) {
     let out = demcal(args);
@@ -88,7 +81,11 @@ fn bad_arguments_are_one_line_errors_with_exit_code_2() {
             "--out",
             o,
         ],
-        "--lattice",
+        "expected one of: sc, fcc",
+    );
+    assert_bad(
+        &["history", "--format", "xml"],
+        "expected one of: table, json, csv",
     );
     assert_bad(
         &["info", "/nonexistent/module.dem"],
@@ -222,4 +219,44 @@ fn pack_cut_and_info_work_together() {
     let m_json: serde_json::Value =
         serde_json::from_str(&run(&["info", m.to_str().unwrap(), "--json"])).unwrap();
     assert!(m_json["solid_fraction"].as_f64().unwrap() > 0.6);
+}
+
+/// Every file that a subcommand's help names as an example (targets, studies, experiment
+/// files of this repository) exists, so that a user can paste the example.
+#[test]
+fn help_examples_name_files_that_exist() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut named = 0;
+    for cmd in [
+        "pack",
+        "cut",
+        "info",
+        "bench",
+        "run",
+        "calibrate",
+        "resume",
+        "history",
+        "show",
+    ] {
+        let out = demcal(&[cmd, "--help"]);
+        assert!(out.status.success(), "{cmd} --help");
+        let text = String::from_utf8_lossy(&out.stdout);
+        for word in text.split_whitespace() {
+            let word = word.trim_matches(|c: char| "()[],;:'`\"".contains(c));
+            if ["targets/", "calibration/", "examples/"]
+                .iter()
+                .any(|d| word.starts_with(d))
+            {
+                named += 1;
+                assert!(
+                    root.join(word).exists(),
+                    "`demcal {cmd} --help` names {word}, which does not exist"
+                );
+            }
+        }
+    }
+    assert!(
+        named >= 3,
+        "the help names the shipped files it uses ({named})"
+    );
 }

@@ -1,7 +1,7 @@
 //! `demcal run`: experiment files in, run folders out; bad files are one-line errors.
 
+use crate::util::demcal;
 use std::path::Path;
-use std::process::Command;
 
 const TENSILE: &str = r#"
 experiment = "tensile"
@@ -21,13 +21,6 @@ ramp_s = 1e-5
 clamp_length_mm = 1.5
 max_strain = 0.02
 "#;
-
-fn demcal(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_demcal"))
-        .args(args)
-        .output()
-        .unwrap()
-}
 
 /// Write `text` as an experiment file, run it, and return the temp dir, the run folder and
 /// its summary.

@@ -3,7 +3,26 @@
 
 use demcal::dem::{BondParams, Bonds, ContactParams, Particles, SimParams, Simulation, Wall};
 use glam::DVec3;
+use std::path::Path;
+use std::process::{Command, Output};
 use std::sync::Arc;
+
+/// Run the `demcal` binary with `args` in the current folder.
+pub fn demcal(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_demcal"))
+        .args(args)
+        .output()
+        .expect("demcal runs")
+}
+
+/// Run the `demcal` binary with `args` in `dir`.
+pub fn demcal_in(args: &[&str], dir: &Path) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_demcal"))
+        .args(args)
+        .current_dir(dir)
+        .output()
+        .expect("demcal runs")
+}
 
 /// Density of steel, kg/m³.
 pub const STEEL: f64 = 7850.0;
