@@ -82,7 +82,8 @@ pub struct StepInfo {
     pub rebuilt: bool,
 }
 
-/// A bonded-sphere DEM simulation.
+/// A bonded-sphere DEM simulation: the state (particles, bonds, contacts, clock) and its
+/// named parts (walls, neighbour list, recording).
 pub struct Simulation {
     /// Particle state.
     pub particles: Particles,
@@ -90,29 +91,57 @@ pub struct Simulation {
     pub bonds: Bonds,
     /// Contact candidates.
     pub contacts: Contacts,
-    walls: Vec<Wall>,
-    wall_state: Vec<WallContact>,
-    wall_force: Vec<DVec3>,
-    wall_torque: Vec<DVec3>,
+    walls: WallSet,
+    neighbours: NeighbourList,
+    recording: Recording,
     params: SimParams,
     group_velocity: Vec<DVec3>,
     time_step: TimeStepReport,
     step: u64,
     time: f64,
-    skin: f64,
-    reference_position: Vec<DVec3>,
-    neighbours_dirty: bool,
-    rebuilds: u64,
-    track_energy: bool,
-    energy: Option<Energy>,
     pool: Option<Arc<rayon::ThreadPool>>,
-    timing: PassTimes,
-    record_forces: bool,
-    record_next: bool,
     /// 1/m and 1/I, fixed at construction (masses do not change during a run).
     inv_mass: Vec<f64>,
     inv_inertia: Vec<f64>,
-    forces_recorded_at: Option<u64>,
+}
+
+/// The walls and every particle's contact with them.
+struct WallSet {
+    /// The planes.
+    planes: Vec<Wall>,
+    /// Contact state of particle p with wall w at `p * planes.len() + w`.
+    state: Vec<WallContact>,
+    /// Force and torque of all walls on each particle in the last step (empty without walls).
+    force: Vec<DVec3>,
+    torque: Vec<DVec3>,
+}
+
+/// When the contact list is rebuilt: the Verlet skin and the positions at the last build.
+struct NeighbourList {
+    /// Skin, m.
+    skin: f64,
+    /// Positions at the last build.
+    reference: Vec<DVec3>,
+    /// Rebuild before the next step (a bond broke, or bonds were added).
+    dirty: bool,
+    /// Builds so far.
+    rebuilds: u64,
+}
+
+/// What steps record besides the state: energy, per-bond forces, pass times.
+struct Recording {
+    /// Track the energy in every step.
+    energy_on: bool,
+    /// Energy of the last step.
+    energy: Option<Energy>,
+    /// Write every bond's force slot in every step.
+    forces_always: bool,
+    /// Write them in the next step.
+    forces_next: bool,
+    /// The step whose forces the slots hold.
+    forces_at: Option<u64>,
+    /// Time per pass so far.
+    timing: PassTimes,
 }
 
 /// Wall time spent in each pass of the step, s (for profiles; `demcal bench` reports it).
@@ -177,20 +206,21 @@ impl Simulation {
         let skin = params.skin_ratio * particles.mean_radius();
         let nw = walls.len();
         let groups = particles.group.iter().copied().max().unwrap_or(0) as usize + 1;
+        let per_particle = || {
+            if nw > 0 {
+                vec![DVec3::ZERO; n]
+            } else {
+                Vec::new()
+            }
+        };
         let mut sim = Self {
             contacts: Contacts::default(),
-            wall_state: vec![WallContact::default(); n * nw],
-            wall_force: if nw > 0 {
-                vec![DVec3::ZERO; n]
-            } else {
-                Vec::new()
+            walls: WallSet {
+                state: vec![WallContact::default(); n * nw],
+                force: per_particle(),
+                torque: per_particle(),
+                planes: walls,
             },
-            wall_torque: if nw > 0 {
-                vec![DVec3::ZERO; n]
-            } else {
-                Vec::new()
-            },
-            walls,
             group_velocity: vec![DVec3::ZERO; groups],
             time_step: TimeStepReport {
                 omega_max: 0.0,
@@ -203,19 +233,23 @@ impl Simulation {
             },
             step: 0,
             time: 0.0,
-            skin,
-            reference_position: particles.position.clone(),
-            neighbours_dirty: true,
-            rebuilds: 0,
-            track_energy: false,
-            energy: None,
+            neighbours: NeighbourList {
+                skin,
+                reference: particles.position.clone(),
+                dirty: true,
+                rebuilds: 0,
+            },
+            recording: Recording {
+                energy_on: false,
+                energy: None,
+                forces_always: true,
+                forces_next: false,
+                forces_at: None,
+                timing: PassTimes::default(),
+            },
             pool: None,
-            timing: PassTimes::default(),
-            record_forces: true,
-            record_next: false,
             inv_mass: particles.mass.iter().map(|m| 1.0 / m).collect(),
             inv_inertia: particles.inertia.iter().map(|i| 1.0 / i).collect(),
-            forces_recorded_at: None,
             particles,
             bonds,
             params,
@@ -235,7 +269,13 @@ impl Simulation {
     /// walls and motion groups (kinematic particles carry no degrees of freedom).
     pub fn recompute_time_step(&mut self) -> &TimeStepReport {
         let report = self.install(|s| {
-            timestep::compute(&s.particles, &s.bonds, &s.contacts, &s.walls, &s.params)
+            timestep::compute(
+                &s.particles,
+                &s.bonds,
+                &s.contacts,
+                &s.walls.planes,
+                &s.params,
+            )
         });
         self.time_step = report;
         &self.time_step
@@ -273,23 +313,23 @@ impl Simulation {
 
     /// Walls.
     pub fn walls(&self) -> &[Wall] {
-        &self.walls
+        &self.walls.planes
     }
 
     /// Set the velocity of wall `w`, m/s.
     pub fn set_wall_velocity(&mut self, w: usize, velocity: DVec3) {
-        self.walls[w].velocity = velocity;
+        self.walls.planes[w].velocity = velocity;
     }
 
     /// Contact state of particle `p` with wall `w`.
     pub fn wall_contact(&self, p: usize, w: usize) -> &WallContact {
-        &self.wall_state[p * self.walls.len() + w]
+        &self.walls.state[p * self.walls.planes.len() + w]
     }
 
     /// Total force of the particles on wall `w` in the last step, N (deterministic sum).
     pub fn wall_load(&self, w: usize) -> DVec3 {
-        let nw = self.walls.len();
-        -crate::util::det_sum_vec(self.particles.len(), |p| self.wall_state[p * nw + w].force)
+        let nw = self.walls.planes.len();
+        -crate::util::det_sum_vec(self.particles.len(), |p| self.walls.state[p * nw + w].force)
     }
 
     /// Put particle `p` into motion group `g` (0 = free). Call
@@ -312,12 +352,12 @@ impl Simulation {
 
     /// Track kinetic and potential energy in every step (a little extra work per step).
     pub fn track_energy(&mut self, on: bool) {
-        self.track_energy = on;
+        self.recording.energy_on = on;
     }
 
     /// Energy at the positions of the last step, when tracking is on.
     pub fn energy(&self) -> Option<Energy> {
-        self.energy
+        self.recording.energy
     }
 
     /// Whether every bond writes its force slot in every step (default). Off, bonds whose
@@ -326,32 +366,32 @@ impl Simulation {
     /// [`Simulation::record_next_step`] before a step whose per-bond forces are read (force
     /// sensors).
     pub fn set_record_forces(&mut self, always: bool) {
-        self.record_forces = always;
+        self.recording.forces_always = always;
     }
 
     /// Write every bond's force slot in the next step.
     pub fn record_next_step(&mut self) {
-        self.record_next = true;
+        self.recording.forces_next = true;
     }
 
     /// Whether the per-bond force slots hold the forces of the last step.
     pub fn bond_forces_current(&self) -> bool {
-        self.forces_recorded_at == Some(self.step.wrapping_sub(1)) && self.step > 0
+        self.recording.forces_at == Some(self.step.wrapping_sub(1)) && self.step > 0
     }
 
     /// Time spent in each pass so far.
     pub fn pass_times(&self) -> PassTimes {
-        self.timing
+        self.recording.timing
     }
 
     /// Number of contact-list rebuilds so far.
     pub fn rebuild_count(&self) -> u64 {
-        self.rebuilds
+        self.neighbours.rebuilds
     }
 
     /// Verlet skin, m.
     pub fn skin(&self) -> f64 {
-        self.skin
+        self.neighbours.skin
     }
 
     /// Append new unstrained bonds (re-bonding) between the given pairs. The contact list is
@@ -373,13 +413,13 @@ impl Simulation {
     }
 
     fn rebuild_contacts(&mut self) {
-        let skin = self.skin;
+        let skin = self.neighbours.skin;
         self.install(|s| {
             s.contacts.rebuild(&s.particles, &s.bonds, skin);
-            s.reference_position.clone_from(&s.particles.position);
+            s.neighbours.reference.clone_from(&s.particles.position);
         });
-        self.neighbours_dirty = false;
-        self.rebuilds += 1;
+        self.neighbours.dirty = false;
+        self.neighbours.rebuilds += 1;
     }
 
     /// Advance one time step.
@@ -400,19 +440,21 @@ impl Simulation {
 
     fn step_in_pool(&mut self) -> Result<StepInfo, Diverged> {
         let mut info = StepInfo::default();
-        if self.neighbours_dirty {
+        if self.neighbours.dirty {
             let t = std::time::Instant::now();
-            let skin = self.skin;
+            let skin = self.neighbours.skin;
             self.contacts.rebuild(&self.particles, &self.bonds, skin);
-            self.reference_position.clone_from(&self.particles.position);
-            self.neighbours_dirty = false;
-            self.rebuilds += 1;
-            self.timing.neighbour_search += t.elapsed().as_secs_f64();
+            self.neighbours
+                .reference
+                .clone_from(&self.particles.position);
+            self.neighbours.dirty = false;
+            self.neighbours.rebuilds += 1;
+            self.recording.timing.neighbour_search += t.elapsed().as_secs_f64();
             info.rebuilt = true;
         }
         let dt = self.dt();
         let step = self.step;
-        let track = self.track_energy;
+        let track = self.recording.energy_on;
         let bond_law = BondLaw::new(&self.params.bond, dt);
         let contact_law = self
             .params
@@ -422,11 +464,11 @@ impl Simulation {
         let pass = {
             let s = &mut *self;
             let t0 = std::time::Instant::now();
-            let record = s.record_forces || s.record_next;
+            let record = s.recording.forces_always || s.recording.forces_next;
             if record {
-                s.forces_recorded_at = Some(step);
+                s.recording.forces_at = Some(step);
             }
-            s.record_next = false;
+            s.recording.forces_next = false;
             let bond_result = bond_pass(
                 &mut s.bonds,
                 &s.particles,
@@ -436,47 +478,47 @@ impl Simulation {
                 record,
             );
             let t1 = std::time::Instant::now();
-            s.timing.bonds += (t1 - t0).as_secs_f64();
+            s.recording.timing.bonds += (t1 - t0).as_secs_f64();
             let mut potential = bond_result.potential_energy;
             if let Some(law) = &contact_law {
                 potential += contact_pass(&mut s.contacts, &s.particles, law, track);
                 let t2 = std::time::Instant::now();
-                s.timing.contacts += (t2 - t1).as_secs_f64();
-                if !s.walls.is_empty() {
+                s.recording.timing.contacts += (t2 - t1).as_secs_f64();
+                if !s.walls.planes.is_empty() {
                     potential += wall_pass(
-                        &s.walls,
-                        &mut s.wall_state,
-                        &mut s.wall_force,
-                        &mut s.wall_torque,
+                        &s.walls.planes,
+                        &mut s.walls.state,
+                        &mut s.walls.force,
+                        &mut s.walls.torque,
                         &s.particles,
                         &law.for_wall(),
                         track,
                     );
-                    s.timing.walls += t2.elapsed().as_secs_f64();
+                    s.recording.timing.walls += t2.elapsed().as_secs_f64();
                 }
             }
             let t3 = std::time::Instant::now();
             let pp = s.particle_pass(dt, contact_law.is_some());
-            s.timing.particles += t3.elapsed().as_secs_f64();
+            s.recording.timing.particles += t3.elapsed().as_secs_f64();
             (bond_result.broken, potential, pp)
         };
         let (broken, potential, pp) = pass;
         info.bonds_broken = broken;
         if broken > 0 {
             // Newly unbonded pairs must become contact candidates.
-            self.neighbours_dirty = true;
+            self.neighbours.dirty = true;
         }
-        if pp.max_disp2 > 0.25 * self.skin * self.skin {
-            self.neighbours_dirty = true;
+        if pp.max_disp2 > 0.25 * self.neighbours.skin * self.neighbours.skin {
+            self.neighbours.dirty = true;
         }
         if track {
-            self.energy = Some(Energy {
+            self.recording.energy = Some(Energy {
                 step,
                 kinetic: pp.kinetic,
                 potential,
             });
         }
-        for wall in &mut self.walls {
+        for wall in &mut self.walls.planes {
             wall.point += wall.velocity * dt;
         }
         self.step += 1;
@@ -523,7 +565,7 @@ impl Simulation {
             }
             let shift = c_new + rot * (p.position[i] - c) - p.position[i];
             p.position[i] += shift;
-            self.reference_position[i] += shift;
+            self.neighbours.reference[i] += shift;
             p.velocity[i] = v_c + velocity_change + rot * (p.velocity[i] - v_c);
             p.angular_velocity[i] = rot * p.angular_velocity[i];
         }
@@ -595,9 +637,9 @@ impl Simulation {
             );
             f += fc;
             t += tc;
-            if !self.walls.is_empty() {
-                f += self.wall_force[p];
-                t += self.wall_torque[p];
+            if !self.walls.planes.is_empty() {
+                f += self.walls.force[p];
+                t += self.walls.torque[p];
             }
         }
         (
@@ -612,16 +654,16 @@ impl Simulation {
         let p = &mut self.particles;
         let bonds = &self.bonds;
         let contacts = &self.contacts;
-        let wall_force = &self.wall_force;
-        let wall_torque = &self.wall_torque;
+        let wall_force = &self.walls.force;
+        let wall_torque = &self.walls.torque;
         let walls = !wall_force.is_empty() && with_contacts;
-        let reference = &self.reference_position;
+        let reference = &self.neighbours.reference;
         let group_velocity = &self.group_velocity;
         let gravity = self.params.gravity / self.params.mass_scale;
         let alpha = self.params.local_damping;
         let domain = self.params.domain;
         let max_speed2 = self.params.max_speed * self.params.max_speed;
-        let track = self.track_energy;
+        let track = self.recording.energy_on;
         let (radius, mass, inertia, group) = (&p.radius, &p.mass, &p.inertia, &p.group);
         let (inv_mass, inv_inertia) = (&self.inv_mass, &self.inv_inertia);
         let has_gravity = gravity != DVec3::ZERO;
