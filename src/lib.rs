@@ -1,15 +1,21 @@
 //! demcal: calibration of bonded-sphere discrete element models of solid materials.
 //!
-//! Layers, each using only those listed before it: [`dem`] (the engine), [`specimen`]
-//! (packing, lattices, module files, cutting), [`experiment`] (virtual tests), [`run`]
-//! (experiment files to results), [`calibration`] and [`store`] (the calibration service),
-//! and the command-line front end in `main.rs`.
+//! Layers, each using only those listed before it (see `docs/ARCHITECTURE.md`): [`util`]
+//! (small shared helpers), [`dem`] (the engine), [`specimen`] (packing, lattices, module
+//! files, cutting), [`output`] (run folders, CSV, plots), [`experiment`] (virtual tests),
+//! [`run`] (experiment files to typed results), [`store`] (the trial database),
+//! [`calibration`] (targets, parameters, studies, optimisers, orchestrator, report) and
+//! [`bench`]; the command line is `main.rs`.
+//!
+//! The thesis cited by section (§) throughout is Aidi 2009 (diploma thesis, Ruhr-Universität
+//! Bochum with Fraunhofer UMSICHT).
 #![warn(missing_docs)]
 
 pub mod bench;
 pub mod calibration;
 pub mod dem;
 pub mod experiment;
+pub mod output;
 pub mod run;
 pub mod specimen;
 pub mod store;

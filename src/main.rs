@@ -2,13 +2,25 @@
 
 use clap::{Parser, Subcommand};
 use demcal::calibration::history::Format;
-use demcal::specimen::lattice::{cells_for, lattice_positions, LatticeKind};
+use demcal::calibration::progress;
+use demcal::specimen::lattice::LatticeKind;
 use demcal::specimen::module::Module;
-use demcal::specimen::packing::{pack, PackSpec};
+use demcal::specimen::packing::PackSpec;
+use demcal::specimen::recipe;
 use demcal::specimen::shapes::{cut, Shape};
 use glam::DVec3;
+use std::io::IsTerminal as _;
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::sync::Arc;
+
+/// Print a line to stdout; a closed pipe (`demcal info m.dem | head -1`) is not an error.
+macro_rules! say {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout().lock(), $($arg)*);
+    }};
+}
 
 #[derive(Parser)]
 #[command(
@@ -27,105 +39,23 @@ enum Command {
     #[command(
         after_help = "Examples:\n  demcal pack --particles 20000 --mean-radius 5e-4 --spread 0.05 --seed 1 --out module.dem\n  demcal pack --particles 1000 --mean-radius 1e-3 --lattice sc --out sc.dem"
     )]
-    Pack {
-        /// Number of spheres.
-        #[arg(long)]
-        particles: usize,
-        /// Mean radius, m.
-        #[arg(long, allow_hyphen_values = true)]
-        mean_radius: f64,
-        /// Uniform radius spread relative to the mean (0.05 = ±5 %; ignored for lattices).
-        #[arg(long, default_value_t = 0.05, allow_hyphen_values = true)]
-        spread: f64,
-        /// Random seed.
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// Regular lattice instead of a random packing.
-        #[arg(long, value_enum)]
-        lattice: Option<LatticeKind>,
-        /// Box side ratios x,y,z.
-        #[arg(long, default_value = "1,1,1")]
-        aspect: String,
-        /// Target solid fraction of the random packing.
-        #[arg(long, default_value_t = 0.63, allow_hyphen_values = true)]
-        fraction: f64,
-        /// Output module file.
-        #[arg(long)]
-        out: PathBuf,
-    },
+    Pack(PackArgs),
     /// Cut a standard specimen out of a module.
     #[command(
         after_help = "Shapes: din50125-b, iso527-1a, iso527-5, sphere, shear-block, charpy, charpy-u.\nDimensions are metres, or millimetres for keys ending in _mm.\n\nExamples:\n  demcal cut module.dem --shape din50125-b --out bar.dem\n  demcal cut module.dem --shape sphere --dims radius_mm=10 --at 0.02,0.02,0.02 --out ball.dem\n  demcal cut module.dem --shape iso527-5 --rotate x:30 --out dogbone.dem"
     )]
-    Cut {
-        /// Module file to cut from.
-        module: PathBuf,
-        /// Shape name.
-        #[arg(long)]
-        shape: String,
-        /// Dimensions, `key=value,…`.
-        #[arg(long, default_value = "")]
-        dims: String,
-        /// Centre of the cut in the module, `x,y,z` in m (default: the module's centre).
-        #[arg(long, allow_hyphen_values = true)]
-        at: Option<String>,
-        /// Rotate the module first, `axis:degrees` (repeatable).
-        #[arg(long, allow_hyphen_values = true)]
-        rotate: Vec<String>,
-        /// Output specimen file.
-        #[arg(long)]
-        out: PathBuf,
-    },
+    Cut(CutArgs),
     /// Print statistics of a module or specimen file.
     #[command(after_help = "Example:\n  demcal info module.dem --json")]
-    Info {
-        /// Module file.
-        file: PathBuf,
-        /// Print JSON.
-        #[arg(long)]
-        json: bool,
-    },
+    Info(InfoArgs),
     /// Time engine steps on a bonded random bar under a small tensile load.
     #[command(
         after_help = "Examples:\n  demcal bench --particles 20000 --steps 500 --threads 2 --json\n  demcal bench --particles 100000 --steps 300 --repeat 5 --threads 2 --json"
     )]
-    Bench {
-        /// Spheres in the bar.
-        #[arg(long)]
-        particles: usize,
-        /// Steps to time, per run.
-        #[arg(long)]
-        steps: u64,
-        /// Timed runs of --steps steps on the same bar; the JSON lists each run's rate and
-        /// their median.
-        #[arg(long, default_value_t = 1)]
-        repeat: usize,
-        /// Worker threads (default: all cores).
-        #[arg(long)]
-        threads: Option<usize>,
-        /// Packing seed.
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// Use this packed module instead of packing a bar.
-        #[arg(long)]
-        module: Option<PathBuf>,
-        /// Print JSON.
-        #[arg(long)]
-        json: bool,
-    },
+    Bench(BenchArgs),
     /// Run experiment files (tensile or drop test); each makes a numbered run folder.
     #[command(after_help = "Example:\n  demcal run examples/tensile-steel.toml --out runs")]
-    Run {
-        /// Experiment files (TOML), run one after another.
-        #[arg(required = true)]
-        files: Vec<PathBuf>,
-        /// Folder for the run folders.
-        #[arg(long, default_value = "runs")]
-        out: PathBuf,
-        /// Worker threads (default: all cores).
-        #[arg(long)]
-        threads: Option<usize>,
-    },
+    Run(RunArgs),
     /// Calibrate micro-parameters against a target material (continues a stored study of
     /// the same name and configuration).
     #[command(
@@ -133,59 +63,177 @@ enum Command {
         demcal calibrate --target targets/glass.json --config calibration/default.toml --workers 2\n  \
         demcal calibrate --target targets/steel.json --study steel-nm --config my-study.toml"
     )]
-    Calibrate {
-        /// Target file (JSON).
-        #[arg(long)]
-        target: PathBuf,
-        /// Study file (TOML; default: the built-in calibration/default.toml).
-        #[arg(long)]
-        config: Option<PathBuf>,
-        /// Study name (default: the study file's name, else the target's file stem).
-        #[arg(long)]
-        study: Option<String>,
-        #[command(flatten)]
-        run: StudyRunArgs,
-        /// Continue a stored study of this name even though its configuration changed.
-        #[arg(long)]
-        allow_changed_config: bool,
-    },
+    Calibrate(CalibrateArgs),
     /// Continue an interrupted study from the database.
     #[command(after_help = "Example:\n  demcal resume steel")]
-    Resume {
-        /// Study name.
-        study: String,
-        #[command(flatten)]
-        run: StudyRunArgs,
-    },
+    Resume(ResumeArgs),
     /// List studies, or the trials of one study.
     #[command(
         after_help = "Examples:\n  demcal history\n  demcal history steel --best --format json"
     )]
-    History {
-        /// Study name (default: list the studies).
-        study: Option<String>,
-        /// Database file.
-        #[arg(long, default_value = "demcal.sqlite")]
-        db: PathBuf,
-        /// Only the best finished trial.
-        #[arg(long)]
-        best: bool,
-        /// Output format.
-        #[arg(long, value_enum, default_value_t = Format::Table)]
-        format: Format,
-    },
+    History(HistoryArgs),
     /// Print one trial in full; optionally export its curves as CSV.
     #[command(after_help = "Example:\n  demcal show 12 --curves out/")]
-    Show {
-        /// Trial id (the `id` column of `demcal history STUDY`).
-        trial: i64,
-        /// Database file.
-        #[arg(long, default_value = "demcal.sqlite")]
-        db: PathBuf,
-        /// Write the trial's curves as CSV files into this folder.
-        #[arg(long)]
-        curves: Option<PathBuf>,
-    },
+    Show(ShowArgs),
+}
+
+/// Arguments of `demcal pack`.
+#[derive(clap::Args)]
+struct PackArgs {
+    /// Number of spheres.
+    #[arg(long)]
+    particles: usize,
+    /// Mean radius, m.
+    #[arg(long, allow_hyphen_values = true)]
+    mean_radius: f64,
+    /// Uniform radius spread relative to the mean (0.05 = ±5 %; ignored for lattices).
+    #[arg(long, default_value_t = 0.05, allow_hyphen_values = true)]
+    spread: f64,
+    /// Random seed.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Regular lattice instead of a random packing.
+    #[arg(long, value_enum)]
+    lattice: Option<LatticeKind>,
+    /// Box side ratios x,y,z.
+    #[arg(long, default_value = "1,1,1")]
+    aspect: String,
+    /// Target solid fraction of the random packing.
+    #[arg(long, default_value_t = 0.63, allow_hyphen_values = true)]
+    fraction: f64,
+    /// Output module file.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// Arguments of `demcal cut`.
+#[derive(clap::Args)]
+struct CutArgs {
+    /// Module file to cut from.
+    module: PathBuf,
+    /// Shape name.
+    #[arg(long)]
+    shape: String,
+    /// Dimensions, `key=value,…`.
+    #[arg(long, default_value = "")]
+    dims: String,
+    /// Centre of the cut in the module, `x,y,z` in m (default: the module's centre).
+    #[arg(long, allow_hyphen_values = true)]
+    at: Option<String>,
+    /// Rotate the module first, `axis:degrees` (repeatable).
+    #[arg(long, allow_hyphen_values = true)]
+    rotate: Vec<String>,
+    /// Output specimen file.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// Arguments of `demcal info`.
+#[derive(clap::Args)]
+struct InfoArgs {
+    /// Module file.
+    file: PathBuf,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Arguments of `demcal bench`.
+#[derive(clap::Args)]
+struct BenchArgs {
+    /// Spheres in the bar.
+    #[arg(long)]
+    particles: usize,
+    /// Steps to time, per run.
+    #[arg(long)]
+    steps: u64,
+    /// Timed runs of --steps steps on the same bar; the JSON lists each run's rate and
+    /// their median.
+    #[arg(long, default_value_t = 1)]
+    repeat: usize,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Packing seed.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Use this packed module instead of packing a bar.
+    #[arg(long)]
+    module: Option<PathBuf>,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Arguments of `demcal run`.
+#[derive(clap::Args)]
+struct RunArgs {
+    /// Experiment files (TOML), run one after another.
+    #[arg(required = true)]
+    files: Vec<PathBuf>,
+    /// Folder for the run folders.
+    #[arg(long, default_value = "runs")]
+    out: PathBuf,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+}
+
+/// Arguments of `demcal calibrate`.
+#[derive(clap::Args)]
+struct CalibrateArgs {
+    /// Target file (JSON).
+    #[arg(long)]
+    target: PathBuf,
+    /// Study file (TOML; default: the built-in calibration/default.toml).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Study name (default: the study file's name, else the target's file stem).
+    #[arg(long)]
+    study: Option<String>,
+    #[command(flatten)]
+    run: StudyRunArgs,
+    /// Continue a stored study of this name even though its configuration changed.
+    #[arg(long)]
+    allow_changed_config: bool,
+}
+
+/// Arguments of `demcal resume`.
+#[derive(clap::Args)]
+struct ResumeArgs {
+    /// Study name.
+    study: String,
+    #[command(flatten)]
+    run: StudyRunArgs,
+}
+
+/// Arguments of `demcal history`.
+#[derive(clap::Args)]
+struct HistoryArgs {
+    /// Study name (default: list the studies).
+    study: Option<String>,
+    /// Database file.
+    #[arg(long, default_value = "demcal.sqlite")]
+    db: PathBuf,
+    /// Only the best finished trial.
+    #[arg(long)]
+    best: bool,
+    /// Output format.
+    #[arg(long, value_enum, default_value_t = Format::Table)]
+    format: Format,
+}
+
+/// Arguments of `demcal show`.
+#[derive(clap::Args)]
+struct ShowArgs {
+    /// Trial id (the `id` column of `demcal history STUDY`).
+    trial: i64,
+    /// Database file.
+    #[arg(long, default_value = "demcal.sqlite")]
+    db: PathBuf,
+    /// Write the trial's curves as CSV files into this folder.
+    #[arg(long)]
+    curves: Option<PathBuf>,
 }
 
 /// Options shared by `calibrate` and `resume`.
@@ -226,7 +274,13 @@ impl StudyRunArgs {
             out: self.out.clone(),
             report: self.report.clone(),
             allow_changed_config,
-            quiet: self.quiet,
+            observer: Some(if self.quiet {
+                Arc::new(progress::Log)
+            } else if std::io::stdout().is_terminal() {
+                Arc::new(Bar::default())
+            } else {
+                Arc::new(Lines)
+            }),
         })
     }
 }
@@ -242,12 +296,69 @@ fn calibration_failure(e: demcal::calibration::CalibrateError) -> Failure {
     }
 }
 
-/// Print a line to stdout; a closed pipe (`demcal info m.dem | head -1`) is not an error.
-macro_rules! say {
-    ($($arg:tt)*) => {{
-        use std::io::Write as _;
-        let _ = writeln!(std::io::stdout().lock(), $($arg)*);
-    }};
+/// A study's progress as lines on stdout (when stdout is not a terminal: logs, pipes).
+struct Lines;
+
+impl progress::Observer for Lines {
+    fn study_started(&self, s: &progress::StudyStart) {
+        say!("{}", study_line(s));
+    }
+
+    fn trial_done(&self, t: &progress::TrialDone) {
+        say!("{}", t.line());
+    }
+}
+
+fn study_line(s: &progress::StudyStart) -> String {
+    format!(
+        "study {}: {} on {} parameter(s), {} worker(s) × {} thread(s), at most {} trials",
+        s.name, s.method, s.parameters, s.workers, s.threads, s.max_trials
+    )
+}
+
+/// A study's progress on a terminal: a bar of trials against the budget with the best cost
+/// and the time left, the trial lines printed above it.
+#[derive(Default)]
+struct Bar {
+    bar: std::sync::Mutex<Option<(indicatif::ProgressBar, f64)>>,
+}
+
+impl progress::Observer for Bar {
+    fn study_started(&self, s: &progress::StudyStart) {
+        let bar = indicatif::ProgressBar::new(s.max_trials as u64);
+        bar.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{prefix} [{bar:30}] {pos}/{len} trials, {msg}, {elapsed} (ETA {eta})",
+            )
+            .expect("a valid template")
+            .progress_chars("=> "),
+        );
+        bar.set_prefix(s.name.clone());
+        bar.set_message("no cost yet");
+        bar.println(study_line(s));
+        *self.bar.lock().expect("lock") = Some((bar, f64::INFINITY));
+    }
+
+    fn trial_done(&self, t: &progress::TrialDone) {
+        if let Some((bar, best)) = self.bar.lock().expect("lock").as_mut() {
+            bar.println(t.line());
+            bar.inc(1);
+            if let Ok(c) = t.cost {
+                if c < *best {
+                    *best = c;
+                    bar.set_message(format!("best cost {c:.3e}"));
+                }
+            }
+        }
+    }
+}
+
+impl Drop for Bar {
+    fn drop(&mut self) {
+        if let Some((bar, _)) = self.bar.lock().expect("lock").take() {
+            bar.finish_and_clear();
+        }
+    }
 }
 
 /// An error for the user: exit code 2 for bad input, 1 for a failed run.
@@ -283,277 +394,223 @@ fn load(path: &std::path::Path) -> Result<Module, Failure> {
 
 fn run(cli: Cli) -> Result<(), Failure> {
     match cli.command {
-        Command::Pack {
-            particles,
-            mean_radius,
-            spread,
-            seed,
-            lattice,
-            aspect,
-            fraction,
-            out,
-        } => {
-            if particles == 0 {
-                return Err(bad("--particles: must be at least 1"));
-            }
-            if !(mean_radius > 0.0 && mean_radius.is_finite()) {
-                return Err(bad(format!(
-                    "--mean-radius: must be a positive length in m, got {mean_radius}"
-                )));
-            }
-            if !(0.0..1.0).contains(&spread) {
-                return Err(bad(format!("--spread: must be in [0, 1), got {spread}")));
-            }
-            let module = if let Some(kind) = lattice {
-                let cells = cells_for(kind, particles);
-                let positions = lattice_positions(kind, cells, mean_radius);
-                let edge = match kind {
-                    LatticeKind::Sc => 2.0 * mean_radius,
-                    LatticeKind::Fcc => 2.0 * std::f64::consts::SQRT_2 * mean_radius,
-                };
-                let extent = DVec3::new(cells[0] as f64, cells[1] as f64, cells[2] as f64) * edge;
-                let n = positions.len();
-                Module::new(
-                    positions,
-                    vec![mean_radius; n],
-                    [DVec3::ZERO, extent],
-                    serde_json::json!({"lattice": kind, "cells": cells, "radius_m": mean_radius}),
-                )
-            } else {
-                let a = parse_vec3("--aspect", &aspect)?;
-                let spec = PackSpec {
-                    particles,
-                    mean_radius,
-                    spread,
-                    seed,
-                    aspect: a.to_array(),
-                    target_fraction: fraction,
-                    ..PackSpec::default()
-                };
-                spec.validate().map_err(|e| bad(format!("--{e}")))?;
-                let p = pack(&spec).map_err(|e| Failure {
-                    code: 1,
-                    message: e.to_string(),
-                })?;
-                Module::new(
-                    p.positions,
-                    p.radii,
-                    [DVec3::ZERO, p.box_size],
-                    serde_json::json!({"pack": spec, "fire_iterations": p.iterations, "stages": p.stages}),
-                )
+        Command::Pack(a) => pack_command(a),
+        Command::Cut(a) => cut_command(a),
+        Command::Info(a) => info_command(a),
+        Command::Bench(a) => bench_command(a),
+        Command::Run(a) => run_command(a),
+        Command::Calibrate(a) => calibrate_command(a),
+        Command::Resume(a) => resume_command(a),
+        Command::History(a) => history_command(a),
+        Command::Show(a) => show_command(a),
+    }
+}
+
+/// A failed run or write (exit code 1).
+fn failed(message: impl ToString) -> Failure {
+    Failure {
+        code: 1,
+        message: message.to_string(),
+    }
+}
+
+fn pack_command(a: PackArgs) -> Result<(), Failure> {
+    if a.particles == 0 {
+        return Err(bad("--particles: must be at least 1"));
+    }
+    if !(a.mean_radius > 0.0 && a.mean_radius.is_finite()) {
+        return Err(bad(format!(
+            "--mean-radius: must be a positive length in m, got {}",
+            a.mean_radius
+        )));
+    }
+    if !(0.0..1.0).contains(&a.spread) {
+        return Err(bad(format!(
+            "--spread: must be in [0, 1), got {}",
+            a.spread
+        )));
+    }
+    let module = match a.lattice {
+        Some(kind) => recipe::lattice_module(kind, a.particles, a.mean_radius),
+        None => {
+            let aspect = parse_vec3("--aspect", &a.aspect)?;
+            let spec = PackSpec {
+                particles: a.particles,
+                mean_radius: a.mean_radius,
+                spread: a.spread,
+                seed: a.seed,
+                aspect: aspect.to_array(),
+                target_fraction: a.fraction,
+                ..PackSpec::default()
             };
-            module.save(&out).map_err(|e| Failure {
-                code: 1,
-                message: e.to_string(),
-            })?;
-            let s = module.stats();
-            say!(
-                "{}: {} spheres, interior solid fraction {:.4}, largest overlap {:.4} r̄",
-                out.display(),
-                s.particles,
-                s.solid_fraction,
-                s.max_overlap_ratio
-            );
+            spec.validate().map_err(|e| bad(format!("--{e}")))?;
+            recipe::packed_module(&spec).map_err(failed)?
         }
-        Command::Cut {
-            module,
-            shape,
-            dims,
-            at,
-            rotate,
-            out,
-        } => {
-            let mut m = load(&module)?;
-            let mut parsed = Vec::new();
-            for item in dims.split(',').map(str::trim).filter(|s| !s.is_empty()) {
-                let (k, v) = item
-                    .split_once('=')
-                    .ok_or_else(|| bad(format!("--dims: expected key=value, got '{item}'")))?;
-                let v: f64 = v
-                    .trim()
-                    .parse()
-                    .map_err(|_| bad(format!("--dims: '{k}' needs a number, got '{v}'")))?;
-                parsed.push((k.trim().to_string(), v));
-            }
-            let shape = Shape::from_name(&shape, &parsed).map_err(|e| bad(format!("--{e}")))?;
-            for r in &rotate {
-                let (axis, deg) = r
-                    .split_once(':')
-                    .ok_or_else(|| bad(format!("--rotate: expected axis:degrees, got '{r}'")))?;
-                let deg: f64 = deg
-                    .parse()
-                    .map_err(|_| bad(format!("--rotate: '{deg}' is not a number of degrees")))?;
-                let axis = axis
-                    .chars()
-                    .next()
-                    .filter(|_| axis.len() == 1)
-                    .unwrap_or('?');
-                m.rotate(axis, deg).map_err(|e| bad(format!("--{e}")))?;
-            }
-            let at = match at {
-                Some(s) => parse_vec3("--at", &s)?,
-                None => m.centre(),
-            };
-            let specimen = cut(&m, &shape, at).map_err(|e| bad(format!("--shape: {e}")))?;
-            specimen.save(&out).map_err(|e| Failure {
-                code: 1,
-                message: e.to_string(),
-            })?;
-            say!(
-                "{}: {} spheres cut as {}",
-                out.display(),
-                specimen.len(),
-                shape.name()
-            );
-        }
-        Command::Info { file, json } => {
-            let m = load(&file)?;
-            let s = m.stats();
-            if json {
-                say!(
-                    "{}",
-                    serde_json::to_string_pretty(&s).expect("stats serialise")
-                );
-            } else {
-                say!("file             {}", file.display());
-                say!("particles        {}", s.particles);
-                say!(
-                    "mean radius      {:.6e} m (min {:.6e}, max {:.6e})",
-                    s.mean_radius,
-                    s.min_radius,
-                    s.max_radius
-                );
-                say!(
-                    "solid fraction   {:.4} (interior, 2 r̄ from the faces)",
-                    s.solid_fraction
-                );
-                say!("max overlap      {:.5} r̄", s.max_overlap_ratio);
-                say!("coordination     {:.3}", s.coordination);
-                say!("bounds           {:?} .. {:?} m", s.bounds[0], s.bounds[1]);
-                say!(
-                    "history          {}",
-                    if s.history.is_empty() {
-                        "-".to_string()
-                    } else {
-                        s.history.join("; ")
-                    }
-                );
-            }
-        }
-        Command::Bench {
-            particles,
-            steps,
-            repeat,
-            threads,
-            seed,
-            module,
-            json,
-        } => {
-            if particles < 2 {
-                return Err(bad("--particles: must be at least 2"));
-            }
-            if steps == 0 {
-                return Err(bad("--steps: must be at least 1"));
-            }
-            if repeat == 0 {
-                return Err(bad("--repeat: must be at least 1"));
-            }
-            if threads == Some(0) {
-                return Err(bad("--threads: must be at least 1"));
-            }
-            let module = module.as_deref().map(load).transpose()?;
-            let report = demcal::bench::run(&demcal::bench::BenchSpec {
-                particles,
-                steps,
-                repeat,
-                threads,
-                seed,
-                module,
-            })
-            .map_err(|e| Failure {
-                code: 1,
-                message: e,
-            })?;
-            if json {
-                say!(
-                    "{}",
-                    serde_json::to_string_pretty(&report).expect("report serialises")
-                );
-            } else {
-                say!(
-                    "{} particles, {} bonds, {} threads: {} × {} steps in {:.3} s = {:.3e} particle-steps/s, {:.3e} bond updates/s (median of the runs {:.3e}; dt {:.3e} s, peak RSS {:.1} MiB)",
-                    report.particles,
-                    report.bonds,
-                    report.threads,
-                    report.repeat,
-                    report.steps,
-                    report.seconds,
-                    report.particle_steps_per_s,
-                    report.bond_updates_per_s,
-                    report.bond_updates_per_s_median,
-                    report.time_step_s,
-                    report.peak_rss_bytes.unwrap_or(0) as f64 / 1048576.0
-                );
-            }
-        }
-        Command::Run {
-            files,
-            out,
-            threads,
-        } => {
-            if threads == Some(0) {
-                return Err(bad("--threads: must be at least 1"));
-            }
-            for file in &files {
-                match demcal::run::run_file(file, &out, threads) {
-                    Ok(dir) => say!("{}: done, results in {}", file.display(), dir.display()),
-                    Err(demcal::run::RunError::Config(e)) => return Err(bad(e.to_string())),
-                    Err(e) => {
-                        return Err(Failure {
-                            code: 1,
-                            message: e.to_string(),
-                        })
-                    }
-                }
-            }
-        }
-        Command::Calibrate {
-            target,
-            config,
-            study,
-            run,
-            allow_changed_config,
-        } => {
-            let opts = run.options(allow_changed_config)?;
-            let report =
-                demcal::calibration::calibrate(&target, config.as_deref(), study.as_deref(), &opts)
-                    .map_err(calibration_failure)?;
-            say!("\n{}", report.table());
-        }
-        Command::Resume { study, run } => {
-            let opts = run.options(false)?;
-            let report = demcal::calibration::resume(&study, &opts).map_err(calibration_failure)?;
-            say!("\n{}", report.table());
-        }
-        Command::History {
-            study,
-            db,
-            best,
-            format,
-        } => {
-            let text = match study {
-                None => demcal::calibration::history::studies(&db, format),
-                Some(s) => demcal::calibration::history::trials(&db, &s, best, format),
-            }
-            .map_err(bad)?;
-            say!("{}", text.trim_end());
-        }
-        Command::Show { trial, db, curves } => {
-            let text =
-                demcal::calibration::history::show(&db, trial, curves.as_deref()).map_err(bad)?;
-            say!("{text}");
+    };
+    module.save(&a.out).map_err(failed)?;
+    let s = module.stats();
+    say!(
+        "{}: {} spheres, interior solid fraction {:.4}, largest overlap {:.4} r̄",
+        a.out.display(),
+        s.particles,
+        s.solid_fraction,
+        s.max_overlap_ratio
+    );
+    Ok(())
+}
+
+fn cut_command(a: CutArgs) -> Result<(), Failure> {
+    let mut m = load(&a.module)?;
+    let dims = recipe::parse_dims(&a.dims).map_err(|e| bad(format!("--dims: {e}")))?;
+    let shape = Shape::from_name(&a.shape, &dims).map_err(|e| bad(format!("--{e}")))?;
+    let rotations: Vec<recipe::Rotation> = a
+        .rotate
+        .iter()
+        .map(|r| r.parse())
+        .collect::<Result<_, String>>()
+        .map_err(|e| bad(format!("--rotate: {e}")))?;
+    recipe::rotate_all(&mut m, &rotations).map_err(|e| bad(format!("--{e}")))?;
+    let at = match a.at {
+        Some(s) => parse_vec3("--at", &s)?,
+        None => m.centre(),
+    };
+    let specimen = cut(&m, &shape, at).map_err(|e| bad(format!("--shape: {e}")))?;
+    specimen.save(&a.out).map_err(failed)?;
+    say!(
+        "{}: {} spheres cut as {}",
+        a.out.display(),
+        specimen.len(),
+        shape.name()
+    );
+    Ok(())
+}
+
+fn info_command(a: InfoArgs) -> Result<(), Failure> {
+    let m = load(&a.file)?;
+    let s = m.stats();
+    if a.json {
+        say!(
+            "{}",
+            serde_json::to_string_pretty(&s).expect("stats serialise")
+        );
+        return Ok(());
+    }
+    say!("file             {}", a.file.display());
+    say!("particles        {}", s.particles);
+    say!(
+        "mean radius      {:.6e} m (min {:.6e}, max {:.6e})",
+        s.mean_radius,
+        s.min_radius,
+        s.max_radius
+    );
+    say!(
+        "solid fraction   {:.4} (interior, 2 r̄ from the faces)",
+        s.solid_fraction
+    );
+    say!("max overlap      {:.5} r̄", s.max_overlap_ratio);
+    say!("coordination     {:.3}", s.coordination);
+    say!("bounds           {:?} .. {:?} m", s.bounds[0], s.bounds[1]);
+    let history = if s.history.is_empty() {
+        "-".to_string()
+    } else {
+        s.history.join("; ")
+    };
+    say!("history          {history}");
+    Ok(())
+}
+
+fn bench_command(a: BenchArgs) -> Result<(), Failure> {
+    if a.particles < 2 {
+        return Err(bad("--particles: must be at least 2"));
+    }
+    if a.steps == 0 {
+        return Err(bad("--steps: must be at least 1"));
+    }
+    if a.repeat == 0 {
+        return Err(bad("--repeat: must be at least 1"));
+    }
+    if a.threads == Some(0) {
+        return Err(bad("--threads: must be at least 1"));
+    }
+    let module = a.module.as_deref().map(load).transpose()?;
+    let report = demcal::bench::run(&demcal::bench::BenchSpec {
+        particles: a.particles,
+        steps: a.steps,
+        repeat: a.repeat,
+        threads: a.threads,
+        seed: a.seed,
+        module,
+    })
+    .map_err(failed)?;
+    if a.json {
+        say!(
+            "{}",
+            serde_json::to_string_pretty(&report).expect("report serialises")
+        );
+        return Ok(());
+    }
+    say!(
+        "{} particles, {} bonds, {} threads: {} × {} steps in {:.3} s = {:.3e} particle-steps/s, {:.3e} bond updates/s (median of the runs {:.3e}; dt {:.3e} s, peak RSS {:.1} MiB)",
+        report.particles,
+        report.bonds,
+        report.threads,
+        report.repeat,
+        report.steps,
+        report.seconds,
+        report.particle_steps_per_s,
+        report.bond_updates_per_s,
+        report.bond_updates_per_s_median,
+        report.time_step_s,
+        report.peak_rss_bytes.unwrap_or(0) as f64 / 1048576.0
+    );
+    Ok(())
+}
+
+fn run_command(a: RunArgs) -> Result<(), Failure> {
+    if a.threads == Some(0) {
+        return Err(bad("--threads: must be at least 1"));
+    }
+    for file in &a.files {
+        match demcal::run::run_file(file, &a.out, a.threads) {
+            Ok(dir) => say!("{}: done, results in {}", file.display(), dir.display()),
+            Err(demcal::run::RunError::Config(e)) => return Err(bad(e.to_string())),
+            Err(e) => return Err(failed(e)),
         }
     }
+    Ok(())
+}
+
+fn calibrate_command(a: CalibrateArgs) -> Result<(), Failure> {
+    let opts = a.run.options(a.allow_changed_config)?;
+    let report =
+        demcal::calibration::calibrate(&a.target, a.config.as_deref(), a.study.as_deref(), &opts)
+            .map_err(calibration_failure)?;
+    say!("\n{}", report.table());
+    Ok(())
+}
+
+fn resume_command(a: ResumeArgs) -> Result<(), Failure> {
+    let opts = a.run.options(false)?;
+    let report = demcal::calibration::resume(&a.study, &opts).map_err(calibration_failure)?;
+    say!("\n{}", report.table());
+    Ok(())
+}
+
+fn history_command(a: HistoryArgs) -> Result<(), Failure> {
+    use demcal::calibration::history;
+    let text = match &a.study {
+        None => history::studies(&a.db, a.format),
+        Some(s) => history::trials(&a.db, s, a.best, a.format),
+    }
+    .map_err(bad)?;
+    say!("{}", text.trim_end());
+    Ok(())
+}
+
+fn show_command(a: ShowArgs) -> Result<(), Failure> {
+    let text =
+        demcal::calibration::history::show(&a.db, a.trial, a.curves.as_deref()).map_err(bad)?;
+    say!("{text}");
     Ok(())
 }
 

@@ -207,7 +207,7 @@ pub fn show(db: &Path, id: i64, curves_dir: Option<&Path>) -> Result<String, Str
                 let rows: Vec<Vec<f64>> = serde_json::from_str(&c.rows_json).unwrap_or_default();
                 let header: Vec<&str> = columns.iter().map(String::as_str).collect();
                 let path = dir.join(format!("trial-{id}-{}.csv", c.name));
-                crate::experiment::output::write_csv(&path, &header, &rows)
+                crate::output::write_csv(&path, &header, &rows)
                     .map_err(|e| format!("{}: {e}", path.display()))?;
                 written.push(path.display().to_string());
             }

@@ -7,6 +7,7 @@ pub mod objective;
 pub mod optimise;
 pub mod orchestrator;
 pub mod param;
+pub mod progress;
 pub mod report;
 pub mod space;
 pub mod study;
@@ -40,7 +41,7 @@ impl From<crate::store::StoreError> for CalibrateError {
 }
 
 /// How to run a study.
-#[derive(Clone, Debug)]
+#[derive(Clone)]
 pub struct Options {
     /// Database file.
     pub db: PathBuf,
@@ -54,8 +55,8 @@ pub struct Options {
     pub report: Option<PathBuf>,
     /// Resume an existing study even if its configuration changed.
     pub allow_changed_config: bool,
-    /// No line per trial.
-    pub quiet: bool,
+    /// Who hears of the study's progress (default: `tracing` events).
+    pub observer: Option<Arc<dyn progress::Observer>>,
 }
 
 fn input(file: &Path, field: &str, message: impl Into<String>) -> CalibrateError {
@@ -208,7 +209,9 @@ fn drive(
             Arc::clone(&objective),
             workers,
             threads,
-            opts.quiet,
+            opts.observer
+                .clone()
+                .unwrap_or_else(|| Arc::new(progress::Log)),
         )
         .map_err(failed)?,
     );
@@ -220,15 +223,16 @@ fn drive(
         .map(|(k, x)| space.unbounded(k, *x))
         .collect();
     let o = objective.study.optimiser.clone();
-    if !opts.quiet {
-        println!(
-            "study {name}: {} on {} parameter(s), {workers} worker(s) × {threads} thread(s), \
-             at most {} trials",
-            o.method.name(),
-            space.len(),
-            o.max_trials
-        );
-    }
+    orchestrator
+        .observer()
+        .study_started(&progress::StudyStart {
+            name: name.to_string(),
+            method: o.method.name(),
+            parameters: space.len(),
+            workers,
+            threads,
+            max_trials: o.max_trials,
+        });
     let evaluator = Evaluator {
         orchestrator: Arc::clone(&orchestrator),
         handle: rt.handle().clone(),
@@ -293,7 +297,7 @@ fn drive(
         .map_err(failed)?;
     rt.block_on(store.set_status(study_id, StudyStatus::Done, Some(&reason.to_string())))
         .map_err(|e| failed(e.to_string()))?;
-    let dir = crate::experiment::output::next_run_dir(&opts.out, &format!("calibration-{name}"))
+    let dir = crate::output::next_run_dir(&opts.out, &format!("calibration-{name}"))
         .map_err(|e| failed(format!("{}: {e}", opts.out.display())))?;
     rep.write(&dir, &seen).map_err(failed)?;
     if let Some(p) = &opts.report {

@@ -5,6 +5,7 @@
 
 use super::objective::Objective;
 use super::optimise::{Evaluate, Evaluated, Halt};
+use super::progress::{Observer, TrialDone};
 use super::space::Space;
 use crate::store::{Finished, Store, TrialRole, TrialStatus};
 use serde_json::json;
@@ -42,7 +43,7 @@ pub struct Orchestrator {
     free: tokio::sync::Semaphore,
     seen: Mutex<Vec<Seen>>,
     index: Mutex<HashMap<String, usize>>,
-    quiet: bool,
+    observer: Arc<dyn Observer>,
 }
 
 /// Parameters as a JSON object name → value.
@@ -97,7 +98,7 @@ impl Orchestrator {
         objective: Arc<Objective>,
         workers: usize,
         threads: usize,
-        quiet: bool,
+        observer: Arc<dyn Observer>,
     ) -> Result<Self, String> {
         let space = Space::new(objective.study.parameters.clone());
         let mut pools = Vec::new();
@@ -121,13 +122,18 @@ impl Orchestrator {
             free: tokio::sync::Semaphore::new(workers),
             seen: Mutex::new(Vec::new()),
             index: Mutex::new(HashMap::new()),
-            quiet,
+            observer,
         })
     }
 
     /// Everything this run has asked for, in order.
     pub fn seen(&self) -> Vec<Seen> {
         self.seen.lock().expect("lock").clone()
+    }
+
+    /// Who hears of the progress.
+    pub fn observer(&self) -> &dyn Observer {
+        self.observer.as_ref()
     }
 
     /// The store.
@@ -195,13 +201,15 @@ impl Orchestrator {
                     Err(t.error.clone().unwrap_or_else(|| "failed".into()))
                 };
                 let result = Evaluated { residuals };
-                if !self.quiet {
-                    println!(
-                        "trial {:>3} [iter {iteration} {role}] stored: cost {}",
-                        t.sequence,
-                        cost_text(&result)
-                    );
-                }
+                self.observer.trial_done(&TrialDone {
+                    sequence: t.sequence,
+                    iteration,
+                    role,
+                    parameters: self.describe(&x),
+                    cost: cost_of(&result),
+                    seconds: 0.0,
+                    worker: None,
+                });
                 self.record(key, u, x, result, t.id, true);
                 continue;
             }
@@ -348,21 +356,23 @@ impl Orchestrator {
                 Evaluated { residuals: Err(e) }
             }
         };
-        if !self.quiet {
-            println!(
-                "trial {sequence:>3} [iter {iteration} {role}] {} → cost {} ({seconds:.1} s, worker {worker})",
-                self.describe(x),
-                cost_text(&result)
-            );
-        }
+        self.observer.trial_done(&TrialDone {
+            sequence,
+            iteration,
+            role,
+            parameters: self.describe(x),
+            cost: cost_of(&result),
+            seconds,
+            worker: Some(worker),
+        });
         Ok((id, result))
     }
 }
 
-fn cost_text(e: &Evaluated) -> String {
+fn cost_of(e: &Evaluated) -> Result<f64, String> {
     match &e.residuals {
-        Ok(_) => format!("{:.4e}", e.cost()),
-        Err(why) => format!("failed ({why})"),
+        Ok(_) => Ok(e.cost()),
+        Err(why) => Err(why.clone()),
     }
 }
 

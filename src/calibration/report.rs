@@ -5,8 +5,9 @@
 
 use super::objective::Objective;
 use super::orchestrator::{Seen, StoredResiduals};
+use super::param::Param;
 use super::space::Space;
-use crate::experiment::output::write_svg_plot;
+use crate::output::{write_panels, Axis, Plot, Series, Unit};
 use crate::store::Store;
 use nalgebra::DMatrix;
 use serde::Serialize;
@@ -355,22 +356,86 @@ impl Report {
         )
         .map_err(io)?;
         std::fs::write(dir.join("report.txt"), self.table()).map_err(io)?;
+        let trial_axis = || Axis::count("trial (in order of request)");
         let cost: Vec<(f64, f64)> = seen
             .iter()
             .enumerate()
             .filter_map(|(i, s)| {
                 let c = s.result.cost();
-                c.is_finite()
-                    .then(|| ((i + 1) as f64, c.max(1e-300).log10()))
+                c.is_finite().then(|| ((i + 1) as f64, c.max(1e-300)))
             })
             .collect();
-        write_svg_plot(
-            &dir.join("cost.svg"),
-            "Cost over trials",
-            "trial",
-            "log10 cost",
-            &[("cost", cost)],
+        Plot::new(
+            "Cost over the trials",
+            trial_axis(),
+            Axis::log("cost Σ r² (residuals in tolerances)", Unit::Number),
         )
+        .with(Series::points("finished trial", cost))
+        .write_svg(&dir.join("cost.svg"))
+        .map_err(io)?;
+        // One panel per parameter: the value each trial ran at, with the calibrated value.
+        let panels: Vec<Plot> = self
+            .parameters
+            .iter()
+            .enumerate()
+            .map(|(k, p)| {
+                let unit = match Param::from_key(&p.name).map(Param::unit) {
+                    Some("Pa") => Unit::Modulus,
+                    Some("s") => Unit::Second,
+                    _ => Unit::Number,
+                };
+                let tried: Vec<(f64, f64)> = seen
+                    .iter()
+                    .enumerate()
+                    .map(|(i, s)| ((i + 1) as f64, s.x[k]))
+                    .collect();
+                let label = p.name.clone();
+                let last = seen.len().max(1) as f64;
+                Plot::new(
+                    format!("Parameter trace: {}", p.name),
+                    trial_axis(),
+                    Axis::new(label, unit),
+                )
+                .with(Series::points("trial", tried))
+                .with(Series::line(
+                    "calibrated",
+                    vec![(1.0, p.value), (last, p.value)],
+                ))
+            })
+            .collect();
+        write_panels(&dir.join("parameters.svg"), &panels).map_err(io)?;
+        // The best trial's residual at every target point, with the ±1 tolerance band.
+        let n = self.quantities.len() as f64;
+        let residuals: Vec<(f64, f64)> = self
+            .quantities
+            .iter()
+            .enumerate()
+            .map(|(i, q)| ((i + 1) as f64, q.residual))
+            .collect();
+        let mut plot = Plot::new(
+            "Residual per target point (best trial)",
+            Axis::count("target point (see report.txt for names)"),
+            Axis::new("residual, tolerances", Unit::Number),
+        )
+        .legend_lower_right()
+        .with(Series::points("calibrated", residuals));
+        if let Some(Ok(start)) = seen.first().map(|s| &s.result.residuals) {
+            let start: Vec<(f64, f64)> = start
+                .iter()
+                .enumerate()
+                .map(|(i, r)| ((i + 1) as f64, *r))
+                .collect();
+            plot = plot.with(Series::points("start", start));
+        }
+        plot.with(Series::line(
+            "+1 tolerance",
+            vec![(0.5, 1.0), (n + 0.5, 1.0)],
+        ))
+        .with(Series::line(
+            "−1 tolerance",
+            vec![(0.5, -1.0), (n + 0.5, -1.0)],
+        ))
+        .write_svg(&dir.join("residuals.svg"))
         .map_err(io)?;
         let column = |cols: &[String], name: &str| cols.iter().position(|c| c == name);
         for (name, cols, rows) in &self.curves {
@@ -379,31 +444,42 @@ impl Report {
             };
             if let (Some(x), Some(y)) = (column(cols, "strain"), column(cols, "stress_pa")) {
                 let calibrated = series(x, y);
-                let mut plotted = vec![("calibrated", calibrated.clone())];
+                let peak = calibrated.iter().map(|p| p.1).fold(0.0, f64::max);
+                let mut plot = Plot::new(
+                    "Tensile test: calibrated curve and target modulus",
+                    Axis::new("strain (extensometer)", Unit::Strain),
+                    Axis::new("engineering stress", Unit::Pascal),
+                )
+                .with(Series::line("calibrated", calibrated));
                 // The target's modulus as the line σ = E ε up to the calibrated peak.
                 if let Some(e) = self.target_modulus {
-                    let peak = calibrated
-                        .iter()
-                        .max_by(|a, b| a.1.total_cmp(&b.1))
-                        .map_or(0.0, |p| p.1);
-                    plotted.push(("target E", vec![(0.0, 0.0), (peak / e, peak)]));
+                    plot = plot.with(Series::line(
+                        format!("target E = {:.1} GPa", e * 1e-9),
+                        vec![(0.0, 0.0), (peak / e, peak)],
+                    ));
                 }
-                write_svg_plot(
-                    &dir.join(format!("{name}.svg")),
-                    "Stress–strain: calibrated curve and target modulus",
-                    "strain",
-                    "stress, Pa",
-                    &plotted,
-                )
-                .map_err(io)?;
+                plot.write_svg(&dir.join(format!("{name}.svg")))
+                    .map_err(io)?;
             } else if let (Some(x), Some(y)) = (column(cols, "time_s"), column(cols, "height_m")) {
-                write_svg_plot(
-                    &dir.join(format!("{name}.svg")),
-                    "Drop: calibrated height of the lowest point",
-                    "time, s",
-                    "height, m",
-                    &[("calibrated", series(x, y))],
+                Plot::new(
+                    "Drop test: calibrated height of the lowest point",
+                    Axis::new("time", Unit::Second),
+                    Axis::new("height", Unit::Metre),
                 )
+                .with(Series::line("calibrated", series(x, y)))
+                .write_svg(&dir.join(format!("{name}.svg")))
+                .map_err(io)?;
+            } else if let (Some(x), Some(y)) = (
+                column(cols, "shear_strain"),
+                column(cols, "shear_stress_pa"),
+            ) {
+                Plot::new(
+                    "Shear test: calibrated curve",
+                    Axis::new("shear strain (layers)", Unit::Strain),
+                    Axis::new("shear stress", Unit::Pascal),
+                )
+                .with(Series::line("calibrated", series(x, y)))
+                .write_svg(&dir.join(format!("{name}.svg")))
                 .map_err(io)?;
             }
         }
@@ -413,25 +489,34 @@ impl Report {
             .filter(|q| q.name.starts_with("rebound."))
             .collect();
         if !rebound.is_empty() {
-            let speed = |n: &str| -> f64 {
+            let apexes = rebound.iter().any(|q| q.name.starts_with("rebound.apex"));
+            // Restitution residuals are named by impact speed, apex residuals by bounce.
+            let x_of = |i: usize, n: &str| -> f64 {
                 n.split('@')
                     .nth(1)
                     .and_then(|s| s.trim_end_matches("m/s").parse().ok())
-                    .unwrap_or(0.0)
+                    .unwrap_or((i + 1) as f64)
             };
-            let t: Vec<(f64, f64)> = rebound.iter().map(|q| (speed(&q.name), q.target)).collect();
-            let s: Vec<(f64, f64)> = rebound
-                .iter()
-                .map(|q| (speed(&q.name), q.simulated))
-                .collect();
-            write_svg_plot(
-                &dir.join("rebound.svg"),
-                "Rebound: target and calibrated",
-                "impact speed, m/s (apex heights: bounce)",
-                "restitution (or apex height, m)",
-                &[("target", t), ("calibrated", s)],
-            )
-            .map_err(io)?;
+            let pick = |f: fn(&QuantityResult) -> f64| -> Vec<(f64, f64)> {
+                rebound
+                    .iter()
+                    .enumerate()
+                    .map(|(i, q)| (x_of(i, &q.name), f(q)))
+                    .collect()
+            };
+            let (x, y) = if apexes {
+                (Axis::count("bounce"), Axis::new("apex height", Unit::Metre))
+            } else {
+                (
+                    Axis::new("impact speed", Unit::MetrePerSecond),
+                    Axis::new("coefficient of restitution", Unit::Number),
+                )
+            };
+            Plot::new("Rebound: target and calibrated", x, y)
+                .with(Series::points("target", pick(|q| q.target)))
+                .with(Series::points("calibrated", pick(|q| q.simulated)))
+                .write_svg(&dir.join("rebound.svg"))
+                .map_err(io)?;
         }
         Ok(())
     }

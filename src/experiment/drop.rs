@@ -1,4 +1,4 @@
-//! The drop test (seed §5.3.1, the "damping test"): a bonded body falls under gravity onto a
+//! The drop test (thesis §5.3.1, the "damping test"): a bonded body falls under gravity onto a
 //! rigid floor and bounces. The centre-of-mass height over time gives the rebound curve, the
 //! apex of each bounce its restitution `e_n = √(h_n / h_{n−1})` and the impact speed
 //! `√(2 g h_{n−1})`.

@@ -2,7 +2,6 @@
 //! This layer knows nothing of optimisers or databases.
 
 pub mod drop;
-pub mod output;
 pub mod properties;
 pub mod sensors;
 pub mod shear;

@@ -1,4 +1,4 @@
-//! Sensors: plane force sensors (seed §4.2) and displacement sensors.
+//! Sensors: plane force sensors (thesis §4.2) and displacement sensors.
 //!
 //! A force plane cuts the specimen normal to a coordinate axis; the force it reads is the sum
 //! of the forces of every bond and contact whose two particles lie on opposite sides, taken

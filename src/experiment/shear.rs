@@ -1,4 +1,4 @@
-//! The shear test (seed §4.3.1): a block between two clamp zones at its z ends; the bottom
+//! The shear test (thesis §4.3.1): a block between two clamp zones at its z ends; the bottom
 //! clamp is fixed, the top clamp moves parallel to the faces (x or y) through a smooth ramp.
 //! A force plane at mid-height reads the shear force; the shear strain comes from the mean
 //! displacements of two layers at ±¼ of the free height (away from the clamps), and from

@@ -1,4 +1,4 @@
-//! The tensile test (seed §4.3.1): the bottom clamp zone is fixed, the top clamp zone moves at
+//! The tensile test (thesis §4.3.1): the bottom clamp zone is fixed, the top clamp zone moves at
 //! a prescribed velocity reached through a smooth ramp (no shock wave), forces on clamp
 //! particles do not move them. Force planes, an extensometer over the gauge length, the
 //! clamp path and the lateral strain of the gauge section are recorded; the run stops at

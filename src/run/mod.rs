@@ -13,11 +13,12 @@ use crate::dem::{
     BondParams, Bonds, ContactLaw, ContactParams, Particles, SimParams, Simulation, Wall,
 };
 use crate::experiment::drop::{run_drop, DropSpec};
-use crate::experiment::output::{next_run_dir, write_csv, write_svg_plot};
 use crate::experiment::shear::{run_shear, ShearSpec};
 use crate::experiment::tensile::{run_tensile, Loading, TensileSpec};
+use crate::output::{next_run_dir, write_csv, Axis, Plot, Series, Unit};
 use crate::specimen::module::Module;
-use crate::specimen::packing::{pack, PackSpec};
+use crate::specimen::packing::PackSpec;
+use crate::specimen::recipe;
 use crate::specimen::shapes::{cut, Shape};
 use file::ContactLawName;
 use glam::DVec3;
@@ -60,30 +61,16 @@ fn module_and_shape(cfg: &ExperimentFile, file: &Path) -> Result<(Module, Shape)
                 aspect: s.aspect,
                 ..PackSpec::default()
             };
-            let p = pack(&spec).map_err(|e| bad(file, "specimen", e.to_string()))?;
-            Module::new(
-                p.positions,
-                p.radii,
-                [DVec3::ZERO, p.box_size],
-                json!({ "pack": spec }),
-            )
+            recipe::packed_module(&spec).map_err(|e| bad(file, "specimen", e.to_string()))?
         }
     };
-    for r in &s.rotate {
-        let (axis, deg) = r.split_once(':').ok_or_else(|| {
-            bad(
-                file,
-                "specimen.rotate",
-                format!("expected axis:degrees, got '{r}'"),
-            )
-        })?;
-        let deg: f64 = deg
-            .parse()
-            .map_err(|_| bad(file, "specimen.rotate", format!("'{deg}' is not a number")))?;
-        module
-            .rotate(axis.chars().next().unwrap_or('?'), deg)
-            .map_err(|e| bad(file, "specimen.rotate", e))?;
-    }
+    let rotations: Vec<recipe::Rotation> = s
+        .rotate
+        .iter()
+        .map(|r| r.parse())
+        .collect::<Result<_, String>>()
+        .map_err(|e| bad(file, "specimen.rotate", e))?;
+    recipe::rotate_all(&mut module, &rotations).map_err(|e| bad(file, "specimen.rotate", e))?;
     let dims: Vec<(String, f64)> = s.dims.iter().map(|(k, v)| (k.clone(), *v)).collect();
     let shape = Shape::from_name(&s.shape, &dims).map_err(|e| bad(file, "specimen.shape", e))?;
     Ok((module, shape))
@@ -118,34 +105,43 @@ fn replica_centres(module: &Module, shape: &Shape, n: usize) -> Vec<DVec3> {
 /// A sampled curve of one replica: named columns of numbers, and what to plot.
 #[derive(Clone, Debug)]
 pub struct Curve {
-    /// Column names with units.
+    /// Column names; the suffix gives the SI unit (`_pa`, `_s`, `_m`; strains by name).
     pub columns: Vec<String>,
     /// Rows of values, one per sample.
     pub rows: Vec<Vec<f64>>,
     /// Plot title.
     pub title: String,
-    /// Plot axis labels.
+    /// Plot axis quantities (the units follow from the first series' columns).
     pub axes: (String, String),
     /// Plotted series: name, x column, y column.
     pub series: Vec<(String, usize, usize)>,
 }
 
 impl Curve {
+    /// The curve's plot.
+    pub fn plot(&self) -> Plot {
+        let unit = |c: usize| Unit::of_column(&self.columns[c]);
+        let (x_unit, y_unit) = self
+            .series
+            .first()
+            .map_or((Unit::Number, Unit::Number), |s| (unit(s.1), unit(s.2)));
+        let mut plot = Plot::new(
+            &self.title,
+            Axis::new(&self.axes.0, x_unit),
+            Axis::new(&self.axes.1, y_unit),
+        );
+        for (name, x, y) in &self.series {
+            let points = self.rows.iter().map(|r| (r[*x], r[*y])).collect();
+            plot = plot.with(Series::line(name, points));
+        }
+        plot
+    }
+
     /// Write the curve as CSV and its plot as SVG.
     pub fn write(&self, csv: &Path, svg: &Path) -> std::io::Result<()> {
         let header: Vec<&str> = self.columns.iter().map(String::as_str).collect();
         write_csv(csv, &header, &self.rows)?;
-        let series: Vec<(&str, Vec<(f64, f64)>)> = self
-            .series
-            .iter()
-            .map(|(name, x, y)| {
-                (
-                    name.as_str(),
-                    self.rows.iter().map(|r| (r[*x], r[*y])).collect(),
-                )
-            })
-            .collect();
-        write_svg_plot(svg, &self.title, &self.axes.0, &self.axes.1, &series)
+        self.plot().write_svg(svg)
     }
 }
 
@@ -280,7 +276,7 @@ fn run_replica(
                 columns: vec!["time_s".into(), "height_m".into()],
                 rows: r.curve.iter().map(|(t, h)| vec![*t, *h]).collect(),
                 title: "Drop test: height of the lowest point".into(),
-                axes: ("time, s".into(), "height, m".into()),
+                axes: ("time".into(), "height of the lowest point".into()),
                 series: vec![("height".into(), 0, 1)],
             };
             let m = Measured::Drop(DropMeasured {
@@ -329,7 +325,7 @@ fn run_replica(
                     })
                     .collect(),
                 title: "Shear test".into(),
-                axes: ("shear strain".into(), "shear stress, Pa".into()),
+                axes: ("shear strain".into(), "shear stress".into()),
                 series: vec![("layers".into(), 3, 4), ("clamp path".into(), 2, 4)],
             };
             let m = Measured::Shear(ShearMeasured {
@@ -391,7 +387,7 @@ fn run_replica(
                 columns,
                 rows,
                 title: "Tensile test".into(),
-                axes: ("strain".into(), "stress, Pa".into()),
+                axes: ("strain".into(), "engineering stress".into()),
                 series: vec![("extensometer".into(), 3, 5), ("clamp path".into(), 2, 5)],
             };
             let m = Measured::Tensile(TensileMeasured {

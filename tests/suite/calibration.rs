@@ -103,7 +103,7 @@ fn options(dir: &Path) -> Options {
         out: dir.join("runs"),
         report: None,
         allow_changed_config: false,
-        quiet: true,
+        observer: None,
     }
 }
 
@@ -651,7 +651,7 @@ fn a_shear_modulus_target_is_met_through_the_shear_ratio() {
         out: d.join("runs"),
         report: None,
         allow_changed_config: false,
-        quiet: true,
+        observer: None,
     };
     let report = calibrate(&target, Some(&study_path), Some("shear"), &opts).unwrap();
     let kappa = report.parameters[0].value;
