@@ -227,23 +227,7 @@ mod tests {
     use std::path::Path;
 
     fn file() -> ExperimentFile {
-        ExperimentFile::parse(
-            r#"
-experiment = "drop"
-[specimen]
-particles = 100
-mean_radius_mm = 0.5
-shape = "sphere"
-[bond]
-search_radius = 1.1
-micro_modulus_pa = 2e11
-max_strain = 0.002
-[drop]
-height_mm = 10
-"#,
-            Path::new("x.toml"),
-        )
-        .unwrap()
+        ExperimentFile::parse(crate::run::file::MINIMAL_DROP, Path::new("x.toml")).unwrap()
     }
 
     #[test]

@@ -2,7 +2,7 @@
 //! incremental shear displacement, pair ↔ bond lookups, and the per-step force kernel.
 //!
 //! Bonds are never removed: a broken bond stays in the store with the step it broke
-//! (seed §4.1). New bonds may be appended at any time; nothing has a fixed capacity.
+//! (thesis §4.1). New bonds may be appended at any time; nothing has a fixed capacity.
 //! Constants and state are stored as structure-of-arrays, so that the kernel's SIMD loop
 //! reads and writes them in place.
 
@@ -388,7 +388,7 @@ impl Bonds {
         }
     }
 
-    /// Bond all pairs closer than `search_radius × (r_i + r_j)` (DESIGN "bond"): each bond's
+    /// Bond all pairs closer than `search_radius × (r_i + r_j)` (docs/ARCHITECTURE.md, "Interaction laws"): each bond's
     /// rest length is the distance at bonding, so the body is stress-free by construction.
     pub fn within_search_radius(
         particles: &Particles,
@@ -731,7 +731,7 @@ impl Block {
         }
     }
 
-    /// The bond law (seed §4.1.2; DESIGN "Interaction laws") on the lanes of `bonds` (at
+    /// The bond law (thesis §4.1.2; docs/ARCHITECTURE.md, "Interaction laws") on the lanes of `bonds` (at
     /// most BLOCK). Updates the shear displacements and break steps in place: a bond already
     /// broken keeps zero force and zero shear displacement; one whose strain first exceeds
     /// the limit gets `broken = step`. Returns the number of bonds that broke.
@@ -757,7 +757,7 @@ impl Block {
             let (nx, ny, nz) = (self.dx[t] * inv_d, self.dy[t] * inv_d, self.dz[t] * inv_d);
             let l0 = l0s[t];
             let stretch = d - l0;
-            // Relative velocity of the contact points (seed eq. 2.21–2.22):
+            // Relative velocity of the contact points (thesis eq. 2.21–2.22):
             // v_rel = v_i − v_j − (r_i ω_i + r_j ω_j) × n.
             let (sx, sy, sz) = (self.sx[t], self.sy[t], self.sz[t]);
             let vx = self.vx[t] - (sy * nz - sz * ny);

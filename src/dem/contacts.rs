@@ -180,7 +180,7 @@ pub(crate) struct ContactForce {
 
 /// Evaluate the contact law for overlap `delta > 0` along `n` (pointing to the first body),
 /// relative contact-point velocity `v_rel` (first minus second), updating the tangential
-/// spring `xi` and slip state (seed eq. 2.20, 2.24, 2.31).
+/// spring `xi` and slip state (thesis eq. 2.20, 2.24, 2.31).
 #[inline]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn contact_force(

@@ -2,7 +2,7 @@
 
 use glam::DVec3;
 
-/// Parameters of the bond law (seed §4.1.2, DESIGN "Interaction laws").
+/// Parameters of the bond law (thesis §4.1.2, docs/ARCHITECTURE.md, "Interaction laws").
 ///
 /// Stiffness is given scale-free as a micro-modulus: `k_t = E_b · A / L0` with
 /// `A = π r̄²`, `r̄ = (r_i + r_j) / 2`, `L0` the bond rest length, so that a calibrated
@@ -11,7 +11,7 @@ use glam::DVec3;
 pub struct BondParams {
     /// Micro-modulus `E_b` of the tension spring, Pa.
     pub micro_modulus: f64,
-    /// `k_c / k_t`: compression stiffness relative to tension stiffness (seed: "Druckfeder").
+    /// `k_c / k_t`: compression stiffness relative to tension stiffness (thesis: "Druckfeder").
     pub compression_ratio: f64,
     /// `κ = k_s / k_t`: stiffness of the incremental shear spring relative to `k_t`.
     pub shear_ratio: f64,
@@ -41,7 +41,7 @@ impl Default for BondParams {
 /// Normal force law of unbonded contacts.
 #[derive(Clone, Debug, PartialEq)]
 pub enum ContactLaw {
-    /// Linear spring-dashpot (seed eq. 2.20): `k_n = E_c · A / (r_i + r_j)` with
+    /// Linear spring-dashpot (thesis eq. 2.20): `k_n = E_c · A / (r_i + r_j)` with
     /// `A = π r̄²`; tangential spring `k_t = tangential_ratio · k_n`. Against a rigid wall the
     /// length is `r_i` (the wall does not deform).
     Linear {
@@ -51,7 +51,7 @@ pub enum ContactLaw {
         /// tangential periods of a solid sphere).
         tangential_ratio: f64,
     },
-    /// Hertz–Mindlin (seed eq. 2.29): `F_n = 4/3 E* √R* δ^{3/2}`, `k_t = 8 G* √(R* δ)`,
+    /// Hertz–Mindlin (thesis eq. 2.29): `F_n = 4/3 E* √R* δ^{3/2}`, `k_t = 8 G* √(R* δ)`,
     /// viscoelastic damping `γ = 2 ζ √(k_n(δ) m*)` with `k_n(δ) = 2 E* √(R* δ)`.
     Hertz {
         /// Young's modulus of the particle material, Pa.
@@ -73,7 +73,7 @@ pub struct ContactParams {
     /// Hertz law this is `F = ρ (δ^{3/2} + (3/2) A √δ δ̇)`, whose restitution falls with the
     /// impact speed as `1 − e ∝ v^{1/5}`; with the linear law it is a constant-γ dashpot.
     pub viscoelastic_time: Option<f64>,
-    /// Static Coulomb friction coefficient μ_s (seed eq. 2.31).
+    /// Static Coulomb friction coefficient μ_s (thesis eq. 2.31).
     pub static_friction: f64,
     /// Dynamic (sliding) Coulomb friction coefficient μ_d ≤ μ_s.
     pub dynamic_friction: f64,

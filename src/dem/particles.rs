@@ -4,7 +4,7 @@
 use glam::DVec3;
 
 /// Motion group of a particle: 0 is free, any other value a kinematic group whose velocity
-/// is prescribed (clamps; seed §4.3.1: forces on clamp particles do not move them).
+/// is prescribed (clamps; thesis §4.3.1: forces on clamp particles do not move them).
 pub type Group = u16;
 
 /// The free group.

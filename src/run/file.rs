@@ -560,11 +560,9 @@ impl ExperimentFile {
     }
 }
 
+/// A small valid drop-test file, for tests of the layers that build on experiment files.
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    const MINIMAL: &str = r#"
+pub(crate) const MINIMAL_DROP: &str = r#"
 experiment = "drop"
 [specimen]
 particles = 100
@@ -578,6 +576,12 @@ max_strain = 0.002
 [drop]
 height_mm = 10
 "#;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MINIMAL: &str = MINIMAL_DROP;
 
     fn parse(text: &str) -> Result<ExperimentFile, ConfigError> {
         ExperimentFile::parse(text, Path::new("x.toml"))

@@ -6,7 +6,7 @@
 //! 2006) of a harmonic overlap energy. The growth step adapts to how hard the relaxation
 //! was, and the process stops at the target solid fraction with every overlap below a
 //! tolerance. A periodic box has no walls, so the packing is homogeneous right up to the
-//! module faces (no wall layering, no stress gradient as with the seed's pouring, §5.2).
+//! module faces (no wall layering, no stress gradient as with the thesis's pouring, §5.2).
 //!
 //! Everything runs in units of the mean radius and is bit-for-bit reproducible for a seed,
 //! for any number of threads.
@@ -23,7 +23,7 @@ pub struct PackSpec {
     pub particles: usize,
     /// Mean radius r̄, m.
     pub mean_radius: f64,
-    /// Half-width of the uniform radius distribution relative to r̄ (0.05 = ±5 %, the seed's).
+    /// Half-width of the uniform radius distribution relative to r̄ (0.05 = ±5 %, the thesis's).
     pub spread: f64,
     /// Random seed.
     pub seed: u64,

@@ -1,7 +1,7 @@
 //! Standard specimen shapes as inside-tests, and cutting them out of a module.
 //!
 //! Every shape is centred at the origin of its own frame with its long axis along z. A
-//! sphere belongs to the specimen when its centre is inside the contour (seed ch. 3).
+//! sphere belongs to the specimen when its centre is inside the contour (thesis ch. 3).
 //! Dimensions are metres; the `_mm` keys of [`Shape::from_name`] take millimetres.
 
 use super::module::Module;
@@ -34,8 +34,8 @@ pub enum Notch {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "shape", rename_all = "kebab-case")]
 pub enum Shape {
-    /// DIN 50125 form B round bar (seed §3.1): diameter `d`, head height `h`, fillet radius
-    /// `r`, head diameter `b`, parallel length `lc` (default 6 d, the seed's [mp−3d, mp+3d]).
+    /// DIN 50125 form B round bar (thesis §3.1): diameter `d`, head height `h`, fillet radius
+    /// `r`, head diameter `b`, parallel length `lc` (default 6 d, the thesis's [mp−3d, mp+3d]).
     Din50125B {
         /// Gauge diameter d, m.
         d: f64,
@@ -51,7 +51,7 @@ pub enum Shape {
     /// ISO 527 dog-bone in the y–z plane, thickness along x: overall length `l3`, narrow
     /// parallel length `l1`, narrow width `b1`, end width `b2`, fillet radius `r1` at the
     /// narrow part and, if given, a second radius `r2` meeting it tangentially (type 5,
-    /// seed eq. 3.3–3.7); thickness `a`.
+    /// thesis eq. 3.3–3.7); thickness `a`.
     Dogbone {
         /// Overall length, m.
         l3: f64,
@@ -190,7 +190,7 @@ impl Shape {
                 }
             }
             "iso527-5" | "dogbone" => {
-                // The seed's type 5 (§3.2): l 115, ls 33, b 6, bk 25, r1 14, r2 25, a 5 (mm).
+                // The thesis's type 5 (§3.2): l 115, ls 33, b 6, bk 25, r1 14, r2 25, a 5 (mm).
                 let v = parse_dims(
                     name,
                     dims,
@@ -427,7 +427,7 @@ impl Shape {
         let c1 = (0.5 * b1 + r1, z1);
         if r2 > 0.0 {
             // Two circles meeting tangentially on the line between their centres
-            // (seed eq. 3.3–3.7): concave r1 next to the narrow part, convex r2 next to
+            // (thesis eq. 3.3–3.7): concave r1 next to the narrow part, convex r2 next to
             // the end.
             let z2 = self.dogbone_transition_end();
             let c2 = (0.5 * b2 - r2, z2);

@@ -1,4 +1,4 @@
-//! Bond failure (seed §4.1.2): a bond breaks in the step its tensile strain first exceeds
+//! Bond failure (thesis §4.1.2): a bond breaks in the step its tensile strain first exceeds
 //! ε_max, stays in the store with that step, and a rerun breaks the same bonds at the same
 //! steps. Plus bit-identical results for 1 and 2 threads.
 

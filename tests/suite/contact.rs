@@ -1,4 +1,4 @@
-//! Contact law against analytic collision results (seed eq. 2.20, 2.24–2.27).
+//! Contact law against analytic collision results (thesis eq. 2.20, 2.24–2.27).
 
 use crate::util::{rel, unbonded};
 use demcal::dem::{ContactLaw, ContactParams};

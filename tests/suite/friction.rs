@@ -1,4 +1,4 @@
-//! Oblique impact of a sphere on a wall with Coulomb friction (seed eq. 2.24, 2.31): the
+//! Oblique impact of a sphere on a wall with Coulomb friction (thesis eq. 2.24, 2.31): the
 //! tangential force never exceeds μ|F_n|; the contact slides throughout when
 //! v_t > (7/2) μ (1 + e) v_n (rigid-body impact of a solid sphere) and sticks otherwise.
 

@@ -126,7 +126,7 @@ fn block(size: DVec3) -> Module {
     )
 }
 
-/// The DIN 50125 form B contour written out from its definition (seed §3.1, eq. 3.2):
+/// The DIN 50125 form B contour written out from its definition (thesis §3.1, eq. 3.2):
 /// parallel part of diameter d over ±lc/2, fillet circles of radius r tangent to it, heads
 /// of diameter b and height h.
 fn din_radius(z: f64, d: f64, h: f64, r: f64, b: f64, lc: f64) -> Option<f64> {
