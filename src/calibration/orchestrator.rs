@@ -198,7 +198,10 @@ impl Orchestrator {
                         None => Err(format!("trial {} has unreadable residuals", t.id)),
                     }
                 } else {
-                    Err(t.error.clone().unwrap_or_else(|| "failed".into()))
+                    Err(t
+                        .error
+                        .clone()
+                        .unwrap_or_else(|| "failed without a stored reason".into()))
                 };
                 let result = Evaluated { residuals };
                 self.observer.trial_done(&TrialDone {

@@ -120,18 +120,20 @@ impl Param {
     /// validation), so that no trial is refused for its parameters. `lo` is exclusive where
     /// the value must be positive.
     pub fn admissible(self) -> Admissible {
+        use crate::run::file::limits;
         use Param::*;
+        let closed = |(lo, hi): (f64, f64)| Admissible::Closed(lo, hi);
         match self {
             BondMicroModulus
             | BondCompressionRatio
             | BondMaxStrain
             | ContactModulus
             | ContactViscoelasticTime => Admissible::Positive,
-            BondShearRatio => Admissible::Closed(0.0, 10.0),
-            BondDampingRatio => Admissible::Closed(0.0, 1.0),
-            BondSearchRadius => Admissible::Closed(1.0, 3.0),
-            ContactDampingRatio => Admissible::Closed(0.0, 0.99),
-            ContactFriction => Admissible::Closed(0.0, 10.0),
+            BondShearRatio => closed(limits::SHEAR_RATIO),
+            BondDampingRatio => closed(limits::BOND_DAMPING_RATIO),
+            BondSearchRadius => closed(limits::SEARCH_RADIUS),
+            ContactDampingRatio => closed(limits::CONTACT_DAMPING_RATIO),
+            ContactFriction => closed(limits::FRICTION),
         }
     }
 

@@ -1,6 +1,7 @@
 //! Target materials (`targets/*.json`): what the calibrated model must reproduce, with the
 //! source of every number. Validated on load; every error names the file and the field.
 
+use crate::run::check::{positive, FieldError};
 use crate::run::{ConfigError, ExperimentKind, Property};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -293,51 +294,60 @@ impl Target {
             };
             err(field, message)
         })?;
-        target.validate().map_err(|(f, m)| err(f, m))?;
+        target.validate().map_err(|e| e.in_file(path, ""))?;
         Ok(target)
     }
 
-    fn validate(&self) -> Result<(), (String, String)> {
-        let positive = |field: &str, v: f64| {
-            if v > 0.0 && v.is_finite() {
-                Ok(())
-            } else {
-                Err((field.to_string(), format!("must be positive, got {v}")))
-            }
-        };
+    fn validate(&self) -> Result<(), FieldError> {
         let restitution = |field: &str, e: f64| {
             if e > 0.0 && e <= 1.0 {
                 Ok(())
             } else {
-                Err((field.to_string(), format!("must be in (0, 1], got {e}")))
+                Err(FieldError::new(
+                    field,
+                    format!("must be in (0, 1], got {e}"),
+                ))
+            }
+        };
+        let weight = |field: String, w: f64| {
+            if w >= 0.0 && w.is_finite() {
+                Ok(())
+            } else {
+                Err(FieldError::new(
+                    field,
+                    format!("must be zero or positive, got {w}"),
+                ))
             }
         };
         if self.material.trim().is_empty() {
-            return Err(("material".into(), "must not be empty".into()));
+            return Err(FieldError::new("material", "must not be empty"));
         }
         if self.source.trim().is_empty() {
-            return Err(("source".into(), "name where the numbers come from".into()));
+            return Err(FieldError::new(
+                "source",
+                "name where the numbers come from",
+            ));
         }
         positive("density_kg_per_m3", self.density_kg_per_m3)?;
         if self.tensile.is_none() && self.rebound.is_none() && self.shear.is_none() {
-            return Err((
-                "tensile".into(),
-                "a target needs tensile, shear or rebound data".into(),
+            return Err(FieldError::new(
+                "tensile",
+                "a target needs tensile, shear or rebound data",
             ));
         }
         if let Some(t) = &self.tensile {
             if t.youngs_modulus_pa.is_none() {
-                return Err((
-                    "tensile.youngs_modulus_pa".into(),
-                    "missing: the tensile target needs E".into(),
+                return Err(FieldError::new(
+                    "tensile.youngs_modulus_pa",
+                    "missing: the tensile target needs E",
                 ));
             }
         }
         if let Some(s) = &self.shear {
             if s.quantities().is_empty() {
-                return Err((
-                    "shear".into(),
-                    "give shear_modulus_pa or shear_strength_pa".into(),
+                return Err(FieldError::new(
+                    "shear",
+                    "give shear_modulus_pa or shear_strength_pa",
                 ));
             }
         }
@@ -345,7 +355,7 @@ impl Target {
             let f = format!("{}.{}", property.experiment(), property.key());
             if property == Property::PoissonRatio {
                 if !(q.value > -1.0 && q.value < 0.5) {
-                    return Err((
+                    return Err(FieldError::new(
                         format!("{f}.value"),
                         format!("must be in (-1, 0.5), got {}", q.value),
                     ));
@@ -354,12 +364,7 @@ impl Target {
                 positive(&format!("{f}.value"), q.value)?;
             }
             positive(&format!("{f}.tolerance"), q.tolerance)?;
-            if !(q.weight >= 0.0 && q.weight.is_finite()) {
-                return Err((
-                    format!("{f}.weight"),
-                    format!("must be zero or positive, got {}", q.weight),
-                ));
-            }
+            weight(format!("{f}.weight"), q.weight)?;
         }
         if let Some(r) = &self.rebound {
             let forms = [
@@ -371,23 +376,18 @@ impl Target {
             .filter(|x| **x)
             .count();
             if forms != 1 {
-                return Err((
-                    "rebound".into(),
-                    "give exactly one of restitution, curve, apex_heights_m".into(),
+                return Err(FieldError::new(
+                    "rebound",
+                    "give exactly one of restitution, curve, apex_heights_m",
                 ));
             }
             positive("rebound.tolerance", r.tolerance)?;
-            if !(r.weight >= 0.0 && r.weight.is_finite()) {
-                return Err((
-                    "rebound.weight".into(),
-                    format!("must be zero or positive, got {}", r.weight),
-                ));
-            }
+            weight("rebound.weight".into(), r.weight)?;
             match r.form() {
                 Rebound::Constant(e) => restitution("rebound.restitution", e)?,
                 Rebound::Curve(points) => {
                     if points.is_empty() {
-                        return Err(("rebound.curve".into(), "has no points".into()));
+                        return Err(FieldError::new("rebound.curve", "has no points"));
                     }
                     for (i, p) in points.iter().enumerate() {
                         positive(
@@ -399,20 +399,20 @@ impl Target {
                 }
                 Rebound::Apexes(h0, apexes) => {
                     let Some(h0) = r.drop_height_m.map(|_| h0) else {
-                        return Err((
-                            "rebound.drop_height_m".into(),
-                            "missing: apex heights need the drop height".into(),
+                        return Err(FieldError::new(
+                            "rebound.drop_height_m",
+                            "missing: apex heights need the drop height",
                         ));
                     };
                     positive("rebound.drop_height_m", h0)?;
                     if apexes.is_empty() {
-                        return Err(("rebound.apex_heights_m".into(), "is empty".into()));
+                        return Err(FieldError::new("rebound.apex_heights_m", "is empty"));
                     }
                     let mut previous = h0;
                     for (i, h) in apexes.iter().enumerate() {
                         positive(&format!("rebound.apex_heights_m[{i}]"), *h)?;
                         if *h >= previous {
-                            return Err((
+                            return Err(FieldError::new(
                                 format!("rebound.apex_heights_m[{i}]"),
                                 format!("{h} m is not below the height before it ({previous} m)"),
                             ));
@@ -422,9 +422,9 @@ impl Target {
                 }
             }
             if r.drop_height_m.is_some() && r.apex_heights_m.is_none() {
-                return Err((
-                    "rebound.drop_height_m".into(),
-                    "only goes with apex_heights_m".into(),
+                return Err(FieldError::new(
+                    "rebound.drop_height_m",
+                    "only goes with apex_heights_m",
                 ));
             }
         }

@@ -450,6 +450,21 @@ fn yes() -> bool {
     true
 }
 
+/// The ranges that validation accepts for the bounded micro-parameters (inclusive), shared
+/// with the calibration layer's parameter list so that no trial is refused for its values.
+pub mod limits {
+    /// Bond search radius factor: at least touching, at most three diameters.
+    pub const SEARCH_RADIUS: (f64, f64) = (1.0, 3.0);
+    /// Bond shear-to-normal stiffness ratio κ.
+    pub const SHEAR_RATIO: (f64, f64) = (0.0, 10.0);
+    /// Bond damping ratio ζ (up to critical).
+    pub const BOND_DAMPING_RATIO: (f64, f64) = (0.0, 1.0);
+    /// Contact damping ratio ζ (below critical).
+    pub const CONTACT_DAMPING_RATIO: (f64, f64) = (0.0, 0.99);
+    /// Coulomb friction μ.
+    pub const FRICTION: (f64, f64) = (0.0, 10.0);
+}
+
 impl ExperimentFile {
     /// Read and validate an experiment file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
@@ -501,11 +516,16 @@ impl ExperimentFile {
             self.material.density_kg_per_m3,
         )?;
         let b = &self.bond;
-        within("bond.search_radius", b.search_radius, 1.0, 3.0)?;
+        let range = |field: &str, v: f64, (lo, hi): (f64, f64)| within(field, v, lo, hi);
+        range("bond.search_radius", b.search_radius, limits::SEARCH_RADIUS)?;
         positive("bond.micro_modulus_pa", b.micro_modulus_pa)?;
         positive("bond.compression_ratio", b.compression_ratio)?;
-        within("bond.shear_ratio", b.shear_ratio, 0.0, 10.0)?;
-        within("bond.damping_ratio", b.damping_ratio, 0.0, 1.0)?;
+        range("bond.shear_ratio", b.shear_ratio, limits::SHEAR_RATIO)?;
+        range(
+            "bond.damping_ratio",
+            b.damping_ratio,
+            limits::BOND_DAMPING_RATIO,
+        )?;
         positive("bond.max_strain", b.max_strain)?;
         let c = &self.contact;
         if let Some(m) = c.modulus_pa {
@@ -515,8 +535,12 @@ impl ExperimentFile {
         if let Some(a) = c.viscoelastic_time_s {
             positive("contact.viscoelastic_time_s", a)?;
         }
-        within("contact.damping_ratio", c.damping_ratio, 0.0, 0.99)?;
-        within("contact.friction", c.friction, 0.0, 10.0)?;
+        range(
+            "contact.damping_ratio",
+            c.damping_ratio,
+            limits::CONTACT_DAMPING_RATIO,
+        )?;
+        range("contact.friction", c.friction, limits::FRICTION)?;
         let e = &self.engine;
         within("engine.safety_factor", e.safety_factor, 1e-6, 1.0)?;
         within("engine.local_damping", e.local_damping, 0.0, 0.99)?;
