@@ -351,10 +351,8 @@ impl progress::Observer for Bar {
             }
         }
     }
-}
 
-impl Drop for Bar {
-    fn drop(&mut self) {
+    fn study_finished(&self) {
         if let Some((bar, _)) = self.bar.lock().expect("lock").take() {
             bar.finish_and_clear();
         }

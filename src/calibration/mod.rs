@@ -260,6 +260,8 @@ fn drive(
         .join()
         .unwrap_or_else(|_| Err("the optimiser panicked".into()))
     });
+    // The optimiser is done: the report's own trials (a Jacobian for Nelder–Mead) follow.
+    orchestrator.observer().study_finished();
     let (best_u, reason, jacobian) = match outcome {
         Ok(x) => x,
         Err(e) => {

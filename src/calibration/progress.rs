@@ -68,6 +68,8 @@ pub trait Observer: Send + Sync {
     fn study_started(&self, _study: &StudyStart) {}
     /// A trial finished.
     fn trial_done(&self, _trial: &TrialDone) {}
+    /// The optimiser stopped (trials for the report may still follow).
+    fn study_finished(&self) {}
 }
 
 /// The observer used when none is given: `tracing` events at info level.
