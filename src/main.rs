@@ -428,10 +428,11 @@ fn pack_command(a: PackArgs) -> Result<(), Failure> {
             a.spread
         )));
     }
+    let aspect = parse_vec3("--aspect", &a.aspect)?;
     let module = match a.lattice {
-        Some(kind) => recipe::lattice_module(kind, a.particles, a.mean_radius),
+        Some(kind) => recipe::lattice_module(kind, a.particles, a.mean_radius, aspect.to_array())
+            .map_err(|e| bad(format!("--{e}")))?,
         None => {
-            let aspect = parse_vec3("--aspect", &a.aspect)?;
             let spec = PackSpec {
                 particles: a.particles,
                 mean_radius: a.mean_radius,

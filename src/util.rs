@@ -1,5 +1,6 @@
 //! Small deterministic helpers shared by every layer: a seeded random number generator,
-//! reductions whose result does not depend on the number of threads, and Morton ordering.
+//! reductions whose result does not depend on the number of threads, Morton ordering, and
+//! the memory check that refuses sizes the machine cannot hold.
 
 use glam::DVec3;
 use rayon::prelude::*;
@@ -8,6 +9,36 @@ use rayon::prelude::*;
 /// on the input length, never on the thread pool, so the sums are bit-identical for any number
 /// of threads.
 pub const REDUCTION_CHUNK: usize = 4096;
+
+/// Peak memory of the whole program per sphere, bytes: packing plus engine arrays measured at
+/// 0.68 KiB a sphere at 100 000 spheres (docs/performance.md), with a margin for contacts.
+pub const BYTES_PER_SPHERE: u64 = 1024;
+
+/// Memory available to this process, bytes (`MemAvailable` of /proc/meminfo where there is
+/// one; else none, and only the address-space limit applies).
+pub fn available_memory_bytes() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024)
+}
+
+/// Refuse to make `count` items of `bytes_each` bytes when they would not fit in the memory
+/// available (or overflow the address space), with the estimate in the message, instead of
+/// letting the allocation abort the program.
+pub fn check_memory(what: &str, count: u64, bytes_each: u64) -> Result<(), String> {
+    let gib = |b: f64| b / (1u64 << 30) as f64;
+    let needed = count as f64 * bytes_each as f64;
+    let limit = available_memory_bytes().map_or(isize::MAX as f64, |b| b as f64);
+    if needed > limit {
+        return Err(format!(
+            "{count} {what} need about {:.1} GiB; this machine has {:.1} GiB available",
+            gib(needed),
+            gib(limit)
+        ));
+    }
+    Ok(())
+}
 
 /// Sum `f(i)` for `i in 0..n`, bit-identically for any thread count (fixed chunks, each summed
 /// in order, chunk sums added in order).

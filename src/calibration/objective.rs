@@ -270,9 +270,7 @@ impl Objective {
                     .or(estimate)
                     .or_else(in_file)
                     .unwrap_or(0.5 * (p.min + p.max));
-                // Strictly inside the bounds.
-                let margin = 1e-3 * (p.max - p.min);
-                v.clamp(p.min + margin, p.max - margin)
+                strictly_inside(v, p)
             })
             .collect()
     }
@@ -371,6 +369,23 @@ impl Objective {
             });
         }
         Ok(())
+    }
+}
+
+/// `v` moved strictly inside the bounds of `p`, by a thousandth of the range measured on the
+/// parameter's own scale (for a log-scaled one, a thousandth of the decades).
+fn strictly_inside(v: f64, p: &super::study::Parameter) -> f64 {
+    use super::param::Scale;
+    match p.scale.unwrap_or(p.name.default_scale()) {
+        Scale::Log => {
+            let (lo, hi) = (p.min.ln(), p.max.ln());
+            let margin = 1e-3 * (hi - lo);
+            v.clamp((lo + margin).exp(), (hi - margin).exp())
+        }
+        Scale::Linear => {
+            let margin = 1e-3 * (p.max - p.min);
+            v.clamp(p.min + margin, p.max - margin)
+        }
     }
 }
 
@@ -499,6 +514,32 @@ fn rebound_residuals(
 #[cfg(test)]
 mod tests {
     use super::interpolate;
+
+    #[test]
+    fn start_values_keep_their_margin_on_the_parameters_scale() {
+        use crate::calibration::param::{Param, Scale};
+        use crate::calibration::study::Parameter;
+        let p = |name, min, max, scale| Parameter {
+            name,
+            min,
+            max,
+            start: None,
+            scale: Some(scale),
+            when: None,
+            experiments: None,
+        };
+        // Rm / E of a steel (288 MPa / 210 GPa) lies near the lower bound of a strain limit
+        // spanning 1e-4 … 0.05: a margin of a thousandth of the decades leaves it alone,
+        // where a linear one moved it to 1.5e-4.
+        let strain = p(Param::BondMaxStrain, 1e-4, 0.05, Scale::Log);
+        let v = 288e6 / 210e9;
+        assert_eq!(super::strictly_inside(v, &strain), v);
+        let lowest = super::strictly_inside(1e-4, &strain);
+        assert!(lowest > 1e-4 && lowest < 1.01e-4, "{lowest}");
+        let friction = p(Param::ContactFriction, 0.0, 1.0, Scale::Linear);
+        assert_eq!(super::strictly_inside(1.0, &friction), 0.999);
+        assert_eq!(super::strictly_inside(0.5, &friction), 0.5);
+    }
 
     #[test]
     fn interpolation_is_linear_and_flat_beyond_the_ends() {

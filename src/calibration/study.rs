@@ -558,6 +558,12 @@ clamp_length_mm = 1.5
                 "parameter[0].name",
             ),
             ("max = 2.0", "max = 20.0", "parameter[0].max"),
+            // Bounds whose range overflows are refused before anything is written.
+            (
+                "min = 0.1\nmax = 2.0",
+                "min = -1e308\nmax = 1e308",
+                "parameter[0].min",
+            ),
             (
                 "\"bond.max_strain\" = 0.004",
                 "\"bond.hue\" = 1",

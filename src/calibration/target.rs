@@ -366,6 +366,18 @@ impl Target {
             positive(&format!("{f}.tolerance"), q.tolerance)?;
             weight(format!("{f}.weight"), q.weight)?;
         }
+        let fitted = self.quantities().iter().any(|(_, q)| q.weight > 0.0)
+            || self.rebound.as_ref().is_some_and(|r| r.weight > 0.0);
+        if !fitted {
+            let field = match self.quantities().first() {
+                Some((p, _)) => format!("{}.{}.weight", p.experiment(), p.key()),
+                None => "rebound.weight".into(),
+            };
+            return Err(FieldError::new(
+                field,
+                "every quantity has weight 0: the target gives nothing to fit",
+            ));
+        }
         if let Some(r) = &self.rebound {
             let forms = [
                 r.restitution.is_some(),
@@ -497,6 +509,12 @@ mod tests {
             (
                 r#"{"material":"m","source":"s","density_kg_per_m3":7850}"#,
                 "tensile",
+            ),
+            (
+                r#"{"material":"m","source":"s","density_kg_per_m3":7850,
+                    "tensile":{"youngs_modulus_pa":{"value":2e11,"weight":0}},
+                    "rebound":{"source":"s","restitution":0.9,"weight":0}}"#,
+                "tensile.youngs_modulus_pa.weight",
             ),
         ] {
             let e = parse(json).unwrap_err();

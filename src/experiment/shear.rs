@@ -125,7 +125,7 @@ pub fn extract(curve: &[ShearSample], spec: &ShearSpec) -> ShearProperties {
     let elastic = if intact >= 2 {
         &curve[..intact]
     } else {
-        &curve[..=peak.min(curve.len().saturating_sub(1))]
+        &curve[..(peak + 1).min(curve.len())]
     };
     let top = elastic.iter().map(|s| s.stress_pa).fold(0.0, f64::max);
     let window = (spec.modulus_window.0 * top, spec.modulus_window.1 * top);

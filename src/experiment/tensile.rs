@@ -246,7 +246,7 @@ pub fn extract(curve: &[TensileSample], spec: &TensileSpec) -> TensileProperties
     let peak = peak_index(&stresses);
     let rm = curve.get(peak).map_or(0.0, |s| s.stress_pa);
     let window = (spec.modulus_window.0 * rm, spec.modulus_window.1 * rm);
-    let rising = &curve[..=peak.min(curve.len().saturating_sub(1))];
+    let rising = &curve[..(peak + 1).min(curve.len())];
     let fit = |x: fn(&TensileSample) -> f64, y: fn(&TensileSample) -> f64| {
         window_slope(rising, |s| s.stress_pa, window, x, y)
     };
@@ -279,5 +279,56 @@ pub fn extract(curve: &[TensileSample], spec: &TensileSpec) -> TensileProperties
         },
         sensor_disagreement: disagreement,
         quasi_static: disagreement < 0.02,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn loading() -> Loading {
+        Loading {
+            velocity: DVec3::new(0.0, 0.0, 0.1),
+            ramp_time: 0.0,
+            sample_every: 10,
+            max_steps: 1,
+            stop_fraction: 0.3,
+            max_strain: 0.01,
+            frames: None,
+        }
+    }
+
+    #[test]
+    fn curves_with_no_or_one_sample_give_no_properties_and_no_panic() {
+        let spec = TensileSpec {
+            clamp_length: 1e-3,
+            gauge_length: 1e-2,
+            area: 1e-5,
+            sensors: vec![0.0],
+            modulus_window: (0.1, 0.5),
+            loading: loading(),
+        };
+        let p = extract(&[], &spec);
+        assert!(p.youngs_modulus_pa.is_nan() && p.strain_at_break.is_none());
+        let one = TensileSample {
+            time_s: 0.0,
+            clamp_displacement_m: 0.0,
+            clamp_strain: 0.0,
+            strain: 0.0,
+            lateral_strain: 0.0,
+            forces_n: vec![0.0],
+            stress_pa: 0.0,
+            broken_bonds: 0,
+        };
+        assert!(extract(&[one], &spec).youngs_modulus_pa.is_nan());
+        let shear = crate::experiment::shear::ShearSpec {
+            clamp_length: 1e-3,
+            area: 1e-5,
+            modulus_window: (0.1, 1.0),
+            loading: loading(),
+        };
+        assert!(crate::experiment::shear::extract(&[], &shear)
+            .shear_modulus_pa
+            .is_nan());
     }
 }

@@ -450,6 +450,9 @@ fn yes() -> bool {
     true
 }
 
+/// The most replicas a file may ask for.
+pub const MAX_REPLICAS: usize = 1000;
+
 /// The ranges that validation accepts for the bounded micro-parameters (inclusive), shared
 /// with the calibration layer's parameter list so that no trial is refused for its values.
 pub mod limits {
@@ -511,6 +514,13 @@ impl ExperimentFile {
         }
         within("specimen.spread", s.spread, 0.0, 0.99)?;
         at_least("specimen.replicas", s.replicas as u64, 1)?;
+        // Far beyond the thesis's five; a bound keeps a typo from sizing an allocation.
+        if s.replicas > MAX_REPLICAS {
+            return Err(FieldError::new(
+                "specimen.replicas",
+                format!("at most {MAX_REPLICAS}, got {}", s.replicas),
+            ));
+        }
         positive(
             "material.density_kg_per_m3",
             self.material.density_kg_per_m3,
@@ -561,6 +571,8 @@ impl ExperimentFile {
                 within("tensile.stop_fraction", t.stop_fraction, 0.0, 1.0)?;
                 positive("tensile.max_strain", t.max_strain)?;
                 at_least("tensile.sample_every", t.sample_every, 1)?;
+                // Fewer steps than three samples give no curve to take properties from.
+                at_least("tensile.max_steps", t.max_steps, 3 * t.sample_every)?;
             }
             Experiment::Shear(t) => {
                 let v = t.velocity_m_per_s;
@@ -574,6 +586,7 @@ impl ExperimentFile {
                 within("shear.stop_fraction", t.stop_fraction, 0.0, 1.0)?;
                 positive("shear.max_strain", t.max_strain)?;
                 at_least("shear.sample_every", t.sample_every, 1)?;
+                at_least("shear.max_steps", t.max_steps, 3 * t.sample_every)?;
             }
             Experiment::Drop(d) => {
                 positive("drop.height_mm", d.height_mm)?;

@@ -57,10 +57,17 @@ pub fn lattice_positions(kind: LatticeKind, cells: [usize; 3], r: f64) -> Vec<DV
 
 /// Cells per axis of a roughly cubic lattice holding about `n` spheres.
 pub fn cells_for(kind: LatticeKind, n: usize) -> [usize; 3] {
+    cells_for_box(kind, n, [1.0, 1.0, 1.0])
+}
+
+/// Unit cells along x, y, z for about `n` spheres in a box with side ratios `aspect`
+/// (positive; at least one cell along each axis).
+pub fn cells_for_box(kind: LatticeKind, n: usize, aspect: [f64; 3]) -> [usize; 3] {
     let per_cell = match kind {
         LatticeKind::Sc => 1.0,
         LatticeKind::Fcc => 4.0,
     };
-    let c = ((n as f64 / per_cell).cbrt().round() as usize).max(1);
-    [c, c, c]
+    let mean = (aspect[0] * aspect[1] * aspect[2]).cbrt();
+    let c = (n as f64 / per_cell).cbrt();
+    aspect.map(|a| ((c * a / mean).round() as usize).max(1))
 }

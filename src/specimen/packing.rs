@@ -109,6 +109,33 @@ impl PackSpec {
                 self.aspect
             ));
         }
+        crate::util::check_memory(
+            "spheres",
+            self.particles as u64,
+            crate::util::BYTES_PER_SPHERE,
+        )
+        .map_err(|e| PackError::Invalid(format!("particles: {e}")))?;
+        // The periodic box's shortest side must hold two of the largest spheres' interaction
+        // ranges (minimum image); in logs, so that an extreme ratio does not overflow.
+        let r_max = 1.0 + self.spread;
+        let ln_volume =
+            (self.particles as f64 * 4.0 / 3.0 * std::f64::consts::PI / BOX_FRACTION).ln();
+        let ln_product: f64 = self.aspect.iter().map(|a| a.ln()).sum();
+        let shortest = self
+            .aspect
+            .iter()
+            .map(|a| (a.ln() + (ln_volume - ln_product) / 3.0).exp())
+            .fold(f64::INFINITY, f64::min);
+        if shortest < 4.0 * r_max {
+            return bad(format!(
+                "aspect: {:?} makes the box's shortest side {shortest:.3} mean radii for {} \
+                 spheres; the periodic packing needs at least {:.1} (a milder aspect or more \
+                 particles)",
+                self.aspect,
+                self.particles,
+                4.0 * r_max
+            ));
+        }
         if !(self.target_fraction > 0.0 && self.target_fraction < 0.66) {
             return bad(format!(
                 "fraction: must be in (0, 0.66), got {}",

@@ -2,7 +2,7 @@
 //! random packing or a lattice), rotate it about its centre, and cut a shape out of it.
 //! Each step records itself in the module's history.
 
-use super::lattice::{cells_for, lattice_positions, LatticeKind};
+use super::lattice::{cells_for_box, lattice_positions, LatticeKind};
 use super::module::Module;
 use super::packing::{pack, PackError, PackSpec};
 use glam::DVec3;
@@ -21,9 +21,28 @@ pub fn packed_module(spec: &PackSpec) -> Result<Module, PackError> {
 }
 
 /// A module of touching spheres of radius `radius` on a regular lattice with about
-/// `particles` spheres (for verification against analytic moduli).
-pub fn lattice_module(kind: LatticeKind, particles: usize, radius: f64) -> Module {
-    let cells = cells_for(kind, particles);
+/// `particles` spheres in a box of side ratios `aspect` (for verification against analytic
+/// moduli).
+pub fn lattice_module(
+    kind: LatticeKind,
+    particles: usize,
+    radius: f64,
+    aspect: [f64; 3],
+) -> Result<Module, String> {
+    if aspect.iter().any(|a| !(*a > 0.0 && a.is_finite())) {
+        return Err(format!("aspect: ratios must be positive, got {aspect:?}"));
+    }
+    let cells = cells_for_box(kind, particles, aspect);
+    let per_cell = match kind {
+        LatticeKind::Sc => 1,
+        LatticeKind::Fcc => 4,
+    };
+    let count = cells
+        .iter()
+        .try_fold(per_cell as u64, |n, c| n.checked_mul(*c as u64))
+        .unwrap_or(u64::MAX);
+    crate::util::check_memory("spheres", count, crate::util::BYTES_PER_SPHERE)
+        .map_err(|e| format!("particles: {e}"))?;
     let positions = lattice_positions(kind, cells, radius);
     let edge = match kind {
         LatticeKind::Sc => 2.0 * radius,
@@ -31,12 +50,12 @@ pub fn lattice_module(kind: LatticeKind, particles: usize, radius: f64) -> Modul
     };
     let extent = DVec3::new(cells[0] as f64, cells[1] as f64, cells[2] as f64) * edge;
     let n = positions.len();
-    Module::new(
+    Ok(Module::new(
         positions,
         vec![radius; n],
         [DVec3::ZERO, extent],
         json!({"lattice": kind, "cells": cells, "radius_m": radius}),
-    )
+    ))
 }
 
 /// A rotation of a module about its centre, written `axis:degrees` (`x:30`).
@@ -124,7 +143,7 @@ mod tests {
 
     #[test]
     fn a_quarter_turn_about_z_maps_x_onto_y() {
-        let mut m = lattice_module(LatticeKind::Sc, 8, 1.0);
+        let mut m = lattice_module(LatticeKind::Sc, 8, 1.0, [1.0; 3]).unwrap();
         let c = m.centre();
         let before: Vec<DVec3> = m.positions.clone();
         rotate_all(
@@ -140,5 +159,18 @@ mod tests {
             let expected = c + DVec3::new(-d.y, d.x, d.z);
             assert!((expected - *b).length() < 1e-12, "{expected} vs {b}");
         }
+    }
+
+    #[test]
+    fn a_lattice_follows_the_aspect_and_refuses_what_memory_cannot_hold() {
+        // 1 : 1 : 4 with about 256 cells: 4 × 4 × 16.
+        let m = lattice_module(LatticeKind::Sc, 256, 1.0, [1.0, 1.0, 4.0]).unwrap();
+        assert_eq!(m.len(), 256);
+        let [lo, hi] = m.region();
+        let size = hi - lo;
+        assert!((size.z / size.x - 4.0).abs() < 1e-12, "{size}");
+        let e = lattice_module(LatticeKind::Fcc, usize::MAX / 2, 1.0, [1.0; 3]).unwrap_err();
+        assert!(e.starts_with("particles: ") && e.contains("GiB"), "{e}");
+        assert!(lattice_module(LatticeKind::Sc, 8, 1.0, [0.0, 1.0, 1.0]).is_err());
     }
 }

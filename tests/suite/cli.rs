@@ -87,6 +87,33 @@ fn bad_arguments_are_one_line_errors_with_exit_code_2() {
         &["history", "--format", "xml"],
         "expected one of: table, json, csv",
     );
+    // Sizes the machine cannot hold are refused with the estimate, not aborted on.
+    assert_bad(
+        &[
+            "pack",
+            "--particles",
+            "1000000000000",
+            "--mean-radius",
+            "1e-3",
+            "--out",
+            o,
+        ],
+        "GiB",
+    );
+    assert_bad(
+        &[
+            "pack",
+            "--particles",
+            "200",
+            "--mean-radius",
+            "1e-3",
+            "--aspect",
+            "1e308,1,1",
+            "--out",
+            o,
+        ],
+        "--aspect",
+    );
     assert_bad(
         &["info", "/nonexistent/module.dem"],
         "/nonexistent/module.dem",

@@ -136,6 +136,23 @@ fn bad_experiment_files_name_the_file_and_field() {
             "sticks out by",
         ),
         ("experiment = [".to_string(), "t.toml"),
+        // Too few steps for a sample (a slice panic before), an aspect the periodic box
+        // cannot hold (an index panic before), replicas that would size a huge allocation.
+        (
+            TENSILE.replace("max_strain = 0.02", "max_strain = 0.02\nmax_steps = 2"),
+            "tensile.max_steps",
+        ),
+        (
+            TENSILE.replace("aspect = [1.0, 1.0, 3.0]", "aspect = [1e308, 1.0, 1.0]"),
+            "aspect",
+        ),
+        (
+            TENSILE.replace(
+                "shape = \"shear-block\"",
+                "replicas = 1000000000\nshape = \"shear-block\"",
+            ),
+            "specimen.replicas",
+        ),
     ];
     for (text, needle) in cases {
         let file = dir.path().join("t.toml");
