@@ -528,8 +528,9 @@ fn bench_command(a: BenchArgs) -> Result<(), Failure> {
     if a.repeat == 0 {
         return Err(bad("--repeat: must be at least 1"));
     }
-    if a.threads == Some(0) {
-        return Err(bad("--threads: must be at least 1"));
+    check_threads(a.threads)?;
+    if a.repeat > 10_000 {
+        return Err(bad(format!("--repeat: at most 10000, got {}", a.repeat)));
     }
     let module = a.module.as_deref().map(load).transpose()?;
     let report = demcal::bench::run(&demcal::bench::BenchSpec {
@@ -565,10 +566,21 @@ fn bench_command(a: BenchArgs) -> Result<(), Failure> {
     Ok(())
 }
 
-fn run_command(a: RunArgs) -> Result<(), Failure> {
-    if a.threads == Some(0) {
-        return Err(bad("--threads: must be at least 1"));
+/// `--threads`: at least one, at most four a core (enough to oversubscribe on purpose).
+fn check_threads(threads: Option<usize>) -> Result<(), Failure> {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    match threads {
+        Some(0) => Err(bad("--threads: must be at least 1")),
+        Some(t) if t > 4 * cores => Err(bad(format!(
+            "--threads: {t} on {cores} core(s): at most {}",
+            4 * cores
+        ))),
+        _ => Ok(()),
     }
+}
+
+fn run_command(a: RunArgs) -> Result<(), Failure> {
+    check_threads(a.threads)?;
     for file in &a.files {
         match demcal::run::run_file(file, &a.out, a.threads) {
             Ok(dir) => say!("{}: done, results in {}", file.display(), dir.display()),

@@ -63,6 +63,80 @@ fn input(file: &Path, field: &str, message: impl Into<String>) -> CalibrateError
     CalibrateError::Input(ConfigError::new(file, field, message))
 }
 
+/// The most threads per core that `--workers × --threads-per-worker` may ask for: enough to
+/// oversubscribe on purpose, not so many that a typo makes thousands of threads.
+const THREADS_PER_CORE: usize = 4;
+
+/// Worker tasks and threads per worker for `opts` and the study, checked against the cores.
+fn worker_layout(
+    opts: &Options,
+    study: &Study,
+    file: &Path,
+) -> Result<(usize, usize), CalibrateError> {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let limit = THREADS_PER_CORE * cores;
+    let workers = opts.workers.or(study.optimiser.workers).unwrap_or(2).max(1);
+    if workers > limit {
+        return Err(input(
+            file,
+            "workers",
+            format!("{workers} worker(s) on {cores} core(s): at most {limit}"),
+        ));
+    }
+    let threads = opts.threads_per_worker.unwrap_or((cores / workers).max(1));
+    if workers * threads > limit {
+        return Err(input(
+            file,
+            "threads-per-worker",
+            format!(
+                "{workers} worker(s) × {threads} thread(s) on {cores} core(s): at most {limit} \
+                 threads in all"
+            ),
+        ));
+    }
+    Ok((workers, threads))
+}
+
+/// A study name is one line of printable text (it names the study in the database and its
+/// report folder).
+fn check_name(name: &str, file: &Path) -> Result<(), CalibrateError> {
+    if name.trim().is_empty() || name.len() > 200 || name.chars().any(char::is_control) {
+        return Err(input(
+            file,
+            "study",
+            format!(
+                "the study name must be 1 to 200 printable characters on one line, got {:?}",
+                name
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// Make sure the report folder and file can be written before any trial runs.
+fn check_outputs(opts: &Options) -> Result<(), CalibrateError> {
+    let unusable =
+        |p: &Path, e: std::io::Error| input(p, "file", format!("cannot write here: {e}"));
+    std::fs::create_dir_all(&opts.out).map_err(|e| unusable(&opts.out, e))?;
+    let probe = opts
+        .out
+        .join(format!(".demcal-write-test-{}", std::process::id()));
+    std::fs::write(&probe, b"").map_err(|e| unusable(&opts.out, e))?;
+    let _ = std::fs::remove_file(&probe);
+    if let Some(report) = &opts.report {
+        let existed = report.exists();
+        std::fs::OpenOptions::new()
+            .append(true)
+            .create(true)
+            .open(report)
+            .map_err(|e| unusable(report, e))?;
+        if !existed {
+            let _ = std::fs::remove_file(report);
+        }
+    }
+    Ok(())
+}
+
 fn runtime() -> Result<tokio::runtime::Runtime, CalibrateError> {
     tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
@@ -93,6 +167,9 @@ pub fn calibrate(
                 .map(|s| s.to_string_lossy().into_owned())
                 .unwrap_or_else(|| "study".into())
         });
+    check_name(&name, target_path)?;
+    worker_layout(opts, &study, target_path)?;
+    check_outputs(opts)?;
     let target_json = serde_json::to_string(&target).expect("serialises");
     let study_json = study.to_json();
     let hash = config_hash(&study_json, &target_json);
@@ -140,7 +217,9 @@ pub fn calibrate(
             optimiser: objective.study.optimiser.method.name(),
         }))?,
     };
-    drive(rt, store, row.id, &name, hash, objective, opts)
+    recorded(row.id, opts, || {
+        drive(rt, store, row.id, &name, hash, objective, opts)
+    })
 }
 
 /// Continue a stored study from the database alone.
@@ -157,16 +236,51 @@ pub fn resume(name: &str, opts: &Options) -> Result<report::Report, CalibrateErr
         .map_err(|e| CalibrateError::Failed(format!("stored target of {name}: {e}")))?;
     let study: Study = serde_json::from_str(&row.config_json)
         .map_err(|e| CalibrateError::Failed(format!("stored study {name}: {e}")))?;
+    worker_layout(opts, &study, &opts.db)?;
+    check_outputs(opts)?;
     let objective = prepare_objective(study, target, &opts.db)?;
-    drive(
-        rt,
-        store,
-        row.id,
-        name,
-        row.config_hash.clone(),
-        objective,
-        opts,
-    )
+    let hash = row.config_hash.clone();
+    recorded(row.id, opts, || {
+        drive(rt, store, row.id, name, hash, objective, opts)
+    })
+}
+
+/// Run a stored study's `work`; when it ends by an error or a panic, the study reads
+/// `failed` with the reason, instead of `running` for ever.
+fn recorded(
+    study_id: i64,
+    opts: &Options,
+    work: impl FnOnce() -> Result<report::Report, CalibrateError>,
+) -> Result<report::Report, CalibrateError> {
+    let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(work));
+    let error = match outcome {
+        Ok(Ok(report)) => return Ok(report),
+        Ok(Err(e)) => e,
+        Err(panic) => CalibrateError::Failed(format!(
+            "internal error: {}",
+            panic
+                .downcast_ref::<String>()
+                .cloned()
+                .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
+                .unwrap_or_default()
+        )),
+    };
+    // The study's own runtime and store went down with it: open them anew.
+    let reason = error.to_string();
+    let marked = runtime().and_then(|rt| {
+        rt.block_on(async {
+            let store = Store::open(&opts.db).await?;
+            store
+                .set_status(study_id, StudyStatus::Failed, Some(&reason))
+                .await?;
+            store.close().await;
+            Ok(())
+        })
+    });
+    if let Err(e) = marked {
+        tracing::error!("could not mark the study failed: {e}");
+    }
+    Err(error)
 }
 
 fn prepare_objective(
@@ -193,13 +307,7 @@ fn drive(
     opts: &Options,
 ) -> Result<report::Report, CalibrateError> {
     let failed = |e: String| CalibrateError::Failed(e);
-    let workers = opts
-        .workers
-        .or(objective.study.optimiser.workers)
-        .unwrap_or(2)
-        .max(1);
-    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let threads = opts.threads_per_worker.unwrap_or((cores / workers).max(1));
+    let (workers, threads) = worker_layout(opts, &objective.study, &opts.db)?;
     let objective = Arc::new(objective);
     let orchestrator = Arc::new(
         Orchestrator::new(

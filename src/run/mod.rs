@@ -61,7 +61,12 @@ fn module_and_shape(cfg: &ExperimentFile, file: &Path) -> Result<(Module, Shape)
                 aspect: s.aspect,
                 ..PackSpec::default()
             };
-            recipe::packed_module(&spec).map_err(|e| bad(file, "specimen", e.to_string()))?
+            // A bad specification is bad input (2); a packing that stalls is a failed run (1),
+            // as in `demcal pack`.
+            recipe::packed_module(&spec).map_err(|e| match e {
+                crate::specimen::packing::PackError::Invalid(m) => bad(file, "specimen", m),
+                stalled => RunError::Failed(format!("{}: {stalled}", file.display())),
+            })?
         }
     };
     let rotations: Vec<recipe::Rotation> = s

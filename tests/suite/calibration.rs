@@ -201,6 +201,27 @@ fn bad_targets_and_studies_are_one_line_errors_and_create_no_study() {
         assert_eq!(err.trim().lines().count(), 1, "{name}: {err}");
         assert!(err.contains(name) && err.contains(field), "{name}: {err}");
     }
+    // Bad names, thread counts and output places are refused before the study is written.
+    std::fs::write(d.join("blocker"), "a file where a folder should be").unwrap();
+    for (args, needle) in [
+        (&["--study", ""][..], "study name"),
+        (&["--study", "two\nlines"][..], "study name"),
+        (&["--workers", "1000000000"][..], "workers"),
+        (
+            &["--threads-per-worker", "1000000000"][..],
+            "threads-per-worker",
+        ),
+        (&["--out", "blocker/runs"][..], "cannot write here"),
+        (&["--report", "blocker/r.json"][..], "cannot write here"),
+    ] {
+        let mut all = vec!["calibrate", "--target", "good.json"];
+        all.extend_from_slice(args);
+        let out = demcal_in(&all, d);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert_eq!(err.trim().lines().count(), 1, "{args:?}: {err}");
+        assert!(err.contains(needle), "{args:?}: {err}");
+    }
     // Nothing was written: no database file at all.
     assert!(!d.join("demcal.sqlite").exists());
 }

@@ -87,6 +87,30 @@ fn bad_arguments_are_one_line_errors_with_exit_code_2() {
         &["history", "--format", "xml"],
         "expected one of: table, json, csv",
     );
+    assert_bad(
+        &[
+            "bench",
+            "--particles",
+            "100",
+            "--steps",
+            "1",
+            "--threads",
+            "1000000000",
+        ],
+        "--threads",
+    );
+    assert_bad(
+        &[
+            "bench",
+            "--particles",
+            "100",
+            "--steps",
+            "1",
+            "--repeat",
+            "1000000000",
+        ],
+        "--repeat",
+    );
     // Sizes the machine cannot hold are refused with the estimate, not aborted on.
     assert_bad(
         &[
