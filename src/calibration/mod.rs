@@ -377,6 +377,13 @@ fn drive(
             return Err(failed(e));
         }
     };
+    // A solver that stops on its own test when every trial of the budget is spent has
+    // spent the budget: say so, rather than that it converged.
+    let reason = match reason {
+        optimise::StopReason::TargetMet { .. } | optimise::StopReason::TargetMetAtStart => reason,
+        _ if orchestrator.seen().len() >= o.max_trials => optimise::StopReason::BudgetExhausted,
+        other => other,
+    };
     let seen = orchestrator.seen();
     let best = seen
         .iter()

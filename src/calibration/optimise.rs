@@ -4,12 +4,15 @@
 //! Both see the study only through [`Evaluate`], which memoises every trial in the store.
 
 use crate::store::TrialRole;
+use argmin::core::observers::{Observe, ObserverMode};
 use argmin::core::{
     CostFunction, Error, Executor, IterState, Problem, Solver, State, TerminationReason,
     TerminationStatus, KV,
 };
 use argmin::solver::neldermead::NelderMead;
 use nalgebra::{DMatrix, DVector};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
 
 /// Why an evaluation could not be done.
 #[derive(Debug, Clone, PartialEq)]
@@ -92,10 +95,34 @@ pub fn jacobian<E: Evaluate>(
     Ok(j)
 }
 
-/// The problem argmin sees: an evaluator.
+/// The problem argmin sees: an evaluator, and the iteration that the points it is asked for
+/// belong to (Nelder–Mead asks through [`CostFunction`], one point at a time).
 pub struct TrialProblem<'a, E: Evaluate> {
     /// The evaluator.
     pub ev: &'a E,
+    /// The solver's current iteration, kept by [`IterationCounter`].
+    pub iteration: Arc<AtomicU64>,
+}
+
+impl<'a, E: Evaluate> TrialProblem<'a, E> {
+    /// A problem whose points start at iteration 1.
+    pub fn new(ev: &'a E) -> Self {
+        Self {
+            ev,
+            iteration: Arc::new(AtomicU64::new(1)),
+        }
+    }
+}
+
+/// Keeps [`TrialProblem::iteration`] at the iteration argmin runs next, so that every trial
+/// is stored with the iteration that asked for it.
+struct IterationCounter(Arc<AtomicU64>);
+
+impl<I: State> Observe<I> for IterationCounter {
+    fn observe_iter(&mut self, state: &I, _kv: &KV) -> Result<(), Error> {
+        self.0.store(state.get_iter() + 1, Ordering::Relaxed);
+        Ok(())
+    }
 }
 
 type LmState = IterState<DVector<f64>, (), DMatrix<f64>, (), DVector<f64>, f64>;
@@ -121,6 +148,13 @@ pub enum StopReason {
     BudgetExhausted,
     /// No damped step lowered the cost.
     LocalMinimum,
+    /// The simplex's costs agree within the tolerance: a minimum, or a plateau.
+    SimplexConverged {
+        /// The tolerance on the standard deviation of the vertices' costs.
+        tolerance: f64,
+    },
+    /// The solver's iteration limit.
+    IterationLimit,
     /// Any other reason argmin gives (its own wording).
     Solver(String),
 }
@@ -132,10 +166,19 @@ impl StopReason {
                 root_cost: None,
                 stop_at,
             },
+            Some(TerminationReason::SolverConverged) => StopReason::SimplexConverged {
+                tolerance: simplex_tolerance(stop_at),
+            },
+            Some(TerminationReason::MaxItersReached) => StopReason::IterationLimit,
             Some(t) => StopReason::Solver(t.text().to_string()),
             None => StopReason::Solver("stopped".into()),
         }
     }
+}
+
+/// Nelder–Mead stops when the standard deviation of its vertices' costs falls below this.
+fn simplex_tolerance(stop_at: f64) -> f64 {
+    1e-3 * stop_at * stop_at
 }
 
 impl std::fmt::Display for StopReason {
@@ -155,6 +198,12 @@ impl std::fmt::Display for StopReason {
             }
             StopReason::BudgetExhausted => f.write_str("trial budget spent"),
             StopReason::LocalMinimum => f.write_str("no step lowers the cost (a local minimum)"),
+            StopReason::SimplexConverged { tolerance } => write!(
+                f,
+                "the simplex's costs agree within {tolerance:.1e} (a minimum, or a plateau the \
+                 targets do not resolve)"
+            ),
+            StopReason::IterationLimit => f.write_str("iteration limit reached"),
             StopReason::Solver(s) => f.write_str(s),
         }
     }
@@ -316,7 +365,10 @@ impl<E: Evaluate> CostFunction for TrialProblem<'_, E> {
     fn cost(&self, u: &Self::Param) -> Result<f64, Error> {
         let out = self
             .ev
-            .evaluate(&[(u.as_slice().to_vec(), TrialRole::Simplex)], 0)
+            .evaluate(
+                &[(u.as_slice().to_vec(), TrialRole::Simplex)],
+                self.iteration.load(Ordering::Relaxed),
+            )
             .map_err(to_argmin)?;
         // A failed trial is a bad point, not an error; a large finite cost keeps the
         // simplex arithmetic finite.
@@ -346,7 +398,7 @@ pub fn levenberg_marquardt<E: Evaluate>(
     max_iters: u64,
 ) -> Result<Outcome, String> {
     let solver = LevenbergMarquardt::new(stop_at, stagnation);
-    let res = Executor::new(TrialProblem { ev }, solver)
+    let res = Executor::new(TrialProblem::new(ev), solver)
         .configure(|s| s.param(DVector::from_vec(u0)).max_iters(max_iters))
         .timer(false)
         .run();
@@ -393,10 +445,13 @@ pub fn nelder_mead<E: Evaluate>(
         .map(|(v, _)| DVector::from_vec(v))
         .collect();
     let solver = NelderMead::new(simplex)
-        .with_sd_tolerance(1e-3 * stop_at * stop_at)
+        .with_sd_tolerance(simplex_tolerance(stop_at))
         .map_err(|e| e.to_string())?;
-    let res = Executor::new(TrialProblem { ev }, solver)
+    let problem = TrialProblem::new(ev);
+    let counter = IterationCounter(Arc::clone(&problem.iteration));
+    let res = Executor::new(problem, solver)
         .configure(|s| s.max_iters(max_iters).target_cost(stop_at * stop_at))
+        .add_observer(counter, ObserverMode::Always)
         .timer(false)
         .run();
     match res {
@@ -415,5 +470,91 @@ pub fn nelder_mead<E: Evaluate>(
             Some(Halt::Budget) => Ok((Vec::new(), StopReason::BudgetExhausted)),
             _ => Err(e.to_string()),
         },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::Mutex;
+
+    /// Residuals `u − (1, 2)`, a budget of distinct points, and a record of what was asked.
+    struct Quadratic {
+        budget: usize,
+        asked: Mutex<Vec<(Vec<f64>, TrialRole, u64)>>,
+    }
+
+    impl Evaluate for Quadratic {
+        fn evaluate(
+            &self,
+            points: &[(Vec<f64>, TrialRole)],
+            iteration: u64,
+        ) -> Result<Vec<Evaluated>, Halt> {
+            let mut asked = self.asked.lock().unwrap();
+            let mut out = Vec::new();
+            for (u, role) in points {
+                if !asked.iter().any(|(v, _, _)| v == u) {
+                    if asked.len() == self.budget {
+                        return Err(Halt::Budget);
+                    }
+                    asked.push((u.clone(), *role, iteration));
+                }
+                out.push(Evaluated {
+                    residuals: Ok(vec![u[0] - 1.0, u[1] - 2.0]),
+                });
+            }
+            Ok(out)
+        }
+
+        fn fd_step(&self, _k: usize, _u: f64) -> f64 {
+            0.1
+        }
+    }
+
+    #[test]
+    fn nelder_mead_numbers_its_iterations_and_says_when_the_budget_ran_out() {
+        let ev = Quadratic {
+            budget: 200,
+            asked: Mutex::new(Vec::new()),
+        };
+        let (best, reason) = nelder_mead(&ev, vec![0.0, 0.0], 3.0, 1e-2, 1000).unwrap();
+        assert!(
+            (best[0] - 1.0).abs() < 0.02 && (best[1] - 2.0).abs() < 0.02,
+            "{best:?}"
+        );
+        assert!(matches!(reason, StopReason::TargetMet { .. }), "{reason}");
+        let asked = ev.asked.lock().unwrap();
+        assert_eq!(asked[0].1, TrialRole::SimplexVertex(0));
+        assert!(
+            asked[..3].iter().all(|a| a.2 == 0),
+            "the first simplex is iteration 0"
+        );
+        let last = asked.last().unwrap();
+        assert_eq!(last.1, TrialRole::Simplex);
+        assert!(last.2 > 5, "later points carry their iteration: {}", last.2);
+        assert!(
+            asked.windows(2).all(|w| w[0].2 <= w[1].2),
+            "iterations never go back"
+        );
+        // With a budget too small for the target, the budget is what stops it.
+        let short = Quadratic {
+            budget: 12,
+            asked: Mutex::new(Vec::new()),
+        };
+        let (_, reason) = nelder_mead(&short, vec![0.0, 0.0], 3.0, 1e-6, 1000).unwrap();
+        assert_eq!(reason, StopReason::BudgetExhausted, "{reason}");
+        assert_eq!(reason.to_string(), "trial budget spent");
+    }
+
+    #[test]
+    fn a_converged_simplex_says_so_in_words() {
+        let r = StopReason::from_argmin(Some(&TerminationReason::SolverConverged), 0.1);
+        assert!(
+            r.to_string()
+                .starts_with("the simplex's costs agree within 1.0e-5"),
+            "{r}"
+        );
+        let r = StopReason::from_argmin(Some(&TerminationReason::MaxItersReached), 0.25);
+        assert_eq!(r.to_string(), "iteration limit reached");
     }
 }
