@@ -25,11 +25,42 @@ pub struct ParameterResult {
     pub start: f64,
     /// Standard deviation (linearised; tolerances taken as one standard deviation).
     pub std: Option<f64>,
-    /// 95 % confidence interval.
+    /// 95 % confidence interval, inside the bounds (computed in the optimiser's bounded
+    /// space); none unless the parameter is identified.
     pub ci95: Option<[f64; 2]>,
     /// Whether the targets determine it.
     pub identified: bool,
+    /// What the report can say of it.
+    pub status: ParameterStatus,
 }
+
+/// What the report can say of a calibrated parameter.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ParameterStatus {
+    /// The targets determine it; it has an interval.
+    Identified,
+    /// The targets do not determine it (a weak direction of the Jacobian).
+    NotIdentified,
+    /// It ended at a bound of the study: the fit wants it beyond, and no interval is given.
+    AtBound,
+    /// No Jacobian at the best point, so nothing can be said.
+    NotAssessed,
+}
+
+impl ParameterStatus {
+    fn text(self) -> &'static str {
+        match self {
+            ParameterStatus::Identified => "identified",
+            ParameterStatus::NotIdentified => "not identified",
+            ParameterStatus::AtBound => "at bound",
+            ParameterStatus::NotAssessed => "not assessed",
+        }
+    }
+}
+
+/// A parameter whose position between its bounds is this close to 0 or 1 is at its bound.
+const AT_BOUND: f64 = 1e-4;
 
 /// Target against simulated for one residual.
 #[derive(Clone, Debug, Serialize)]
@@ -146,7 +177,14 @@ pub async fn build(
             start: start[k],
             std: None,
             ci95: None,
-            identified: true,
+            identified: false,
+            status: ParameterStatus::NotAssessed,
+        })
+        .collect();
+    let at_bound: Vec<bool> = (0..p)
+        .map(|k| {
+            let s = 1.0 / (1.0 + (-b.u[k]).exp());
+            !(AT_BOUND..=1.0 - AT_BOUND).contains(&s)
         })
         .collect();
     let mut correlation = None;
@@ -189,20 +227,29 @@ pub async fn build(
                 unidentified.push(parameters[k].name.clone());
             }
         }
-        // Covariance of ln x: (JᵀJ)⁺ with the residuals in units of their tolerance.
-        let jtj = jr.transpose() * &jr;
-        if let Ok(cov) = jtj.clone().pseudo_inverse(1e-12 * largest * largest) {
+        // Covariance in the optimiser's bounded space u: (JᵀJ)⁺ with the residuals in units
+        // of their tolerance. Intervals u ± 1.96 σ_u mapped back stay inside the bounds; the
+        // standard deviation is the linearised σ_u · dx/du.
+        let jtj = j.transpose() * j;
+        let largest_u = jtj.diagonal().max().max(1e-300);
+        if let Ok(cov) = jtj.clone().pseudo_inverse(1e-12 * largest_u) {
             let std: Vec<f64> = (0..p).map(|k| cov[(k, k)].max(0.0).sqrt()).collect();
             for (k, par) in parameters.iter_mut().enumerate() {
-                par.identified = !unidentified.contains(&par.name);
+                par.status = if at_bound[k] {
+                    ParameterStatus::AtBound
+                } else if unidentified.contains(&par.name) {
+                    ParameterStatus::NotIdentified
+                } else {
+                    ParameterStatus::Identified
+                };
+                par.identified = par.status == ParameterStatus::Identified;
                 if par.identified {
-                    let s = std[k] * par.value;
-                    par.std = Some(s);
-                    // Symmetric in ln x: the interval stays positive.
-                    par.ci95 = Some([
-                        par.value * (-1.96 * std[k]).exp(),
-                        par.value * (1.96 * std[k]).exp(),
-                    ]);
+                    par.std = Some(std[k] * space.derivative(k, b.u[k]).abs());
+                    let ends = [
+                        space.physical(k, b.u[k] - 1.96 * std[k]),
+                        space.physical(k, b.u[k] + 1.96 * std[k]),
+                    ];
+                    par.ci95 = Some([ends[0].min(ends[1]), ends[0].max(ends[1])]);
                 }
             }
             correlation = Some(
@@ -293,7 +340,7 @@ impl Report {
         for p in &self.parameters {
             let ci = match p.ci95 {
                 Some([a, b]) => format!("[{a:.4e}, {b:.4e}]"),
-                None => "not identified".into(),
+                None => p.status.text().into(),
             };
             let _ = writeln!(
                 t,
@@ -326,14 +373,36 @@ impl Report {
                 }
             }
         }
-        if self.unidentified.is_empty() {
+        // The footer says what the table says, parameter by parameter.
+        let with = |status: ParameterStatus| -> Vec<&str> {
+            self.parameters
+                .iter()
+                .filter(|p| p.status == status)
+                .map(|p| p.name.as_str())
+                .collect()
+        };
+        if self.parameters.iter().all(|p| p.identified) {
             let _ = writeln!(t, "every parameter is identified by the targets");
-        } else {
-            let _ = writeln!(
-                t,
-                "not identified by these targets: {}",
-                self.unidentified.join(", ")
-            );
+        }
+        for (status, says) in [
+            (
+                ParameterStatus::NotIdentified,
+                "not identified by these targets",
+            ),
+            (
+                ParameterStatus::AtBound,
+                "at a bound of the study (the fit wants it beyond; widen the bound or check the \
+                 target)",
+            ),
+            (
+                ParameterStatus::NotAssessed,
+                "not assessed (no Jacobian at the best point)",
+            ),
+        ] {
+            let names = with(status);
+            if !names.is_empty() {
+                let _ = writeln!(t, "{says}: {}", names.join(", "));
+            }
         }
         let _ = writeln!(
             t,

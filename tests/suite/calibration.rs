@@ -139,6 +139,58 @@ fn recovers(method: &str, max_trials: usize) {
     );
     assert!(report.trials <= max_trials);
     assert!(report.unidentified.is_empty(), "{:?}", report.unidentified);
+    check_report_agrees_with_itself(&report);
+}
+
+/// Both parameters identified, their intervals inside the bounds and the footer agreeing
+/// with the table.
+fn check_report_agrees_with_itself(report: &demcal::calibration::report::Report) {
+    use demcal::calibration::report::ParameterStatus;
+    let text = report.table();
+    for p in &report.parameters {
+        if let Some([lo, hi]) = p.ci95 {
+            assert!(
+                lo <= p.value && p.value <= hi,
+                "{}: {lo} {} {hi}",
+                p.name,
+                p.value
+            );
+        }
+        assert_eq!(p.ci95.is_some(), p.status == ParameterStatus::Identified);
+    }
+    let all = report.parameters.iter().all(|p| p.identified);
+    assert_eq!(
+        text.contains("every parameter is identified"),
+        all,
+        "{text}"
+    );
+}
+
+#[test]
+fn a_parameter_pinned_at_its_bound_is_reported_at_bound_without_an_interval() {
+    use demcal::calibration::report::ParameterStatus;
+    let dir = tempfile::tempdir().unwrap();
+    let target = synthetic_target(dir.path());
+    // The true micro-modulus (1.5e11) lies above this study's upper bound.
+    let study = dir.path().join("study.toml");
+    std::fs::write(
+        &study,
+        study_text("gauss-newton", 14, 0.05)
+            .replace("max = 1e12\nstart = 1.0e11", "max = 1.0e11\nstart = 0.9e11"),
+    )
+    .unwrap();
+    let report = calibrate(&target, Some(&study), Some("pinned"), &options(dir.path())).unwrap();
+    let text = report.table();
+    let modulus = &report.parameters[0];
+    assert_eq!(modulus.status, ParameterStatus::AtBound, "{text}");
+    assert!(modulus.ci95.is_none() && !modulus.identified, "{text}");
+    assert!(modulus.value > 0.99e11, "{text}");
+    assert!(
+        text.contains("at bound") && text.contains("at a bound of the study"),
+        "{text}"
+    );
+    assert!(!text.contains("every parameter is identified"), "{text}");
+    check_report_agrees_with_itself(&report);
 }
 
 #[test]
