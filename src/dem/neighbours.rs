@@ -20,10 +20,14 @@ impl CellGrid {
     pub fn new(positions: &[DVec3], cell: f64) -> Self {
         let n = positions.len();
         let (lo, hi) = bounding_box(positions);
-        let extent = (hi - lo).max(DVec3::splat(cell));
+        // An extent that overflows (points near ±f64::MAX) is treated as the largest finite.
+        let extent = (hi - lo)
+            .max(DVec3::splat(cell))
+            .min(DVec3::splat(f64::MAX));
         let mut cell = cell;
-        // Keep the grid at most ~8 cells per particle so sparse scenes stay cheap.
-        loop {
+        // Keep the grid at most ~8 cells per particle so sparse scenes stay cheap. The bound
+        // on the loop is past the ~3 200 growths that span the whole f64 range.
+        for _ in 0..4096 {
             let d = (extent / cell).floor() + DVec3::ONE;
             if d.x * d.y * d.z <= (8 * n.max(1)) as f64 + 27.0 {
                 break;

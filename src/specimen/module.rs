@@ -264,6 +264,8 @@ impl Module {
 
     /// Read a module file.
     pub fn load(path: &Path) -> Result<Self, ModuleFileError> {
+        // Specimens are laboratory-sized; beyond this their extent could overflow.
+        const MAX_COORDINATE: f64 = 1e6;
         let bytes = std::fs::read(path).map_err(|source| ModuleFileError::Io {
             path: path.to_path_buf(),
             source,
@@ -293,7 +295,8 @@ impl Module {
         let header: ModuleHeader = serde_json::from_slice(&bytes[16..16 + hlen])
             .map_err(|e| fail(format!("header: {e}")))?;
         let data = &bytes[16 + hlen..body_end];
-        if data.len() != header.particles * 32 {
+        // Checked multiplication: a header's count must not wrap round to the data's size.
+        if header.particles.checked_mul(32) != Some(data.len()) {
             return Err(fail(format!(
                 "header says {} spheres but the file holds {} bytes of sphere data",
                 header.particles,
@@ -311,6 +314,11 @@ impl Module {
                 return Err(fail(
                     "sphere data holds a non-finite value or a non-positive radius".into(),
                 ));
+            }
+            if v.iter().any(|x| x.abs() > MAX_COORDINATE) {
+                return Err(fail(format!(
+                    "sphere data holds a coordinate or radius beyond ±{MAX_COORDINATE:e} m"
+                )));
             }
             positions.push(DVec3::new(v[0], v[1], v[2]));
             radii.push(v[3]);
@@ -379,5 +387,68 @@ impl Module {
             solid += v.max(0.0);
         }
         solid / (size.x * size.y * size.z)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A module file written byte by byte as `save` does, with any header and sphere data.
+    fn write_raw(path: &Path, header: &ModuleHeader, spheres: &[[f64; 4]]) {
+        let json = serde_json::to_vec(header).unwrap();
+        let mut buf = Vec::new();
+        buf.extend_from_slice(MAGIC);
+        buf.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+        buf.extend_from_slice(&(json.len() as u32).to_le_bytes());
+        buf.extend_from_slice(&json);
+        for s in spheres {
+            for v in s {
+                buf.extend_from_slice(&v.to_le_bytes());
+            }
+        }
+        let sum = fnv1a(&buf);
+        buf.extend_from_slice(&sum.to_le_bytes());
+        std::fs::write(path, buf).unwrap();
+    }
+
+    fn header() -> ModuleHeader {
+        Module::new(
+            vec![DVec3::ZERO],
+            vec![1.0],
+            [DVec3::splat(-1.0), DVec3::ONE],
+            serde_json::json!({}),
+        )
+        .header
+    }
+
+    #[test]
+    fn a_huge_count_without_sphere_data_is_refused_before_allocating() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.dem");
+        let mut h = header();
+        h.particles = 1 << 59; // × 32 bytes wraps to 0 in 64 bits
+        write_raw(&path, &h, &[]);
+        let e = Module::load(&path).unwrap_err().to_string();
+        assert!(e.contains("header says"), "{e}");
+    }
+
+    #[test]
+    fn spheres_at_the_ends_of_the_number_range_are_refused_and_searched_quickly() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.dem");
+        let mut h = header();
+        h.particles = 2;
+        write_raw(
+            &path,
+            &h,
+            &[[-1e308, 0.0, 0.0, 1.0], [1e308, 0.0, 0.0, 1.0]],
+        );
+        let e = Module::load(&path).unwrap_err().to_string();
+        assert!(e.contains("beyond"), "{e}");
+        // The neighbour search itself terminates on them (it spun before).
+        let far = [DVec3::new(-1e308, 0.0, 0.0), DVec3::new(1e308, 0.0, 0.0)];
+        let pairs = crate::dem::neighbours::pairs_within_radii(&far, &[1.0, 1.0], 0.01);
+        assert!(pairs.is_empty());
     }
 }
