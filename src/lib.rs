@@ -5,7 +5,7 @@
 //! files, cutting), [`output`] (run folders, CSV, plots), [`experiment`] (virtual tests),
 //! [`run`] (experiment files to typed results), [`store`] (the trial database),
 //! [`calibration`] (targets, parameters, studies, optimisers, orchestrator, report) and
-//! [`bench`]; the command line is `main.rs`.
+//! [`bench`](mod@bench); the command line is `main.rs`.
 //!
 //! The thesis cited by section (§) throughout is Aidi 2009 (diploma thesis, Ruhr-Universität
 //! Bochum with Fraunhofer UMSICHT).

@@ -100,7 +100,7 @@ pub fn jacobian<E: Evaluate>(
 pub struct TrialProblem<'a, E: Evaluate> {
     /// The evaluator.
     pub ev: &'a E,
-    /// The solver's current iteration, kept by [`IterationCounter`].
+    /// The solver's current iteration (an argmin observer keeps it for Nelder–Mead).
     pub iteration: Arc<AtomicU64>,
 }
 
