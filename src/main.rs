@@ -309,11 +309,16 @@ impl progress::Observer for Lines {
     }
 }
 
+/// The study's first line, and a line for each note.
 fn study_line(s: &progress::StudyStart) -> String {
-    format!(
+    let mut text = format!(
         "study {}: {} on {} parameter(s), {} worker(s) × {} thread(s), at most {} trials",
         s.name, s.method, s.parameters, s.workers, s.threads, s.max_trials
-    )
+    );
+    for note in &s.notes {
+        text.push_str(&format!("\nnote: {note}"));
+    }
+    text
 }
 
 /// A study's progress on a terminal: a bar of trials against the budget with the best cost

@@ -168,6 +168,7 @@ pub fn calibrate(
                 .unwrap_or_else(|| "study".into())
         });
     check_name(&name, target_path)?;
+
     worker_layout(opts, &study, target_path)?;
     check_outputs(opts)?;
     let target_json = serde_json::to_string(&target).expect("serialises");
@@ -340,6 +341,18 @@ fn drive(
             workers,
             threads,
             max_trials: o.max_trials,
+            // Said once, before any trial: what the model cannot reach is not fitted.
+            notes: objective
+                .target
+                .unreachable()
+                .iter()
+                .map(|u| {
+                    format!(
+                        "{} = {} cannot be reached: {}; reported, not fitted",
+                        u.name, u.target, u.reason
+                    )
+                })
+                .collect(),
         });
     let evaluator = Evaluator {
         orchestrator: Arc::clone(&orchestrator),

@@ -350,8 +350,13 @@ impl Objective {
         eval: &Evaluation,
         out: &mut Vec<Residual>,
     ) -> Result<(), String> {
+        let unreachable = self.target.unreachable();
         for (property, q) in self.target.quantities() {
-            if property.experiment() != kind || q.weight == 0.0 {
+            let name = format!("{kind}.{}", property.key());
+            if property.experiment() != kind
+                || q.weight == 0.0
+                || unreachable.iter().any(|u| u.name == name)
+            {
                 continue;
             }
             let Some(sim) = eval.property(property).0 else {
@@ -362,7 +367,7 @@ impl Objective {
                 ));
             };
             out.push(Residual {
-                name: format!("{kind}.{}", property.key()),
+                name,
                 value: q.weight * (sim - q.value) / (q.tolerance * q.value.abs()),
                 target: q.value,
                 simulated: sim,

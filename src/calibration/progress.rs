@@ -19,6 +19,8 @@ pub struct StudyStart {
     pub threads: usize,
     /// Trial budget.
     pub max_trials: usize,
+    /// Things the user must know before the trials (target quantities left out of the fit).
+    pub notes: Vec<String>,
 }
 
 /// A trial that finished, or was found finished in the store.
@@ -87,6 +89,9 @@ impl Observer for Log {
             max_trials = s.max_trials,
             "study started"
         );
+        for note in &s.notes {
+            tracing::warn!("{note}");
+        }
     }
 
     fn trial_done(&self, t: &TrialDone) {

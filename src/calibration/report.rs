@@ -86,6 +86,8 @@ pub struct Report {
     pub method: String,
     /// Why the optimiser stopped.
     pub stop_reason: String,
+    /// Target quantities the model cannot reach, left out of the fit.
+    pub unreachable: Vec<super::target::Unreachable>,
     /// Trials asked for by this run (stored ones included).
     pub trials: usize,
     /// Of them, taken from the store.
@@ -285,6 +287,7 @@ pub async fn build(
         })
         .collect();
     Ok(Report {
+        unreachable: objective.target.unreachable(),
         curves,
         target_modulus: objective
             .target
@@ -332,6 +335,13 @@ impl Report {
             self.best_trial,
             self.cost
         );
+        for u in &self.unreachable {
+            let _ = writeln!(
+                t,
+                "unreachable, not fitted: {} = {} ({})",
+                u.name, u.target, u.reason
+            );
+        }
         let _ = writeln!(
             t,
             "\n{:<26} {:>13} {:>13} {:>29}",

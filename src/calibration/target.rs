@@ -236,7 +236,43 @@ impl ReboundTarget {
     }
 }
 
+/// A target quantity the model cannot reach, and why.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Unreachable {
+    /// The residual's name, e.g. `tensile.poisson_ratio`.
+    pub name: String,
+    /// The target value.
+    pub target: f64,
+    /// Why the model cannot reach it.
+    pub reason: String,
+}
+
+/// The largest Poisson's ratio of a solid of pairwise bonds: central springs give the
+/// Cauchy value 1/4, and shear springs (κ > 0) lower it.
+pub const PAIRWISE_POISSON_LIMIT: f64 = 0.25;
+
 impl Target {
+    /// The fitted quantities that the bonded-sphere model cannot reach by its known limits;
+    /// a study reports them and leaves them out of the fit, so that they do not drag the
+    /// others off.
+    pub fn unreachable(&self) -> Vec<Unreachable> {
+        self.quantities()
+            .into_iter()
+            .filter(|(_, q)| q.weight > 0.0)
+            .filter_map(|(p, q)| match p {
+                Property::PoissonRatio if q.value > PAIRWISE_POISSON_LIMIT => Some(Unreachable {
+                    name: format!("{}.{}", p.experiment(), p.key()),
+                    target: q.value,
+                    reason: format!(
+                        "pairwise bonds give ν ≤ {PAIRWISE_POISSON_LIMIT} (the Cauchy limit; shear \
+                         springs lower it)"
+                    ),
+                }),
+                _ => None,
+            })
+            .collect()
+    }
+
     /// Every scalar quantity given, with the property it targets, tensile before shear.
     pub fn quantities(&self) -> Vec<(Property, &Quantity)> {
         let mut all = self
@@ -520,6 +556,24 @@ mod tests {
             let e = parse(json).unwrap_err();
             assert_eq!(e.field, field, "{e}");
         }
+    }
+
+    #[test]
+    fn a_poisson_ratio_above_the_pairwise_limit_is_unreachable() {
+        let t = |nu: f64, w: f64| {
+            parse(&format!(
+                r#"{{"material":"m","source":"s","density_kg_per_m3":2700,
+                    "tensile":{{"youngs_modulus_pa":{{"value":7e10}},
+                               "poisson_ratio":{{"value":{nu},"weight":{w}}}}}}}"#
+            ))
+            .unwrap()
+        };
+        let u = t(0.33, 1.0).unreachable();
+        assert_eq!(u.len(), 1);
+        assert_eq!(u[0].name, "tensile.poisson_ratio");
+        assert!(t(0.2, 1.0).unreachable().is_empty());
+        // Reported only (weight 0): nothing to leave out.
+        assert!(t(0.33, 0.0).unreachable().is_empty());
     }
 
     #[test]

@@ -735,3 +735,49 @@ fn a_shear_modulus_target_is_met_through_the_shear_ratio() {
     );
     assert!(report.trials <= 12, "{} trials", report.trials);
 }
+
+#[test]
+fn an_unreachable_poisson_ratio_is_said_up_front_and_does_not_drag_e_off() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // The review's aluminium case: pairwise bonds cannot give ν = 0.33.
+    std::fs::write(
+        d.join("aluminium.json"),
+        r#"{"material":"aluminium","source":"test case of the review: E = 68.9 GPa, nu = 0.33",
+            "density_kg_per_m3":2700,
+            "tensile":{"youngs_modulus_pa":{"value":6.89e10},
+                       "poisson_ratio":{"value":0.33,"tolerance":0.05}}}"#,
+    )
+    .unwrap();
+    let out = demcal_in(
+        &[
+            "calibrate",
+            "--target",
+            "aluminium.json",
+            "--report",
+            "report.json",
+        ],
+        d,
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{text}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let note = text
+        .lines()
+        .find(|l| l.starts_with("note: tensile.poisson_ratio = 0.33 cannot be reached"));
+    assert!(note.is_some(), "{text}");
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["unreachable"][0]["name"], "tensile.poisson_ratio");
+    let names: Vec<&str> = report["quantities"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|q| q["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, vec!["tensile.youngs_modulus_pa"], "ν is not fitted");
+    assert_eq!(report["within_tolerance"], true, "E is met: {text}");
+}
