@@ -124,11 +124,8 @@ impl Param {
         use Param::*;
         let closed = |(lo, hi): (f64, f64)| Admissible::Closed(lo, hi);
         match self {
-            BondMicroModulus
-            | BondCompressionRatio
-            | BondMaxStrain
-            | ContactModulus
-            | ContactViscoelasticTime => Admissible::Positive,
+            BondMicroModulus | ContactModulus => closed(limits::MODULUS),
+            BondCompressionRatio | BondMaxStrain | ContactViscoelasticTime => Admissible::Positive,
             BondShearRatio => closed(limits::SHEAR_RATIO),
             BondDampingRatio => closed(limits::BOND_DAMPING_RATIO),
             BondSearchRadius => closed(limits::SEARCH_RADIUS),

@@ -345,6 +345,8 @@ impl Target {
                 ))
             }
         };
+        // A tolerance below a billionth makes residuals of 1e9 and more from rounding alone.
+        let tolerance = |field: &str, t: f64| crate::run::check::within(field, t, 1e-9, 100.0);
         let weight = |field: String, w: f64| {
             if w >= 0.0 && w.is_finite() {
                 Ok(())
@@ -364,7 +366,8 @@ impl Target {
                 "name where the numbers come from",
             ));
         }
-        positive("density_kg_per_m3", self.density_kg_per_m3)?;
+        let (lo, hi) = crate::run::file::limits::DENSITY;
+        crate::run::check::within("density_kg_per_m3", self.density_kg_per_m3, lo, hi)?;
         if self.tensile.is_none() && self.rebound.is_none() && self.shear.is_none() {
             return Err(FieldError::new(
                 "tensile",
@@ -399,7 +402,7 @@ impl Target {
             } else {
                 positive(&format!("{f}.value"), q.value)?;
             }
-            positive(&format!("{f}.tolerance"), q.tolerance)?;
+            tolerance(&format!("{f}.tolerance"), q.tolerance)?;
             weight(format!("{f}.weight"), q.weight)?;
         }
         let fitted = self.quantities().iter().any(|(_, q)| q.weight > 0.0)
@@ -429,7 +432,7 @@ impl Target {
                     "give exactly one of restitution, curve, apex_heights_m",
                 ));
             }
-            positive("rebound.tolerance", r.tolerance)?;
+            tolerance("rebound.tolerance", r.tolerance)?;
             weight("rebound.weight".into(), r.weight)?;
             match r.form() {
                 Rebound::Constant(e) => restitution("rebound.restitution", e)?,
@@ -535,6 +538,16 @@ mod tests {
                 r#"{"material":"m","source":"s","density_kg_per_m3":7850,
                     "shear":{"shear_modulus_pa":{"value":-1}}}"#,
                 "shear.shear_modulus_pa.value",
+            ),
+            (
+                r#"{"material":"m","source":"s","density_kg_per_m3":1e308,
+                    "shear":{"shear_modulus_pa":{"value":8e10}}}"#,
+                "density_kg_per_m3",
+            ),
+            (
+                r#"{"material":"m","source":"s","density_kg_per_m3":7850,
+                    "shear":{"shear_modulus_pa":{"value":8e10,"tolerance":1e-320}}}"#,
+                "shear.shear_modulus_pa.tolerance",
             ),
             (
                 r#"{"material":"m","source":"s","density_kg_per_m3":7850,

@@ -466,6 +466,10 @@ pub mod limits {
     pub const CONTACT_DAMPING_RATIO: (f64, f64) = (0.0, 0.99);
     /// Coulomb friction μ.
     pub const FRICTION: (f64, f64) = (0.0, 10.0);
+    /// Micro-moduli and contact moduli, Pa: from soft gels to well past diamond (1.2e12 Pa).
+    pub const MODULUS: (f64, f64) = (1.0, 1e14);
+    /// Particle density, kg/m³: from aerogels to well past osmium (2.3e4 kg/m³).
+    pub const DENSITY: (f64, f64) = (0.1, 1e5);
 }
 
 impl ExperimentFile {
@@ -521,14 +525,15 @@ impl ExperimentFile {
                 format!("at most {MAX_REPLICAS}, got {}", s.replicas),
             ));
         }
-        positive(
+        let range = |field: &str, v: f64, (lo, hi): (f64, f64)| within(field, v, lo, hi);
+        range(
             "material.density_kg_per_m3",
             self.material.density_kg_per_m3,
+            limits::DENSITY,
         )?;
         let b = &self.bond;
-        let range = |field: &str, v: f64, (lo, hi): (f64, f64)| within(field, v, lo, hi);
         range("bond.search_radius", b.search_radius, limits::SEARCH_RADIUS)?;
-        positive("bond.micro_modulus_pa", b.micro_modulus_pa)?;
+        range("bond.micro_modulus_pa", b.micro_modulus_pa, limits::MODULUS)?;
         positive("bond.compression_ratio", b.compression_ratio)?;
         range("bond.shear_ratio", b.shear_ratio, limits::SHEAR_RATIO)?;
         range(
@@ -539,7 +544,7 @@ impl ExperimentFile {
         positive("bond.max_strain", b.max_strain)?;
         let c = &self.contact;
         if let Some(m) = c.modulus_pa {
-            positive("contact.modulus_pa", m)?;
+            range("contact.modulus_pa", m, limits::MODULUS)?;
         }
         within("contact.poisson_ratio", c.poisson_ratio, -0.99, 0.49)?;
         if let Some(a) = c.viscoelastic_time_s {

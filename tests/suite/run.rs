@@ -146,6 +146,15 @@ fn bad_experiment_files_name_the_file_and_field() {
             TENSILE.replace("aspect = [1.0, 1.0, 3.0]", "aspect = [1e308, 1.0, 1.0]"),
             "aspect",
         ),
+        // Absurd physical values are refused, not run into "diverged in step 0".
+        (
+            format!("{TENSILE}\n[material]\ndensity_kg_per_m3 = 1e308\n"),
+            "material.density_kg_per_m3",
+        ),
+        (
+            TENSILE.replace("micro_modulus_pa = 2.1e11", "micro_modulus_pa = 1e-320"),
+            "bond.micro_modulus_pa",
+        ),
         (
             TENSILE.replace(
                 "shape = \"shear-block\"",
