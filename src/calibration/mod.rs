@@ -169,7 +169,7 @@ pub fn calibrate(
         });
     check_name(&name, target_path)?;
 
-    worker_layout(opts, &study, target_path)?;
+    let layout = worker_layout(opts, &study, target_path)?;
     check_outputs(opts)?;
     let target_json = serde_json::to_string(&target).expect("serialises");
     let study_json = study.to_json();
@@ -219,7 +219,7 @@ pub fn calibrate(
         }))?,
     };
     recorded(row.id, opts, || {
-        drive(rt, store, row.id, &name, hash, objective, opts)
+        drive(rt, store, row.id, &name, hash, objective, layout, opts)
     })
 }
 
@@ -237,12 +237,12 @@ pub fn resume(name: &str, opts: &Options) -> Result<report::Report, CalibrateErr
         .map_err(|e| CalibrateError::Failed(format!("stored target of {name}: {e}")))?;
     let study: Study = serde_json::from_str(&row.config_json)
         .map_err(|e| CalibrateError::Failed(format!("stored study {name}: {e}")))?;
-    worker_layout(opts, &study, &opts.db)?;
+    let layout = worker_layout(opts, &study, &opts.db)?;
     check_outputs(opts)?;
     let objective = prepare_objective(study, target, &opts.db)?;
     let hash = row.config_hash.clone();
     recorded(row.id, opts, || {
-        drive(rt, store, row.id, name, hash, objective, opts)
+        drive(rt, store, row.id, name, hash, objective, layout, opts)
     })
 }
 
@@ -298,6 +298,9 @@ fn prepare_objective(
     })
 }
 
+/// Run the study; `layout` is the (workers, threads per worker) checked before anything
+/// was written.
+#[allow(clippy::too_many_arguments)]
 fn drive(
     rt: tokio::runtime::Runtime,
     store: Store,
@@ -305,10 +308,11 @@ fn drive(
     name: &str,
     hash: String,
     objective: Objective,
+    layout: (usize, usize),
     opts: &Options,
 ) -> Result<report::Report, CalibrateError> {
     let failed = |e: String| CalibrateError::Failed(e);
-    let (workers, threads) = worker_layout(opts, &objective.study, &opts.db)?;
+    let (workers, threads) = layout;
     let objective = Arc::new(objective);
     let orchestrator = Arc::new(
         Orchestrator::new(
@@ -343,8 +347,7 @@ fn drive(
             max_trials: o.max_trials,
             // Said once, before any trial: what the model cannot reach is not fitted.
             notes: objective
-                .target
-                .unreachable()
+                .unreachable
                 .iter()
                 .map(|u| {
                     format!(

@@ -22,6 +22,8 @@ pub struct Objective {
     pub study: Study,
     /// The target.
     pub target: Target,
+    /// The target quantities the model cannot reach, found once: reported, not fitted.
+    pub unreachable: Vec<super::target::Unreachable>,
     prepared: BTreeMap<ExperimentKind, Prepared>,
 }
 
@@ -209,6 +211,7 @@ impl Objective {
         }
         Ok(Self {
             study,
+            unreachable: target.unreachable(),
             target,
             prepared,
         })
@@ -350,12 +353,11 @@ impl Objective {
         eval: &Evaluation,
         out: &mut Vec<Residual>,
     ) -> Result<(), String> {
-        let unreachable = self.target.unreachable();
         for (property, q) in self.target.quantities() {
             let name = format!("{kind}.{}", property.key());
             if property.experiment() != kind
                 || q.weight == 0.0
-                || unreachable.iter().any(|u| u.name == name)
+                || self.unreachable.iter().any(|u| u.name == name)
             {
                 continue;
             }
@@ -524,15 +526,7 @@ mod tests {
     fn start_values_keep_their_margin_on_the_parameters_scale() {
         use crate::calibration::param::{Param, Scale};
         use crate::calibration::study::Parameter;
-        let p = |name, min, max, scale| Parameter {
-            name,
-            min,
-            max,
-            start: None,
-            scale: Some(scale),
-            when: None,
-            experiments: None,
-        };
+        let p = Parameter::bounded;
         // Rm / E of a steel (288 MPa / 210 GPa) lies near the lower bound of a strain limit
         // spanning 1e-4 … 0.05: a margin of a thousandth of the decades leaves it alone,
         // where a linear one moved it to 1.5e-4.

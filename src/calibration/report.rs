@@ -287,7 +287,7 @@ pub async fn build(
         })
         .collect();
     Ok(Report {
-        unreachable: objective.target.unreachable(),
+        unreachable: objective.unreachable.clone(),
         curves,
         target_modulus: objective
             .target

@@ -122,15 +122,8 @@ mod tests {
     use super::*;
 
     fn p(name: &str, min: f64, max: f64, scale: Scale) -> Parameter {
-        Parameter {
-            name: crate::calibration::param::Param::from_key(name).unwrap(),
-            min,
-            max,
-            start: None,
-            scale: Some(scale),
-            when: None,
-            experiments: None,
-        }
+        let name = crate::calibration::param::Param::from_key(name).unwrap();
+        Parameter::bounded(name, min, max, scale)
     }
 
     #[test]

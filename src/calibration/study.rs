@@ -120,6 +120,21 @@ pub struct Parameter {
 }
 
 impl Parameter {
+    /// A parameter varied between `min` and `max` on `scale`, everywhere, from the default
+    /// start (for tests of the layers that take parameters).
+    #[cfg(test)]
+    pub(crate) fn bounded(name: Param, min: f64, max: f64, scale: Scale) -> Self {
+        Self {
+            name,
+            min,
+            max,
+            start: None,
+            scale: Some(scale),
+            when: None,
+            experiments: None,
+        }
+    }
+
     /// Whether the parameter is set in experiments of this kind.
     pub fn applies_to(&self, kind: ExperimentKind) -> bool {
         self.experiments

@@ -190,8 +190,8 @@ impl Measured {
     /// The value of a scalar property, when this experiment measured a finite one.
     pub fn get(&self, property: Property) -> Option<f64> {
         use Property::*;
-        let v = match (self, property) {
-            (Measured::Tensile(t), _) => {
+        let v = match self {
+            Measured::Tensile(t) => {
                 let p = &t.properties;
                 match property {
                     YoungsModulus => Some(p.youngs_modulus_pa),
@@ -205,7 +205,7 @@ impl Measured {
                     _ => None,
                 }
             }
-            (Measured::Shear(s), _) => {
+            Measured::Shear(s) => {
                 let p = &s.properties;
                 match property {
                     ShearModulus => Some(p.shear_modulus_pa),
@@ -215,7 +215,7 @@ impl Measured {
                     _ => None,
                 }
             }
-            (Measured::Drop(_), _) => None,
+            Measured::Drop(_) => None,
         };
         v.filter(|v| v.is_finite())
     }
