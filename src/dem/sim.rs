@@ -64,6 +64,8 @@ pub struct Energy {
     pub kinetic: f64,
     /// Elastic energy of bonds, contacts and walls, J.
     pub potential: f64,
+    /// The part of `potential` held in contacts with walls, J.
+    pub walls: f64,
 }
 
 impl Energy {
@@ -480,12 +482,13 @@ impl Simulation {
             let t1 = std::time::Instant::now();
             s.recording.timing.bonds += (t1 - t0).as_secs_f64();
             let mut potential = bond_result.potential_energy;
+            let mut in_walls = 0.0;
             if let Some(law) = &contact_law {
                 potential += contact_pass(&mut s.contacts, &s.particles, law, track);
                 let t2 = std::time::Instant::now();
                 s.recording.timing.contacts += (t2 - t1).as_secs_f64();
                 if !s.walls.planes.is_empty() {
-                    potential += wall_pass(
+                    in_walls = wall_pass(
                         &s.walls.planes,
                         &mut s.walls.state,
                         &mut s.walls.force,
@@ -494,15 +497,16 @@ impl Simulation {
                         &law.for_wall(),
                         track,
                     );
+                    potential += in_walls;
                     s.recording.timing.walls += t2.elapsed().as_secs_f64();
                 }
             }
             let t3 = std::time::Instant::now();
             let pp = s.particle_pass(dt, contact_law.is_some());
             s.recording.timing.particles += t3.elapsed().as_secs_f64();
-            (bond_result.broken, potential, pp)
+            (bond_result.broken, (potential, in_walls), pp)
         };
-        let (broken, potential, pp) = pass;
+        let (broken, (potential, in_walls), pp) = pass;
         info.bonds_broken = broken;
         if broken > 0 {
             // Newly unbonded pairs must become contact candidates.
@@ -516,6 +520,7 @@ impl Simulation {
                 step,
                 kinetic: pp.kinetic,
                 potential,
+                walls: in_walls,
             });
         }
         for wall in &mut self.walls.planes {

@@ -1,7 +1,13 @@
 //! The drop test (thesis §5.3.1, the "damping test"): a bonded body falls under gravity onto a
-//! rigid floor and bounces. The centre-of-mass height over time gives the rebound curve, the
-//! apex of each bounce its restitution `e_n = √(h_n / h_{n−1})` and the impact speed
-//! `√(2 g h_{n−1})`.
+//! rigid floor and bounces. The centre-of-mass height over time gives the rebound curve. The
+//! restitution of each bounce is measured, not inferred from apex heights: `e = v_out / v_in`
+//! with `v_in` the centre of mass's speed towards the floor in the step before the first
+//! contact and `v_out` its speed away from it when the last contact of the bounce ends.
+//!
+//! A bonded body also rings after an impact: part of the energy the floor gives back goes
+//! into internal vibration (kinetic energy relative to the rigid motion plus elastic energy)
+//! instead of the centre of mass. Each bounce reports that share when `e` is taken; above
+//! [`RINGING_SHARE_LIMIT`] the body, not the contact law, decides its `e`.
 //!
 //! Free flight is ballistic for the centre of mass. When `skip_flight` is on, once no sphere
 //! is near the floor and the internal motion has had `integrate_after_contact_s` to ring
@@ -61,8 +67,12 @@ pub struct DropResult {
     pub apex_heights_m: Vec<f64>,
     /// Restitution of each bounce.
     pub restitution: Vec<f64>,
-    /// Impact speed of each bounce, m/s.
+    /// Impact speed of the centre of mass in each bounce, m/s.
     pub impact_speeds_m_per_s: Vec<f64>,
+    /// Rebound speed of the centre of mass in each bounce, m/s.
+    pub rebound_speeds_m_per_s: Vec<f64>,
+    /// Share of the energy in internal ringing when each bounce's contact ended.
+    pub ringing_energy_share: Vec<f64>,
     /// (time s, height of the lowest point of the undeformed body m) samples.
     pub curve: Vec<(f64, f64)>,
     /// Steps integrated.
@@ -74,6 +84,28 @@ pub struct DropResult {
 /// Steps between internal-energy checks, and how many checks make "recent".
 const CHECK_EVERY: u64 = 50;
 const RECENT: usize = 8;
+
+/// The largest share of a bounce's energy in internal ringing (when its contact ends) for
+/// which its restitution is the floor contact's: above it, the ringing that the impact
+/// excites (or that was left from the last one) takes or gives back a part of the rebound
+/// that depends on the phase of the vibration, and `e` varies from bounce to bounce.
+pub const RINGING_SHARE_LIMIT: f64 = 0.02;
+
+/// Share of the energy held by internal motion: kinetic energy relative to the rigid motion
+/// plus the elastic energy of bonds and contacts inside the body (tracking on), over that
+/// plus the kinetic energy of the centre of mass. What the floor's springs still hold when
+/// their force has fallen to zero is the contact law's loss, not the body's ringing.
+fn ringing_share(sim: &Simulation, mass: f64) -> f64 {
+    let elastic = sim.energy().map_or(0.0, |e| e.potential - e.walls);
+    let internal = internal_kinetic_energy(sim) + elastic;
+    let (_, v) = sim.centre_of_mass();
+    let rigid = 0.5 * mass * v.length_squared();
+    if internal + rigid > 0.0 {
+        internal / (internal + rigid)
+    } else {
+        0.0
+    }
+}
 
 /// Kinetic energy of the motion relative to the rigid translation and rotation, J.
 fn internal_kinetic_energy(sim: &Simulation) -> f64 {
@@ -120,12 +152,19 @@ pub fn run_drop(
         apex_heights_m: Vec::new(),
         restitution: Vec::new(),
         impact_speeds_m_per_s: Vec::new(),
+        rebound_speeds_m_per_s: Vec::new(),
+        ringing_energy_share: Vec::new(),
         curve: vec![(sim.time(), height)],
         steps: 0,
         skipped_s: 0.0,
     };
+    sim.track_energy(true);
     let mut in_contact = false;
     let mut bounced = false; // a contact has ended and the body is rising
+                             // Centre-of-mass speeds of the bounce under way: towards the floor before its first
+                             // contact, away from it when its last contact ended, and the ringing share then.
+    let mut impact_speed: Option<f64> = None;
+    let mut rebound = (0.0, 0.0);
     let mut left_at = f64::NEG_INFINITY;
     let mut last_vz = 0.0;
     let mut best = f64::NEG_INFINITY;
@@ -162,7 +201,7 @@ pub fn run_drop(
             if bounced && v.z > 0.0 {
                 let apex = com.z + v.z * v.z / (2.0 * g) - offset;
                 result.curve.push((sim.time() + v.z / g, apex));
-                record_apex(&mut result, apex, g);
+                record_bounce(&mut result, apex, impact_speed.take(), rebound);
                 bounced = false;
             }
             sim.drift_rigidly(
@@ -184,23 +223,28 @@ pub fn run_drop(
         {
             sim.record_next_step();
         }
+        let v_before = v;
         sim.step()?;
         result.steps += 1;
         super::vtk::write_if_due(spec.frames.as_ref(), sim, result.steps);
         let touching = sim.wall_load(0) != DVec3::ZERO;
+        if touching && !in_contact && impact_speed.is_none() {
+            impact_speed = Some(-v_before.z);
+        }
+        let (com, v) = sim.centre_of_mass();
         if in_contact && !touching {
             left_at = sim.time();
             may_skip = true;
             bounced = true;
             best = f64::NEG_INFINITY;
+            rebound = (v.z, ringing_share(sim, mass));
         }
         in_contact = touching;
-        let (com, v) = sim.centre_of_mass();
         if bounced {
             best = best.max(com.z - offset);
             if last_vz > 0.0 && v.z <= 0.0 {
                 result.curve.push((sim.time(), best));
-                record_apex(&mut result, best, g);
+                record_bounce(&mut result, best, impact_speed.take(), rebound);
                 bounced = false;
             }
         }
@@ -272,15 +316,19 @@ fn lowest_gap_height(sim: &Simulation, offset: f64) -> f64 {
     sim.centre_of_mass().0.z - offset
 }
 
-fn record_apex(result: &mut DropResult, apex: f64, g: f64) {
-    let previous = result
-        .apex_heights_m
-        .last()
-        .copied()
-        .unwrap_or(result.drop_height_m);
-    result.restitution.push((apex / previous).max(0.0).sqrt());
-    result
-        .impact_speeds_m_per_s
-        .push((2.0 * g * previous).sqrt());
+/// Close a bounce: its apex (m), its measured impact speed and its rebound velocity and
+/// ringing share at the end of contact.
+fn record_bounce(result: &mut DropResult, apex: f64, impact: Option<f64>, rebound: (f64, f64)) {
+    let v_in = impact.unwrap_or(f64::NAN);
+    let (v_out, share) = rebound;
+    // NaN, not a number that looks measured, if the bounce had no recorded impact.
+    result.restitution.push(if v_in > 0.0 {
+        v_out.max(0.0) / v_in
+    } else {
+        f64::NAN
+    });
+    result.impact_speeds_m_per_s.push(v_in);
+    result.rebound_speeds_m_per_s.push(v_out);
+    result.ringing_energy_share.push(share);
     result.apex_heights_m.push(apex);
 }

@@ -58,9 +58,17 @@ pub struct TensileProperties {
     pub tensile_strength_pa: f64,
     /// Extensometer strain at Rm.
     pub strain_at_peak: f64,
-    /// Extensometer strain when the force fell below the stop fraction of its peak (None:
-    /// the run ended before fracture).
+    /// Total extension at fracture A_t: the extensometer strain just before the sudden drop
+    /// of force (None: no fracture, or one outside the extensometer's marks).
+    pub total_strain_at_break: Option<f64>,
+    /// Elongation after fracture A (ISO 6892-1): A_t less its elastic part, the stress at
+    /// fracture over E (None as for A_t): the crack opening and plastic stretch between
+    /// the marks.
     pub strain_at_break: Option<f64>,
+    /// Reference height of the fracture from the specimen centre, m (None: no fracture).
+    pub fracture_position_m: Option<f64>,
+    /// Whether the fracture lies between the extensometer's marks (None: no fracture).
+    pub fracture_in_gauge: Option<bool>,
     /// 0.2 % offset yield strength, Pa (None: the curve never left the offset line).
     pub rp02_pa: Option<f64>,
     /// Largest relative difference of the sensors from the gauge sensor at the peak.

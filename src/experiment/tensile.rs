@@ -3,6 +3,11 @@
 //! particles do not move them. Force planes, an extensometer over the gauge length, the
 //! clamp path and the lateral strain of the gauge section are recorded; the run stops at
 //! fracture (force fallen below a fraction of its peak) or at a strain limit.
+//!
+//! Elongation follows ISO 6892-1 as carried over into IS 1608:2005 §11: the total extension
+//! at fracture A_t is the extensometer's strain just before the sudden drop of force, the
+//! elongation after fracture A is A_t less its elastic part (stress at fracture / E), and
+//! either is valid only when the fracture lies between the extensometer's marks.
 
 use super::properties::{peak_index, rp02, window_slope, TensileProperties};
 use super::sensors::{DisplacementSensor, ForcePlane};
@@ -59,6 +64,8 @@ pub struct TensileResult {
     pub steps: u64,
     /// Whether the run ended by fracture (force drop) rather than a limit.
     pub fractured: bool,
+    /// Reference height of the fracture from the specimen centre, m (None: no fracture).
+    pub fracture_position_m: Option<f64>,
 }
 
 /// Group ids of the clamp zones (tensile and shear tests).
@@ -231,17 +238,65 @@ pub fn run_tensile(sim: &mut Simulation, spec: &TensileSpec) -> Result<TensileRe
             clamp_strain,
         }
     })?;
-    let properties = extract(&curve, spec);
+    let fracture_position_m = if fractured {
+        fracture_height(sim, &z)
+    } else {
+        None
+    };
+    let properties = extract(&curve, spec, fracture_position_m);
     Ok(TensileResult {
         curve,
         properties,
         steps,
         fractured,
+        fracture_position_m,
     })
 }
 
-/// Properties of a recorded curve.
-pub fn extract(curve: &[TensileSample], spec: &TensileSpec) -> TensileProperties {
+/// Force-plane heights (m from the centre; the gauge sensor at 0 first) for a bar whose
+/// parallel length reaches `parallel_half` either side of the centre and whose free length
+/// between the clamp zones reaches `free_half`: two planes near the ends of the parallel
+/// length, and one in each shoulder where the free length reaches past it. Every plane lies
+/// in the free length, so none reads a clamp's rigid motion as zero force.
+pub fn sensor_heights(parallel_half: f64, free_half: f64) -> Vec<f64> {
+    let reach = 0.9 * parallel_half.min(free_half);
+    let mut heights = vec![0.0, reach, -reach];
+    if free_half > parallel_half {
+        heights.push(0.5 * (parallel_half + free_half));
+    }
+    heights
+}
+
+/// Where a bar broke: the reference height (m from the centre) of the layer, one mean
+/// diameter thick, that holds the most broken bonds (the lowest such layer on a tie); None
+/// when no bond broke. `z` holds every sphere's height at the start of the test.
+pub(crate) fn fracture_height(sim: &Simulation, z: &[f64]) -> Option<f64> {
+    let width = 2.0 * sim.particles.mean_radius();
+    let mut layers: std::collections::BTreeMap<i64, (usize, f64)> = Default::default();
+    for b in 0..sim.bonds.len() {
+        if sim.bonds.is_intact(b) {
+            continue;
+        }
+        let [i, j] = sim.bonds.pair(b);
+        let mid = 0.5 * (z[i] + z[j]);
+        let layer = layers.entry((mid / width).floor() as i64).or_default();
+        layer.0 += 1;
+        layer.1 += mid;
+    }
+    let most = layers.values().map(|l| l.0).max()?;
+    layers
+        .values()
+        .find(|l| l.0 == most)
+        .map(|&(count, sum)| sum / count as f64)
+}
+
+/// Properties of a recorded curve; `fracture_position_m` is where the bar broke (None: it
+/// did not), m from the centre.
+pub fn extract(
+    curve: &[TensileSample],
+    spec: &TensileSpec,
+    fracture_position_m: Option<f64>,
+) -> TensileProperties {
     let stresses: Vec<f64> = curve.iter().map(|s| s.stress_pa).collect();
     let peak = peak_index(&stresses);
     let rm = curve.get(peak).map_or(0.0, |s| s.stress_pa);
@@ -262,16 +317,38 @@ pub fn extract(curve: &[TensileSample], spec: &TensileSpec) -> TensileProperties
             .map(|f| ((f - g) / g).abs())
             .fold(0.0, f64::max)
     });
-    let after = curve.iter().skip(peak).find(|s| {
-        s.forces_n.first().copied().unwrap_or(0.0) < spec.loading.stop_fraction * rm * spec.area
+    // The moment of fracture: the sample just before the first sudden fall of force at or
+    // after the peak, sudden meaning faster than an elastic unloading at the clamps' pace
+    // (Δσ < −E Δε_clamp; a neck or damage softens far slower); failing that, before the
+    // largest fall.
+    let fall = |k: usize| curve[k].stress_pa - curve[k + 1].stress_pa;
+    let after_peak = peak..curve.len().saturating_sub(1);
+    let at_fracture = fracture_position_m.and_then(|_| {
+        after_peak
+            .clone()
+            .find(|&k| {
+                e.is_finite() && fall(k) > e * (curve[k + 1].clamp_strain - curve[k].clamp_strain)
+            })
+            .or_else(|| after_peak.max_by(|&a, &b| fall(a).total_cmp(&fall(b)).then(b.cmp(&a))))
+            .map(|k| &curve[k])
     });
+    let in_gauge = fracture_position_m.map(|zf| zf.abs() <= 0.5 * spec.gauge_length);
+    let total_at_break = at_fracture
+        .filter(|_| in_gauge == Some(true))
+        .map(|s| s.strain);
     TensileProperties {
         youngs_modulus_pa: e,
         youngs_modulus_clamp_pa: e_clamp,
         poisson_ratio: nu,
         tensile_strength_pa: rm,
         strain_at_peak: curve.get(peak).map_or(0.0, |s| s.strain),
-        strain_at_break: after.map(|s| s.strain),
+        total_strain_at_break: total_at_break,
+        strain_at_break: total_at_break
+            .zip(at_fracture)
+            .filter(|_| e.is_finite() && e > 0.0)
+            .map(|(a_t, s)| a_t - s.stress_pa / e),
+        fracture_position_m,
+        fracture_in_gauge: in_gauge,
         rp02_pa: if e.is_finite() {
             rp02(&strain, &stress, e, peak)
         } else {
@@ -308,7 +385,7 @@ mod tests {
             modulus_window: (0.1, 0.5),
             loading: loading(),
         };
-        let p = extract(&[], &spec);
+        let p = extract(&[], &spec, None);
         assert!(p.youngs_modulus_pa.is_nan() && p.strain_at_break.is_none());
         let one = TensileSample {
             time_s: 0.0,
@@ -320,7 +397,7 @@ mod tests {
             stress_pa: 0.0,
             broken_bonds: 0,
         };
-        assert!(extract(&[one], &spec).youngs_modulus_pa.is_nan());
+        assert!(extract(&[one], &spec, Some(0.0)).youngs_modulus_pa.is_nan());
         let shear = crate::experiment::shear::ShearSpec {
             clamp_length: 1e-3,
             area: 1e-5,
@@ -330,5 +407,62 @@ mod tests {
         assert!(crate::experiment::shear::extract(&[], &shear)
             .shear_modulus_pa
             .is_nan());
+    }
+
+    /// An elastic–brittle curve: stress E·ε up to Rm at ε = 1e-3, then, after fracture,
+    /// the force falls to a tenth in one sample while the extensometer either opens (the
+    /// crack lies between its marks) or springs back (the crack lies outside them).
+    fn brittle_curve(strain_after: f64) -> Vec<TensileSample> {
+        let e = 2e11;
+        let mut curve: Vec<TensileSample> = (0..=10)
+            .map(|k| {
+                let strain = 1e-4 * k as f64;
+                TensileSample {
+                    time_s: k as f64,
+                    clamp_displacement_m: 0.0,
+                    clamp_strain: strain,
+                    strain,
+                    lateral_strain: -0.2 * strain,
+                    forces_n: vec![e * strain * 1e-5],
+                    stress_pa: e * strain,
+                    broken_bonds: 0,
+                }
+            })
+            .collect();
+        let mut broken = curve[10].clone();
+        broken.strain = strain_after;
+        broken.stress_pa *= 0.1;
+        broken.forces_n[0] *= 0.1;
+        broken.broken_bonds = 40;
+        curve.push(broken);
+        curve
+    }
+
+    #[test]
+    fn elongation_after_fracture_is_taken_at_fracture_and_only_between_the_marks() {
+        let spec = TensileSpec {
+            clamp_length: 1e-3,
+            gauge_length: 1e-2,
+            area: 1e-5,
+            sensors: vec![0.0],
+            modulus_window: (0.1, 0.5),
+            loading: loading(),
+        };
+        // Crack between the marks: A_t is the strain just before the force fell, and an
+        // elastic–brittle bar keeps no elongation once its elastic part is taken off.
+        let p = extract(&brittle_curve(3e-3), &spec, Some(1e-3));
+        assert_eq!(p.fracture_in_gauge, Some(true));
+        let a_t = p.total_strain_at_break.unwrap();
+        assert!((a_t - 1e-3).abs() < 1e-12, "A_t = {a_t}");
+        assert!(p.strain_at_break.unwrap().abs() < 1e-9, "{p:?}");
+        // Crack outside the marks: the gauge section springs back; no elongation is claimed
+        // (the old rule read the sprung-back strain, 1e-4 here, as the strain at break).
+        let p = extract(&brittle_curve(1e-4), &spec, Some(6e-3));
+        assert_eq!(p.fracture_in_gauge, Some(false));
+        assert_eq!((p.total_strain_at_break, p.strain_at_break), (None, None));
+        assert_eq!(p.fracture_position_m, Some(6e-3));
+        // No fracture: no elongation at break either.
+        let p = extract(&brittle_curve(1e-4), &spec, None);
+        assert_eq!((p.strain_at_break, p.fracture_in_gauge), (None, None));
     }
 }

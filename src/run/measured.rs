@@ -35,10 +35,17 @@ pub struct ShearMeasured {
 pub struct DropMeasured {
     /// Apex height of the lowest point after each bounce, m.
     pub apex_heights_m: Vec<f64>,
-    /// Restitution of each bounce.
+    /// Restitution of each bounce: rebound over impact speed of the centre of mass.
     pub restitution: Vec<f64>,
-    /// Impact speed of each bounce, m/s.
+    /// Impact speed of the centre of mass in each bounce, m/s.
     pub impact_speeds_m_per_s: Vec<f64>,
+    /// Rebound speed of the centre of mass in each bounce, m/s.
+    pub rebound_speeds_m_per_s: Vec<f64>,
+    /// Share of the energy in internal ringing when each bounce's contact ended.
+    pub ringing_energy_share: Vec<f64>,
+    /// Whether every bounce's ringing share is below the limit for which its restitution
+    /// is the floor contact's (`experiment::drop::RINGING_SHARE_LIMIT`).
+    pub ringing_below_limit: bool,
     /// Drop height of the lowest point, m.
     pub drop_height_m: f64,
     /// Simulated time covered analytically, s.

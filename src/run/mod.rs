@@ -14,7 +14,7 @@ use crate::dem::{
 };
 use crate::experiment::drop::{run_drop, DropSpec};
 use crate::experiment::shear::{run_shear, ShearSpec};
-use crate::experiment::tensile::{run_tensile, Loading, TensileSpec};
+use crate::experiment::tensile::{run_tensile, sensor_heights, Loading, TensileSpec};
 use crate::output::{next_run_dir, write_csv, Axis, Plot, Series, Unit};
 use crate::specimen::module::Module;
 use crate::specimen::packing::PackSpec;
@@ -288,6 +288,12 @@ fn run_replica(
                 apex_heights_m: r.apex_heights_m,
                 restitution: r.restitution,
                 impact_speeds_m_per_s: r.impact_speeds_m_per_s,
+                rebound_speeds_m_per_s: r.rebound_speeds_m_per_s,
+                ringing_below_limit: r
+                    .ringing_energy_share
+                    .iter()
+                    .all(|&s| s < crate::experiment::drop::RINGING_SHARE_LIMIT),
+                ringing_energy_share: r.ringing_energy_share,
                 drop_height_m: r.drop_height_m,
                 skipped_flight_s: r.skipped_s,
             });
@@ -341,13 +347,8 @@ fn run_replica(
         }
         Experiment::Tensile(t) => {
             let (area, gauge_default, parallel_half) = shape.gauge().expect("checked");
-            let half_z = shape.half_extents().z;
             let clamp = t.clamp_length_mm * 1e-3;
-            let mut sensors = vec![0.0, 0.9 * parallel_half, -0.9 * parallel_half];
-            let head = 0.5 * (parallel_half + (half_z - clamp));
-            if head > parallel_half {
-                sensors.push(head);
-            }
+            let sensors = sensor_heights(parallel_half, free_half_length(body, clamp));
             let spec = TensileSpec {
                 clamp_length: clamp,
                 gauge_length: t.gauge_length_mm.map_or(gauge_default, |g| g * 1e-3),
@@ -447,6 +448,70 @@ fn mean_and_spread(
     None
 }
 
+/// Half the free length between the clamp zones of a body whose axis is z (centred at
+/// z = 0), less the largest radius, m: the reach of the part that neither clamp holds (see
+/// `clamp_ends`), with room for a force plane to cut free spheres only.
+fn free_half_length(body: &Module, clamp: f64) -> f64 {
+    let (low, high) = body
+        .positions
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+            (lo.min(p.z), hi.max(p.z))
+        });
+    let r_max = body.radii.iter().cloned().fold(0.0, f64::max);
+    high.min(-low) - clamp - r_max
+}
+
+/// A clamp-driven test needs a free length between its clamp zones, and a tensile test's
+/// extensometer marks must lie in it: otherwise a gauge layer is empty or held by a clamp.
+fn check_clamps(
+    cfg: &ExperimentFile,
+    file: &Path,
+    shape: &Shape,
+    bodies: &[Module],
+) -> Result<(), RunError> {
+    let (clamp_mm, gauge_mm, key) = match &cfg.experiment {
+        Experiment::Tensile(t) => (t.clamp_length_mm, t.gauge_length_mm, "tensile"),
+        Experiment::Shear(t) => (t.clamp_length_mm, None, "shear"),
+        Experiment::Drop(_) => return Ok(()),
+    };
+    let free = bodies
+        .iter()
+        .map(|b| free_half_length(b, clamp_mm * 1e-3))
+        .fold(f64::INFINITY, f64::min);
+    let length_mm = 2e3 * shape.half_extents().z;
+    if free <= 0.0 {
+        return Err(bad(
+            file,
+            &format!("{key}.clamp_length_mm"),
+            format!(
+                "two clamp zones of {clamp_mm} mm leave no free length on a {length_mm:.3} mm specimen"
+            ),
+        ));
+    }
+    if let Experiment::Tensile(_) = cfg.experiment {
+        let gauge = gauge_mm.map_or_else(|| shape.gauge().map_or(0.0, |g| g.1), |g| g * 1e-3);
+        if 0.5 * gauge > free {
+            let field = if gauge_mm.is_some() {
+                "tensile.gauge_length_mm"
+            } else {
+                "tensile.clamp_length_mm"
+            };
+            return Err(bad(
+                file,
+                field,
+                format!(
+                    "the extensometer's marks ({:.3} mm apart) reach into the clamp zones: \
+                     the free length is {:.3} mm",
+                    gauge * 1e3,
+                    2e3 * free
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// An experiment ready to run: its validated file, the shape, and the cut bodies of every
 /// replica. Packing and cutting happen once; the bodies do not depend on the bond and
 /// contact parameters, so a calibration runs many trials on the same prepared experiment.
@@ -507,6 +572,7 @@ pub fn prepare(
         })?;
         bodies.push(body);
     }
+    check_clamps(&cfg, file, &shape, &bodies)?;
     Ok(Prepared {
         cfg,
         file: file.to_path_buf(),

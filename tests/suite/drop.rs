@@ -5,14 +5,14 @@ use crate::util::{rel, STEEL};
 use demcal::dem::{
     BondParams, Bonds, ContactLaw, ContactParams, Particles, SimParams, Simulation, Wall,
 };
-use demcal::experiment::drop::{run_drop, DropSpec};
+use demcal::experiment::drop::{run_drop, DropSpec, RINGING_SHARE_LIMIT};
 use demcal::specimen::lattice::{lattice_positions, LatticeKind};
 use demcal::specimen::module::Module;
 use demcal::specimen::shapes::{cut, Shape};
 use glam::DVec3;
 use std::f64::consts::PI;
 
-fn floor_contact(zeta: f64) -> ContactParams {
+fn floor_contact_with_friction(zeta: f64, friction: f64) -> ContactParams {
     ContactParams {
         law: ContactLaw::Linear {
             modulus: 1e9,
@@ -20,16 +20,30 @@ fn floor_contact(zeta: f64) -> ContactParams {
         },
         damping_ratio: zeta,
         viscoelastic_time: None,
-        static_friction: 0.3,
-        dynamic_friction: 0.3,
+        static_friction: friction,
+        dynamic_friction: friction,
         allow_attraction: false,
     }
 }
 
 fn scene(pos: &[DVec3], rad: &[f64], bonded: bool, zeta_floor: f64, zeta_bond: f64) -> Simulation {
+    scene_with_bonds(pos, rad, bonded, zeta_floor, zeta_bond, 1e9, 0.3)
+}
+
+/// As [`scene`], with bonds of micro-modulus `bond_modulus`, Pa (the floor's is 1 GPa), and
+/// a floor of friction coefficient `friction`.
+fn scene_with_bonds(
+    pos: &[DVec3],
+    rad: &[f64],
+    bonded: bool,
+    zeta_floor: f64,
+    zeta_bond: f64,
+    bond_modulus: f64,
+    friction: f64,
+) -> Simulation {
     let particles = Particles::from_spheres(pos, rad, STEEL);
     let bond = BondParams {
-        micro_modulus: 1e9,
+        micro_modulus: bond_modulus,
         damping_ratio: zeta_bond,
         max_strain: f64::INFINITY,
         ..BondParams::default()
@@ -41,7 +55,7 @@ fn scene(pos: &[DVec3], rad: &[f64], bonded: bool, zeta_floor: f64, zeta_bond: f
     };
     let params = SimParams {
         bond,
-        contact: Some(floor_contact(zeta_floor)),
+        contact: Some(floor_contact_with_friction(zeta_floor, friction)),
         gravity: DVec3::new(0.0, 0.0, -9.81),
         ..SimParams::default()
     };
@@ -51,6 +65,15 @@ fn scene(pos: &[DVec3], rad: &[f64], bonded: bool, zeta_floor: f64, zeta_bond: f
         vec![Wall::fixed(DVec3::ZERO, DVec3::Z)],
         params,
     )
+}
+
+/// Restitution of a linear spring-dashpot of damping ratio `zeta` that does not attract: the
+/// contact ends when the force vanishes, before the spring is back at its length.
+fn spring_dashpot_restitution(zeta: f64) -> f64 {
+    let beta = zeta;
+    let wd = (1.0 - beta * beta).sqrt();
+    let phase = PI - (2.0 * beta * wd / (1.0 - 2.0 * beta * beta)).atan();
+    -(-beta * phase / wd).exp() * (wd * phase.cos() - beta * phase.sin()) / wd
 }
 
 #[test]
@@ -73,11 +96,7 @@ fn a_sphere_rebounds_to_e_squared_of_each_height() {
         },
     )
     .unwrap();
-    // Non-attractive spring-dashpot: contact ends when the force vanishes.
-    let beta = zeta * omega0;
-    let wd = (omega0 * omega0 - beta * beta).sqrt();
-    let phase = PI - (2.0 * beta * wd / (omega0 * omega0 - 2.0 * beta * beta)).atan();
-    let e = -(-beta * phase / wd).exp() * (wd * phase.cos() - beta * phase.sin()) / wd;
+    let e = spring_dashpot_restitution(zeta);
     for (n, apex) in result.apex_heights_m.iter().enumerate() {
         let expected = e.powi(2 * (n as i32 + 1)) * h0;
         assert!(
@@ -88,6 +107,14 @@ fn a_sphere_rebounds_to_e_squared_of_each_height() {
     }
     assert_eq!(result.apex_heights_m.len(), 3);
     assert!(result.skipped_s > 0.0);
+    // Measured at contact, the restitution of a lone sphere is the law's in every bounce,
+    // the first impact speed is free fall's, and a lone sphere has nothing to ring.
+    for (n, e_n) in result.restitution.iter().enumerate() {
+        assert!(rel(*e_n, e) < 1e-3, "bounce {}: e = {e_n}, law {e}", n + 1);
+    }
+    let v0 = (2.0 * 9.81 * h0).sqrt();
+    assert!(rel(result.impact_speeds_m_per_s[0], v0) < 1e-3);
+    assert!(result.ringing_energy_share.iter().all(|&s| s < 1e-9));
     eprintln!(
         "drop: e = {e:.4}, apexes {:?}, {} steps, {:.3} s skipped",
         result.apex_heights_m, result.steps, result.skipped_s
@@ -142,4 +169,56 @@ fn skipping_flight_changes_apex_heights_by_less_than_half_a_percent() {
         );
     }
     assert!(skipped.steps < full.steps, "skipping saves steps");
+}
+
+#[test]
+fn a_stiff_bonded_pair_rebounds_with_one_restitution_and_little_ringing() {
+    // Two spheres bonded one above the other, the bond a hundred times stiffer than the
+    // floor: the contact lasts many periods of the bond, so the ringing the impact excites
+    // holds under RINGING_SHARE_LIMIT of the energy when the contact ends, and each bounce
+    // measures the same restitution (a linear floor law has no speed dependence), within
+    // 0.5 %: the restitution of the floor's spring and dashpot carrying the pair's mass.
+    let r = 1e-3;
+    let pos = [
+        DVec3::new(0.0, 0.0, 0.01),
+        DVec3::new(0.0, 0.0, 0.01 + 2.0 * r),
+    ];
+    let mut sim = scene_with_bonds(&pos, &[r, r], true, 0.1, 0.7, 1e11, 0.3);
+    let k = 1e9 * PI * r;
+    let omega0 = (k / (2.0 * sim.particles.mass[0])).sqrt();
+    sim.set_time_step(sim.dt().min(PI / omega0 / 1000.0));
+    let h0 = 2e-3;
+    let spec = DropSpec {
+        bounces: 3,
+        internal_energy_fraction: 1e-6,
+        ..DropSpec::default()
+    };
+    let result = run_drop(&mut sim, h0, &spec).unwrap();
+    eprintln!(
+        "drop of a stiff bonded pair: e {:?}, ringing {:?}, impact {:?} m/s, {} steps",
+        result.restitution, result.ringing_energy_share, result.impact_speeds_m_per_s, result.steps
+    );
+    assert_eq!(result.restitution.len(), 3);
+    let v0 = (2.0 * 9.81 * h0).sqrt();
+    assert!(rel(result.impact_speeds_m_per_s[0], v0) < 1e-3);
+    for share in &result.ringing_energy_share {
+        assert!(*share < RINGING_SHARE_LIMIT, "ringing share {share}");
+    }
+    // The floor's dashpot is set for one sphere's mass: carrying two, its damping ratio is
+    // 0.1 / √2.
+    let e = spring_dashpot_restitution(0.1 / 2f64.sqrt());
+    for e_n in &result.restitution {
+        assert!(rel(*e_n, e) < 0.005, "e {e_n}, law {e}");
+    }
+    // Between contacts the centre of mass is ballistic: the next impact is the last rebound.
+    for n in 1..3 {
+        let (v_out, v_in) = (
+            result.rebound_speeds_m_per_s[n - 1],
+            result.impact_speeds_m_per_s[n],
+        );
+        assert!(
+            rel(v_in, v_out) < 0.01,
+            "rebound {v_out} m/s, next impact {v_in} m/s"
+        );
+    }
 }

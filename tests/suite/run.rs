@@ -103,6 +103,35 @@ fn a_tensile_file_makes_a_run_folder_with_its_results() {
     assert_eq!(summary["fractured"], true);
     let e = summary["youngs_modulus_pa"].as_f64().unwrap();
     assert!(e > 0.5 * 2.1e11 && e < 1.5 * 2.1e11, "E = {e}");
+    // The clamp zones (1.5 mm each) reach past 5 % of the 12 mm block: every force plane
+    // still lies in the free length, so none reads a clamp's rigid motion as 0 N (which
+    // made the disagreement exactly 1).
+    let free_half = 6e-3 - 1.5e-3;
+    for z in summary["sensor_positions_m"].as_array().unwrap() {
+        let z = z.as_f64().unwrap();
+        assert!(
+            z.abs() < free_half,
+            "a force plane at z = {z} m is in a clamp"
+        );
+    }
+    let disagreement = summary["sensor_disagreement"].as_f64().unwrap();
+    assert!(disagreement < 0.2, "sensors disagree by {disagreement}");
+    // Where it broke, and the elongation only if that is between the extensometer's marks.
+    let at = summary["fracture_position_m"].as_f64().unwrap();
+    assert!(at.abs() < free_half + 0.3e-3, "fracture at z = {at} m");
+    let in_gauge = at.abs() <= 3e-3;
+    assert_eq!(summary["fracture_in_gauge"], in_gauge);
+    assert_eq!(summary["strain_at_break"].is_number(), in_gauge);
+    if in_gauge {
+        let (a_t, a) = (
+            summary["total_strain_at_break"].as_f64().unwrap(),
+            summary["strain_at_break"].as_f64().unwrap(),
+        );
+        // Fracture comes at or after the peak; what stays after the elastic part is taken
+        // off is the opening of cracks between the marks, a part of A_t.
+        let at_peak = summary["strain_at_peak"].as_f64().unwrap();
+        assert!(a_t >= at_peak && a > 0.0 && a < a_t, "A_t = {a_t}, A = {a}");
+    }
     // A second run gets the next number.
     let again = demcal(&[
         "run",
@@ -161,6 +190,18 @@ fn bad_experiment_files_name_the_file_and_field() {
                 "replicas = 1000000000\nshape = \"shear-block\"",
             ),
             "specimen.replicas",
+        ),
+        // Clamp zones that meet, and extensometer marks that reach into a clamp.
+        (
+            TENSILE.replace("clamp_length_mm = 1.5", "clamp_length_mm = 6.0"),
+            "tensile.clamp_length_mm",
+        ),
+        (
+            TENSILE.replace(
+                "clamp_length_mm = 1.5",
+                "clamp_length_mm = 1.5\ngauge_length_mm = 11.0",
+            ),
+            "tensile.gauge_length_mm",
         ),
     ];
     for (text, needle) in cases {
