@@ -184,6 +184,13 @@ pub fn calibrate(
     } else {
         None
     };
+    // A study that another process runs is refused before this one packs anything.
+    if let Some(row) = &existing {
+        let store = rt.block_on(Store::open(&opts.db))?;
+        let held = claim(&rt, &store, row, opts);
+        rt.block_on(store.close());
+        held?;
+    }
     if let Some(row) = &existing {
         if row.config_hash != hash && !opts.allow_changed_config {
             return Err(input(
@@ -200,15 +207,19 @@ pub fn calibrate(
     let shown_path = study_path
         .map(Path::to_path_buf)
         .unwrap_or_else(|| PathBuf::from(study::DEFAULT_STUDY_PATH));
-    let objective = prepare_objective(study, target, &shown_path)?;
+    let objective = prepare_objective(study, target, &shown_path);
     let store = rt.block_on(Store::open(&opts.db))?;
-    let row = match existing {
-        Some(row) => {
-            if row.config_hash != hash {
-                rt.block_on(store.replace_config(row.id, &study_json, &hash, &target_json))?;
+    let objective = match objective {
+        Ok(o) => o,
+        Err(e) => {
+            if let Some(row) = &existing {
+                let _ = rt.block_on(store.release_study(row.id, &crate::store::this_process()));
             }
-            row
+            return Err(e);
         }
+    };
+    let row = match existing {
+        Some(row) => row,
         None => rt.block_on(store.create_study(&NewStudy {
             name: &name,
             target_path: &target_path.display().to_string(),
@@ -218,9 +229,43 @@ pub fn calibrate(
             optimiser: objective.study.optimiser.method.name(),
         }))?,
     };
-    recorded(row.id, opts, || {
-        drive(rt, store, row.id, &name, hash, objective, layout, opts)
+    let owner = claim(&rt, &store, &row, opts)?;
+    if row.config_hash != hash {
+        rt.block_on(store.replace_config(row.id, &study_json, &hash, &target_json))?;
+    }
+    recorded(row.id, &owner, opts, || {
+        drive(
+            rt, store, row.id, &owner, &name, hash, objective, layout, opts,
+        )
     })
+}
+
+/// Seconds after which a study's claim by a process on another host, not renewed, lapses;
+/// and how often a running study renews its own.
+const CLAIM_LAPSES_S: f64 = 60.0;
+const CLAIM_RENEWED_S: u64 = 10;
+
+/// Take the study for this process, or say which process runs it: two processes on one
+/// study would each compute every trial.
+fn claim(
+    rt: &tokio::runtime::Runtime,
+    store: &Store,
+    row: &StudyRow,
+    opts: &Options,
+) -> Result<String, CalibrateError> {
+    let owner = crate::store::this_process();
+    match rt.block_on(store.claim_study(row.id, &owner, CLAIM_LAPSES_S))? {
+        None => Ok(owner),
+        Some(holder) => Err(CalibrateError::Failed(format!(
+            "study '{}' in {} is being run by process {} (heard from {:.0} s ago); \
+             wait for it to end, or stop it and run `demcal resume {}`",
+            row.name,
+            opts.db.display(),
+            holder.owner,
+            holder.seen_s_ago,
+            row.name
+        ))),
+    }
 }
 
 /// Continue a stored study from the database alone.
@@ -237,19 +282,32 @@ pub fn resume(name: &str, opts: &Options) -> Result<report::Report, CalibrateErr
         .map_err(|e| CalibrateError::Failed(format!("stored target of {name}: {e}")))?;
     let study: Study = serde_json::from_str(&row.config_json)
         .map_err(|e| CalibrateError::Failed(format!("stored study {name}: {e}")))?;
-    let layout = worker_layout(opts, &study, &opts.db)?;
-    check_outputs(opts)?;
-    let objective = prepare_objective(study, target, &opts.db)?;
     let hash = row.config_hash.clone();
-    recorded(row.id, opts, || {
-        drive(rt, store, row.id, name, hash, objective, layout, opts)
+    // Claimed before packing, so that a second process on the study is refused at once.
+    let owner = claim(&rt, &store, &row, opts)?;
+    let prepared = worker_layout(opts, &study, &opts.db).and_then(|layout| {
+        check_outputs(opts)?;
+        Ok((layout, prepare_objective(study, target, &opts.db)?))
+    });
+    let (layout, objective) = match prepared {
+        Ok(p) => p,
+        Err(e) => {
+            let _ = rt.block_on(store.release_study(row.id, &owner));
+            return Err(e);
+        }
+    };
+    recorded(row.id, &owner, opts, || {
+        drive(
+            rt, store, row.id, &owner, name, hash, objective, layout, opts,
+        )
     })
 }
 
 /// Run a stored study's `work`; when it ends by an error or a panic, the study reads
-/// `failed` with the reason, instead of `running` for ever.
+/// `failed` with the reason, instead of `running` for ever, and `owner` lets it go.
 fn recorded(
     study_id: i64,
+    owner: &str,
     opts: &Options,
     work: impl FnOnce() -> Result<report::Report, CalibrateError>,
 ) -> Result<report::Report, CalibrateError> {
@@ -274,6 +332,7 @@ fn recorded(
             store
                 .set_status(study_id, StudyStatus::Failed, Some(&reason))
                 .await?;
+            store.release_study(study_id, owner).await?;
             store.close().await;
             Ok(())
         })
@@ -305,6 +364,7 @@ fn drive(
     rt: tokio::runtime::Runtime,
     store: Store,
     study_id: i64,
+    owner: &str,
     name: &str,
     hash: String,
     objective: Objective,
@@ -313,6 +373,19 @@ fn drive(
 ) -> Result<report::Report, CalibrateError> {
     let failed = |e: String| CalibrateError::Failed(e);
     let (workers, threads) = layout;
+    // Renew the claim while the study runs (a trial can take longer than the claim lasts).
+    let renewal = {
+        let (store, owner) = (store.clone(), owner.to_string());
+        rt.spawn(async move {
+            let mut every = tokio::time::interval(std::time::Duration::from_secs(CLAIM_RENEWED_S));
+            loop {
+                every.tick().await;
+                if let Err(e) = store.keep_claim(study_id, &owner).await {
+                    tracing::warn!("{e}");
+                }
+            }
+        })
+    };
     let objective = Arc::new(objective);
     let orchestrator = Arc::new(
         Orchestrator::new(
@@ -437,6 +510,81 @@ fn drive(
         std::fs::write(p, serde_json::to_string_pretty(&rep).expect("serialises"))
             .map_err(|e| failed(format!("{}: {e}", p.display())))?;
     }
+    renewal.abort();
+    rt.block_on(store.release_study(study_id, owner))
+        .map_err(|e| failed(e.to_string()))?;
     rt.block_on(store.close());
     Ok(rep)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_study_that_fails_or_panics_reads_failed_with_the_reason_and_is_let_go() {
+        let dir = tempfile::tempdir().unwrap();
+        let opts = Options {
+            db: dir.path().join("t.sqlite"),
+            workers: None,
+            threads_per_worker: None,
+            out: dir.path().to_path_buf(),
+            report: None,
+            allow_changed_config: false,
+            observer: None,
+        };
+        let rt = runtime().unwrap();
+        let owner = crate::store::this_process();
+        let id = rt.block_on(async {
+            let store = Store::open(&opts.db).await.unwrap();
+            let row = store
+                .create_study(&NewStudy {
+                    name: "s",
+                    target_path: "t.json",
+                    target_json: "{}",
+                    config_json: "{}",
+                    config_hash: "h",
+                    optimiser: "nelder-mead",
+                })
+                .await
+                .unwrap();
+            assert_eq!(store.claim_study(row.id, &owner, 60.0).await.unwrap(), None);
+            store.close().await;
+            row.id
+        });
+        let read_back = |rt: &tokio::runtime::Runtime| {
+            rt.block_on(async {
+                let store = Store::open(&opts.db).await.unwrap();
+                let row = store.study("s").await.unwrap().unwrap();
+                let free = store.claim_study(id, "elsewhere:1", 60.0).await.unwrap();
+                store.release_study(id, "elsewhere:1").await.unwrap();
+                store.close().await;
+                (
+                    row.status,
+                    row.stop_reason.unwrap_or_default(),
+                    free.is_none(),
+                )
+            })
+        };
+        let panicked = recorded(id, &owner, &opts, || panic!("a bug"));
+        assert!(matches!(&panicked, Err(CalibrateError::Failed(m)) if m.contains("a bug")));
+        let (status, reason, free) = read_back(&rt);
+        assert_eq!(status, StudyStatus::Failed);
+        assert!(reason.contains("internal error: a bug"), "{reason}");
+        assert!(free, "the failed study is still claimed");
+        rt.block_on(async {
+            let store = Store::open(&opts.db).await.unwrap();
+            store.claim_study(id, &owner, 60.0).await.unwrap();
+            store.close().await;
+        });
+        let failed = recorded(id, &owner, &opts, || {
+            Err(CalibrateError::Failed("disk full".into()))
+        });
+        assert!(failed.is_err());
+        let (status, reason, free) = read_back(&rt);
+        assert_eq!(
+            (status, reason.as_str(), free),
+            (StudyStatus::Failed, "disk full", true)
+        );
+    }
 }

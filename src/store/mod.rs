@@ -241,6 +241,48 @@ pub struct StudySummary {
     pub created_at: String,
 }
 
+/// The process that holds a study.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Holder {
+    /// `host:pid`.
+    pub owner: String,
+    /// Seconds since it last renewed its claim.
+    pub seen_s_ago: f64,
+}
+
+/// This process as a study owner: `host:pid`.
+pub fn this_process() -> String {
+    format!("{}:{}", host_name(), std::process::id())
+}
+
+fn host_name() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .or_else(|_| std::fs::read_to_string("/etc/hostname"))
+        .map(|h| h.trim().to_string())
+        .ok()
+        .filter(|h| !h.is_empty())
+        .unwrap_or_else(|| "localhost".into())
+}
+
+/// Whether the holder `host:pid` still runs: on this host, whether its process exists (a
+/// killed study is taken over at once); elsewhere, whether it renewed its claim within
+/// `stale_after_s` seconds.
+fn holder_alive(owner: &str, seen_s_ago: f64, stale_after_s: f64) -> bool {
+    let recent = seen_s_ago < stale_after_s;
+    match owner.rsplit_once(':') {
+        Some((host, pid)) if host == host_name() && Path::new("/proc/self").exists() => pid
+            .parse::<u32>()
+            .is_ok_and(|p| Path::new(&format!("/proc/{p}")).exists()),
+        _ => recent,
+    }
+}
+
+fn unix_seconds() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
+}
+
 /// The current time, UTC, RFC 3339 with seconds.
 pub fn now() -> String {
     let secs = std::time::SystemTime::now()
@@ -449,6 +491,74 @@ impl Store {
         .execute(&self.pool)
         .await
         .map_err(ctx("updating the study config"))?;
+        Ok(())
+    }
+
+    /// Claim study `id` for `owner` (`host:pid`, see [`this_process`]): None when it is
+    /// now `owner`'s, else the process that holds it. A holder on this host holds it while
+    /// its process lives; one on another host while it has said so within
+    /// `stale_after_s` seconds ([`Store::keep_claim`]).
+    pub async fn claim_study(
+        &self,
+        id: i64,
+        owner: &str,
+        stale_after_s: f64,
+    ) -> Result<Option<Holder>, StoreError> {
+        let (held_by, seen): (Option<String>, Option<f64>) =
+            sqlx::query_as("SELECT owner, owner_seen_s FROM studies WHERE id = ?")
+                .bind(id)
+                .fetch_one(&self.pool)
+                .await
+                .map_err(ctx("reading the study's owner"))?;
+        let now = unix_seconds();
+        if let Some(other) = &held_by {
+            let seen_s_ago = now - seen.unwrap_or(f64::NEG_INFINITY);
+            if other != owner && holder_alive(other, seen_s_ago, stale_after_s) {
+                return Ok(Some(Holder {
+                    owner: other.clone(),
+                    seen_s_ago,
+                }));
+            }
+        }
+        // Compare and set: of two processes taking the same free claim, one wins.
+        let taken = sqlx::query(
+            "UPDATE studies SET owner = ?, owner_seen_s = ? WHERE id = ? AND owner IS ?",
+        )
+        .bind(owner)
+        .bind(now)
+        .bind(id)
+        .bind(&held_by)
+        .execute(&self.pool)
+        .await
+        .map_err(ctx("claiming the study"))?;
+        if taken.rows_affected() == 1 {
+            return Ok(None);
+        }
+        Box::pin(self.claim_study(id, owner, stale_after_s)).await
+    }
+
+    /// Say that `owner` still runs study `id`.
+    pub async fn keep_claim(&self, id: i64, owner: &str) -> Result<(), StoreError> {
+        sqlx::query("UPDATE studies SET owner_seen_s = ? WHERE id = ? AND owner = ?")
+            .bind(unix_seconds())
+            .bind(id)
+            .bind(owner)
+            .execute(&self.pool)
+            .await
+            .map_err(ctx("renewing the study's claim"))?;
+        Ok(())
+    }
+
+    /// Give up `owner`'s claim on study `id` (nothing if another holds it).
+    pub async fn release_study(&self, id: i64, owner: &str) -> Result<(), StoreError> {
+        sqlx::query(
+            "UPDATE studies SET owner = NULL, owner_seen_s = NULL WHERE id = ? AND owner = ?",
+        )
+        .bind(id)
+        .bind(owner)
+        .execute(&self.pool)
+        .await
+        .map_err(ctx("releasing the study"))?;
         Ok(())
     }
 
@@ -726,5 +836,56 @@ mod tests {
         let row = store.study("s").await.unwrap().unwrap();
         assert_eq!(row.status, StudyStatus::Done);
         store.close().await;
+    }
+
+    #[tokio::test]
+    async fn a_study_is_held_by_one_live_process_at_a_time() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = Store::open(&dir.path().join("t.sqlite")).await.unwrap();
+        let study = store
+            .create_study(&NewStudy {
+                name: "s",
+                target_path: "t.json",
+                target_json: "{}",
+                config_json: "{}",
+                config_hash: "h",
+                optimiser: "nelder-mead",
+            })
+            .await
+            .unwrap();
+        let me = this_process();
+        assert_eq!(store.claim_study(study.id, &me, 60.0).await.unwrap(), None);
+        // A second process on another host is refused while the claim is fresh...
+        let held = store
+            .claim_study(study.id, "elsewhere:7", 60.0)
+            .await
+            .unwrap();
+        assert_eq!(held.map(|h| h.owner), Some(me.clone()));
+        // ...and so is one on this host while this process lives, however old the claim.
+        let here = format!("{}:1", host_name());
+        assert!(store
+            .claim_study(study.id, &here, 0.0)
+            .await
+            .unwrap()
+            .is_some());
+        // Claiming again is renewing; releasing frees it.
+        assert_eq!(store.claim_study(study.id, &me, 60.0).await.unwrap(), None);
+        store.release_study(study.id, &me).await.unwrap();
+        assert_eq!(
+            store
+                .claim_study(study.id, "elsewhere:7", 60.0)
+                .await
+                .unwrap(),
+            None
+        );
+        // A holder elsewhere that stopped renewing is taken over; so is a dead one here.
+        assert_eq!(store.claim_study(study.id, &me, 0.0).await.unwrap(), None);
+        let dead = format!("{}:{}", host_name(), u32::MAX);
+        store.release_study(study.id, &me).await.unwrap();
+        assert_eq!(
+            store.claim_study(study.id, &dead, 60.0).await.unwrap(),
+            None
+        );
+        assert_eq!(store.claim_study(study.id, &me, 60.0).await.unwrap(), None);
     }
 }

@@ -387,12 +387,32 @@ fn a_killed_study_resumes_without_rerunning_and_ends_bit_identical() {
             break;
         }
     }
+    // A second process on the running study refuses at once (it computed every trial a
+    // second time before), and names the process that runs it.
+    let second = demcal_in(
+        &args("killed.sqlite")
+            .iter()
+            .map(String::as_str)
+            .collect::<Vec<_>>(),
+        d,
+    );
+    let err = String::from_utf8_lossy(&second.stderr);
+    assert!(
+        child.try_wait().unwrap().is_none(),
+        "the study ended: {err}"
+    );
+    assert_eq!(second.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("is being run by process") && err.contains(&format!(":{}", child.id())),
+        "{err}"
+    );
     child.kill().unwrap(); // SIGKILL
     let _ = child.wait();
     assert!(
         queries >= 1 && done_before.len() >= 4,
         "the study ended before it was killed"
     );
+    // The killed process's claim is left in the store; resuming takes it over at once.
 
     let resumed = demcal_in(
         &[
