@@ -644,12 +644,17 @@ fn main() -> ExitCode {
                 let _ = e.print();
                 return ExitCode::SUCCESS;
             }
+            // clap's message up to its usage block, on one line: a list such as the
+            // missing arguments follows its first line.
             let text = e.to_string();
             let first = text
                 .lines()
-                .next()
-                .unwrap_or("invalid arguments")
-                .trim_start_matches("error: ");
+                .map(str::trim)
+                .take_while(|l| !l.starts_with("Usage:"))
+                .filter(|l| !l.is_empty())
+                .collect::<Vec<_>>()
+                .join(" ");
+            let first = first.trim_start_matches("error: ");
             // Keep the error on one line, with the values an enumerated option takes.
             use clap::error::{ContextKind, ContextValue};
             match e.get(ContextKind::ValidValue) {

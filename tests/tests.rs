@@ -14,6 +14,8 @@ mod drop;
 mod energy;
 #[path = "suite/friction.rs"]
 mod friction;
+#[path = "suite/fuzz.rs"]
+mod fuzz;
 #[path = "suite/lattice.rs"]
 mod lattice;
 #[path = "suite/run.rs"]

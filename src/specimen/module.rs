@@ -12,6 +12,10 @@ use glam::{DMat3, DVec3};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
+/// The largest coordinate or radius a module holds, m: specimens are laboratory-sized, and
+/// beyond this their extent could overflow.
+pub const MAX_COORDINATE: f64 = 1e6;
+
 /// Current module file format version.
 pub const FORMAT_VERSION: u32 = 1;
 const MAGIC: &[u8; 8] = b"DEMCALMD";
@@ -264,8 +268,6 @@ impl Module {
 
     /// Read a module file.
     pub fn load(path: &Path) -> Result<Self, ModuleFileError> {
-        // Specimens are laboratory-sized; beyond this their extent could overflow.
-        const MAX_COORDINATE: f64 = 1e6;
         let bytes = std::fs::read(path).map_err(|source| ModuleFileError::Io {
             path: path.to_path_buf(),
             source,

@@ -94,9 +94,10 @@ impl PackSpec {
                 self.particles
             ));
         }
-        if !(self.mean_radius > 0.0 && self.mean_radius.is_finite()) {
+        // Below a nanometre the squared distances of the packing's arithmetic go subnormal.
+        if !(self.mean_radius >= 1e-9 && self.mean_radius.is_finite()) {
             return bad(format!(
-                "mean-radius: must be positive, got {}",
+                "mean-radius: must be at least 1e-9 m, got {}",
                 self.mean_radius
             ));
         }
@@ -134,6 +135,22 @@ impl PackSpec {
                 self.aspect,
                 self.particles,
                 4.0 * r_max
+            ));
+        }
+        // The box must fit the coordinates a module file may hold, or the module written
+        // could not be read back (and far beyond it the packing's arithmetic overflows).
+        let longest = self
+            .aspect
+            .iter()
+            .map(|a| (a.ln() + (ln_volume - ln_product) / 3.0).exp())
+            .fold(0.0, f64::max)
+            * self.mean_radius;
+        let limit = crate::specimen::module::MAX_COORDINATE;
+        if longest.is_nan() || longest > limit {
+            return bad(format!(
+                "mean-radius: {} m makes the box's longest side {longest:.3e} m, beyond the \
+                 {limit:e} m a module holds",
+                self.mean_radius
             ));
         }
         if !(self.target_fraction > 0.0 && self.target_fraction < 0.66) {
