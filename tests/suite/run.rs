@@ -333,3 +333,56 @@ fn the_shear_test_is_quasi_static_and_linear_in_the_micro_modulus() {
         "G {g} vs {g_slow} at half speed"
     );
 }
+
+/// Run a shipped example and return its summary.
+fn shipped_example(name: &str) -> serde_json::Value {
+    let dir = tempfile::tempdir().unwrap();
+    let file = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("examples")
+        .join(name);
+    let runs = dir.path().join("runs");
+    let out = demcal(&[
+        "run",
+        file.to_str().unwrap(),
+        "--out",
+        runs.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let run = std::fs::read_dir(&runs)
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path();
+    serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap()
+}
+
+#[test]
+fn the_shipped_drop_example_takes_each_restitution_with_under_two_percent_ringing() {
+    // Its floor contact is softer than its bonds: the ringing share stays below the bound and
+    // the bounces agree (a linear floor law has no speed dependence).
+    let s = shipped_example("drop-steel.toml");
+    assert_eq!(s["ringing_below_limit"], true, "{s}");
+    let e: Vec<f64> = s["restitution"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert_eq!(e.len(), 3);
+    for e_n in &e {
+        assert!((e_n - e[0]).abs() < 0.005 * e[0], "e {e:?}");
+    }
+}
+
+#[test]
+#[ignore = "about a minute on 2 cores: cargo test --release -- --ignored shipped_tensile"]
+fn the_shipped_tensile_example_is_quasi_static() {
+    let s = shipped_example("tensile-steel.toml");
+    assert_eq!(s["quasi_static"], true, "{s}");
+    assert_eq!(s["fractured"], true);
+}
