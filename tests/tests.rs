@@ -18,6 +18,8 @@ mod friction;
 mod fuzz;
 #[path = "suite/lattice.rs"]
 mod lattice;
+#[path = "suite/oblique.rs"]
+mod oblique;
 #[path = "suite/run.rs"]
 mod run;
 #[path = "suite/shear.rs"]

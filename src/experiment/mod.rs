@@ -1,7 +1,9 @@
-//! Virtual material tests on the engine: sensors, the tensile test, property extraction.
+//! Virtual material tests on the engine: sensors; tensile, shear, drop and oblique impact
+//! tests; property extraction.
 //! This layer knows nothing of optimisers or databases.
 
 pub mod drop;
+pub mod oblique;
 pub mod properties;
 pub mod sensors;
 pub mod shear;
