@@ -53,7 +53,8 @@ enum Command {
         after_help = "Examples:\n  demcal bench --particles 20000 --steps 500 --threads 2 --json\n  demcal bench --particles 100000 --steps 300 --repeat 5 --threads 2 --json"
     )]
     Bench(BenchArgs),
-    /// Run experiment files (tensile or drop test); each makes a numbered run folder.
+    /// Run experiment files (tensile, drop, shear or oblique impact test); each makes a
+    /// numbered run folder.
     #[command(after_help = "Example:\n  demcal run examples/tensile-steel.toml --out runs")]
     Run(RunArgs),
     /// Calibrate micro-parameters against a target material (continues a stored study of

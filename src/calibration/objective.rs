@@ -317,6 +317,8 @@ impl Objective {
             match kind {
                 ExperimentKind::Tensile => metrics.tensile = Some(tensile_metrics(&eval)),
                 ExperimentKind::Shear => metrics.shear = Some(shear_metrics(&eval)),
+                // No target form uses it yet, so a study never runs it (`Target::needs`).
+                ExperimentKind::Oblique => {}
                 ExperimentKind::Drop => {
                     let m = drop_metrics(&eval);
                     if let Some(rebound) = &self.target.rebound {
@@ -402,6 +404,7 @@ fn missing_hint(kind: ExperimentKind) -> &'static str {
         ExperimentKind::Tensile => "did the bar break? raise tensile.max_strain",
         ExperimentKind::Shear => "did the block reach a peak? raise shear.max_strain",
         ExperimentKind::Drop => "did the body bounce?",
+        ExperimentKind::Oblique => "did the sphere rebound?",
     }
 }
 

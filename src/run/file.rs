@@ -36,11 +36,14 @@ pub enum ExperimentKind {
     Drop,
     /// Shear test of a block between two clamps (G, shear strength).
     Shear,
+    /// Oblique impacts of a sphere on a rigid floor at a list of angles (tangential
+    /// restitution, rebound angle, spin).
+    Oblique,
 }
 
 impl ExperimentKind {
     /// Every kind, in the order studies run them.
-    pub const ALL: [ExperimentKind; 3] = [Self::Tensile, Self::Drop, Self::Shear];
+    pub const ALL: [ExperimentKind; 4] = [Self::Tensile, Self::Drop, Self::Shear, Self::Oblique];
 
     /// The name used in files.
     pub fn name(self) -> &'static str {
@@ -48,6 +51,7 @@ impl ExperimentKind {
             Self::Tensile => "tensile",
             Self::Drop => "drop",
             Self::Shear => "shear",
+            Self::Oblique => "oblique",
         }
     }
 
@@ -81,6 +85,8 @@ pub enum Experiment {
     Drop(DropConfig),
     /// A shear test.
     Shear(ShearConfig),
+    /// Oblique impacts.
+    Oblique(ObliqueConfig),
 }
 
 impl Experiment {
@@ -90,6 +96,7 @@ impl Experiment {
             Self::Tensile(_) => ExperimentKind::Tensile,
             Self::Drop(_) => ExperimentKind::Drop,
             Self::Shear(_) => ExperimentKind::Shear,
+            Self::Oblique(_) => ExperimentKind::Oblique,
         }
     }
 }
@@ -130,6 +137,10 @@ struct FileShape {
     tensile: Option<TensileConfig>,
     drop: Option<DropConfig>,
     shear: Option<ShearConfig>,
+    // Written only when present, so that the files of the other tests (and the studies
+    // holding them) keep their hash.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    oblique: Option<ObliqueConfig>,
     #[serde(default)]
     output: OutputConfig,
 }
@@ -155,6 +166,7 @@ impl TryFrom<FileShape> for ExperimentFile {
             ExperimentKind::Tensile => Experiment::Tensile(f.tensile.ok_or_else(|| missing(kind))?),
             ExperimentKind::Drop => Experiment::Drop(f.drop.ok_or_else(|| missing(kind))?),
             ExperimentKind::Shear => Experiment::Shear(f.shear.ok_or_else(|| missing(kind))?),
+            ExperimentKind::Oblique => Experiment::Oblique(f.oblique.ok_or_else(|| missing(kind))?),
         };
         Ok(Self {
             experiment,
@@ -171,11 +183,12 @@ impl TryFrom<FileShape> for ExperimentFile {
 impl From<ExperimentFile> for FileShape {
     fn from(f: ExperimentFile) -> Self {
         let kind = f.experiment.kind();
-        let (mut tensile, mut drop, mut shear) = (None, None, None);
+        let (mut tensile, mut drop, mut shear, mut oblique) = (None, None, None, None);
         match f.experiment {
             Experiment::Tensile(t) => tensile = Some(t),
             Experiment::Drop(d) => drop = Some(d),
             Experiment::Shear(s) => shear = Some(s),
+            Experiment::Oblique(o) => oblique = Some(o),
         }
         Self {
             experiment: kind.name().into(),
@@ -187,6 +200,7 @@ impl From<ExperimentFile> for FileShape {
             tensile,
             drop,
             shear,
+            oblique,
             output: f.output,
         }
     }
@@ -450,6 +464,26 @@ fn yes() -> bool {
     true
 }
 
+/// Oblique impact settings: one impact per angle, all at one speed, without gravity.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObliqueConfig {
+    /// Impact speed of the centre of mass, m/s.
+    pub speed_m_per_s: f64,
+    /// Impact angles from the floor's normal, degrees: increasing, each in (0, 90).
+    pub angles_deg: Vec<f64>,
+    /// Hard limit on steps per impact.
+    #[serde(default = "oblique_max_steps")]
+    pub max_steps: u64,
+}
+
+fn oblique_max_steps() -> u64 {
+    10_000_000
+}
+
+/// The most angles an oblique impact file may list.
+pub const MAX_ANGLES: usize = 1000;
+
 /// The most replicas a file may ask for.
 pub const MAX_REPLICAS: usize = 1000;
 
@@ -597,6 +631,40 @@ impl ExperimentFile {
                 positive("drop.height_mm", d.height_mm)?;
                 at_least("drop.bounces", d.bounces as u64, 1)?;
             }
+            Experiment::Oblique(o) => {
+                // Beyond the speed of sound in steel an impact is no longer a rebound.
+                within(
+                    "oblique.speed_m_per_s",
+                    o.speed_m_per_s,
+                    f64::MIN_POSITIVE,
+                    5e3,
+                )?;
+                let field = "oblique.angles_deg";
+                if o.angles_deg.is_empty() || o.angles_deg.len() > MAX_ANGLES {
+                    return Err(FieldError::new(
+                        field,
+                        format!("give 1 to {MAX_ANGLES} angles, got {}", o.angles_deg.len()),
+                    ));
+                }
+                for (k, &a) in o.angles_deg.iter().enumerate() {
+                    if !(a > 0.0 && a < 90.0) {
+                        return Err(FieldError::new(
+                            field,
+                            format!("angles lie in (0, 90) degrees from the normal, got {a}"),
+                        ));
+                    }
+                    if k > 0 && a <= o.angles_deg[k - 1] {
+                        return Err(FieldError::new(
+                            field,
+                            format!(
+                                "angles must increase, without repeats: {} then {a}",
+                                o.angles_deg[k - 1]
+                            ),
+                        ));
+                    }
+                }
+                at_least("oblique.max_steps", o.max_steps, 1)?;
+            }
         }
         Ok(())
     }
@@ -665,7 +733,7 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("unknown experiment 'charpy'"), "{e}");
-        assert!(e.contains("tensile, drop or shear"), "{e}");
+        assert!(e.contains("tensile, drop, shear or oblique"), "{e}");
         let e = parse(&MINIMAL.replace("search_radius = 1.1", "search_radius = 0.5"))
             .unwrap_err()
             .to_string();
@@ -683,6 +751,6 @@ mod tests {
             assert_eq!(ExperimentKind::from_name(k.name()), Some(k));
             assert_eq!(serde_json::to_value(k).unwrap(), k.name());
         }
-        assert_eq!(ExperimentKind::list(), "tensile, drop or shear");
+        assert_eq!(ExperimentKind::list(), "tensile, drop, shear or oblique");
     }
 }

@@ -52,6 +52,25 @@ pub struct DropMeasured {
     pub skipped_flight_s: f64,
 }
 
+/// What one replica of an oblique impact test measured, angle by angle.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ObliqueMeasured {
+    /// Impact speed, m/s.
+    pub speed_m_per_s: f64,
+    /// Impact angles from the normal, degrees.
+    pub angles_deg: Vec<f64>,
+    /// Normal restitution of the centre of mass at each angle.
+    pub normal_restitution: Vec<f64>,
+    /// Tangential restitution of the centre of mass at each angle.
+    pub tangential_restitution: Vec<f64>,
+    /// Rebound angle from the normal at each angle, degrees.
+    pub rebound_angle_deg: Vec<f64>,
+    /// Spin after impact at each angle, rad/s (positive: rolling forward).
+    pub spin_rad_per_s: Vec<f64>,
+    /// Contact time at each angle, s.
+    pub contact_time_s: Vec<f64>,
+}
+
 /// What one replica measured (its JSON form is the replica's entry in `summary.json`).
 #[derive(Clone, Debug, PartialEq, Serialize)]
 #[serde(untagged)]
@@ -62,6 +81,8 @@ pub enum Measured {
     Drop(DropMeasured),
     /// A shear test.
     Shear(ShearMeasured),
+    /// Oblique impacts.
+    Oblique(ObliqueMeasured),
 }
 
 /// A scalar property that an experiment measures, named by its key in `summary.json`.
@@ -191,6 +212,7 @@ impl Measured {
             Measured::Tensile(_) => ExperimentKind::Tensile,
             Measured::Drop(_) => ExperimentKind::Drop,
             Measured::Shear(_) => ExperimentKind::Shear,
+            Measured::Oblique(_) => ExperimentKind::Oblique,
         }
     }
 
@@ -222,7 +244,7 @@ impl Measured {
                     _ => None,
                 }
             }
-            Measured::Drop(_) => None,
+            Measured::Drop(_) | Measured::Oblique(_) => None,
         };
         v.filter(|v| v.is_finite())
     }

@@ -13,6 +13,7 @@ use crate::dem::{
     BondParams, Bonds, ContactLaw, ContactParams, Particles, SimParams, Simulation, Wall,
 };
 use crate::experiment::drop::{run_drop, DropSpec};
+use crate::experiment::oblique::{run_oblique, ObliqueResult, ObliqueSpec};
 use crate::experiment::shear::{run_shear, ShearSpec};
 use crate::experiment::tensile::{run_tensile, sensor_heights, Loading, TensileSpec};
 use crate::output::{next_run_dir, write_csv, Axis, Plot, Series, Unit};
@@ -22,7 +23,11 @@ use crate::specimen::recipe;
 use crate::specimen::shapes::{cut, Shape};
 use file::ContactLawName;
 use glam::DVec3;
-use measured::{over_replicas, series_over_replicas, DropMeasured, ShearMeasured, TensileMeasured};
+use measured::{
+    over_replicas, series_over_replicas, DropMeasured, ObliqueMeasured, ShearMeasured,
+    TensileMeasured,
+};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 use std::path::{Path, PathBuf};
@@ -249,13 +254,24 @@ fn run_replica(
         safety_factor: cfg.engine.safety_factor,
         ..SimParams::default()
     };
-    let walls = if drop {
+    // The drop and oblique impact tests have a floor.
+    let floor = drop || matches!(cfg.experiment, Experiment::Oblique(_));
+    let walls = if floor {
         vec![Wall::fixed(DVec3::ZERO, DVec3::Z)]
     } else {
         vec![]
     };
     let (n_particles, n_bonds) = (particles.len(), bonds.len());
-    let mut sim = Simulation::new(particles, bonds, walls, params).with_pool(pool.clone());
+    let make_sim = || {
+        Simulation::new(
+            particles.clone(),
+            bonds.clone(),
+            walls.clone(),
+            params.clone(),
+        )
+        .with_pool(pool.clone())
+    };
+    let mut sim = make_sim();
     let frames =
         frames_dir
             .filter(|_| cfg.output.vtk_every > 0)
@@ -298,6 +314,61 @@ fn run_replica(
                 skipped_flight_s: r.skipped_s,
             });
             (m, r.steps, curve)
+        }
+        Experiment::Oblique(o) => {
+            // One fresh body per angle, the angles side by side on the worker's threads.
+            let impacts = pool
+                .install(|| {
+                    o.angles_deg
+                        .par_iter()
+                        .map(|&angle: &f64| {
+                            let spec = ObliqueSpec {
+                                max_steps: o.max_steps,
+                                ..ObliqueSpec::new(o.speed_m_per_s, angle)
+                            };
+                            run_oblique(&mut make_sim(), &spec)
+                        })
+                        .collect::<Result<Vec<_>, _>>()
+                })
+                .map_err(|e| e.to_string())?;
+            let steps = impacts.iter().map(|r| r.steps).sum();
+            let curve = Curve {
+                columns: [
+                    "angle_deg",
+                    "normal_restitution",
+                    "tangential_restitution",
+                    "rebound_angle_deg",
+                    "spin_rad_per_s",
+                ]
+                .map(String::from)
+                .to_vec(),
+                rows: impacts
+                    .iter()
+                    .map(|r| {
+                        vec![
+                            r.angle_deg,
+                            r.normal_restitution,
+                            r.tangential_restitution,
+                            r.rebound_angle_deg,
+                            r.spin_rad_per_s,
+                        ]
+                    })
+                    .collect(),
+                title: "Oblique impact".into(),
+                axes: ("impact angle from the normal".into(), "restitution".into()),
+                series: vec![("tangential".into(), 0, 2), ("normal".into(), 0, 1)],
+            };
+            let column = |f: fn(&ObliqueResult) -> f64| impacts.iter().map(f).collect();
+            let m = Measured::Oblique(ObliqueMeasured {
+                speed_m_per_s: o.speed_m_per_s,
+                angles_deg: column(|r| r.angle_deg),
+                normal_restitution: column(|r| r.normal_restitution),
+                tangential_restitution: column(|r| r.tangential_restitution),
+                rebound_angle_deg: column(|r| r.rebound_angle_deg),
+                spin_rad_per_s: column(|r| r.spin_rad_per_s),
+                contact_time_s: column(|r| r.contact_time_s),
+            });
+            (m, steps, curve)
         }
         Experiment::Shear(t) => {
             let (area, _, _) = shape.gauge().expect("a block");
@@ -473,7 +544,7 @@ fn check_clamps(
     let (clamp_mm, gauge_mm, key) = match &cfg.experiment {
         Experiment::Tensile(t) => (t.clamp_length_mm, t.gauge_length_mm, "tensile"),
         Experiment::Shear(t) => (t.clamp_length_mm, None, "shear"),
-        Experiment::Drop(_) => return Ok(()),
+        Experiment::Drop(_) | Experiment::Oblique(_) => return Ok(()),
     };
     let free = bodies
         .iter()
@@ -538,6 +609,13 @@ pub fn prepare(
     let start = Instant::now();
     let (module, shape) = pool.install(|| module_and_shape(&cfg, file))?;
     let kind = cfg.kind();
+    if kind == ExperimentKind::Oblique && shape.name() != "sphere" {
+        return Err(bad(
+            file,
+            "specimen.shape",
+            format!("an oblique impact needs a sphere, not {}", shape.name()),
+        ));
+    }
     if kind == ExperimentKind::Shear && shape.name() != "shear-block" {
         return Err(bad(
             file,

@@ -177,6 +177,7 @@ fn mutated_targets_studies_and_experiment_files_parse_or_are_refused_in_one_line
         "examples/tensile-steel.toml",
         "examples/drop-steel.toml",
         "examples/shear-steel.toml",
+        "examples/oblique-steel.toml",
         "examples/tensile-din50125-full.toml",
     ]
     .iter()

@@ -22,6 +22,32 @@ clamp_length_mm = 1.5
 max_strain = 0.02
 "#;
 
+/// A small oblique impact file: a bonded sphere at `speed` m/s and `angles` (a TOML list).
+fn oblique(angles: &str, speed: &str) -> String {
+    format!(
+        r#"
+experiment = "oblique"
+[specimen]
+particles = 600
+mean_radius_mm = 0.25
+seed = 3
+shape = "sphere"
+dims = {{ radius_mm = 1.5 }}
+[bond]
+search_radius = 1.2
+micro_modulus_pa = 2.1e11
+damping_ratio = 0.5
+max_strain = 0.01
+[contact]
+friction = 0.1
+modulus_pa = 2.1e9
+[oblique]
+speed_m_per_s = {speed}
+angles_deg = {angles}
+"#
+    )
+}
+
 /// Write `text` as an experiment file, run it, and return the temp dir, the run folder and
 /// its summary.
 fn run_experiment(text: &str) -> (tempfile::TempDir, std::path::PathBuf, serde_json::Value) {
@@ -190,6 +216,21 @@ fn bad_experiment_files_name_the_file_and_field() {
                 "replicas = 1000000000\nshape = \"shear-block\"",
             ),
             "specimen.replicas",
+        ),
+        // Oblique impacts: angles outside (0°, 90°), unsorted or repeated, none, a speed
+        // of 0, a specimen that is not a sphere.
+        (oblique("[30.0, 90.0]", "3.9"), "oblique.angles_deg"),
+        (oblique("[0.0, 30.0]", "3.9"), "oblique.angles_deg"),
+        (oblique("[40.0, 30.0]", "3.9"), "oblique.angles_deg"),
+        (oblique("[30.0, 30.0]", "3.9"), "oblique.angles_deg"),
+        (oblique("[]", "3.9"), "oblique.angles_deg"),
+        (oblique("[30.0]", "0.0"), "oblique.speed_m_per_s"),
+        (
+            oblique("[30.0]", "3.9").replace(
+                "shape = \"sphere\"\ndims = { radius_mm = 1.5 }",
+                "shape = \"shear-block\"\ndims = { x_mm = 2.0, y_mm = 2.0, z_mm = 2.0 }",
+            ),
+            "specimen.shape",
         ),
         // Clamp zones that meet, and extensometer marks that reach into a clamp.
         (
@@ -385,4 +426,41 @@ fn the_shipped_tensile_example_is_quasi_static() {
     let s = shipped_example("tensile-steel.toml");
     assert_eq!(s["quasi_static"], true, "{s}");
     assert_eq!(s["fractured"], true);
+}
+
+#[test]
+fn an_oblique_impact_file_measures_each_angle_and_slides_as_theory_says_at_large_angles() {
+    let (_dir, run, s) = run_experiment(&oblique("[20.0, 60.0, 75.0]", "3.9"));
+    assert!(run.join("curve.csv").exists() && run.join("plot.svg").exists());
+    let column = |key: &str| -> Vec<f64> {
+        s[key]
+            .as_array()
+            .unwrap_or_else(|| panic!("{key} missing: {s}"))
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect()
+    };
+    let (e_n, e_t) = (
+        column("normal_restitution"),
+        column("tangential_restitution"),
+    );
+    assert_eq!(column("angles_deg"), vec![20.0, 60.0, 75.0]);
+    // Sliding throughout at 60° and 75° (tan θ > 7 μ (1 + e_n) / 2 = 0.69): the centre's
+    // tangential speed drops by μ (1 + e_n) v_n, whatever the bonded sphere's bumps do to
+    // its spin.
+    for (k, angle) in [(1, 60.0f64), (2, 75.0)] {
+        let (sin, cos) = angle.to_radians().sin_cos();
+        let dv_t = 3.9 * sin * (1.0 - e_t[k]);
+        let sliding = 0.1 * (1.0 + e_n[k]) * 3.9 * cos;
+        assert!(
+            (dv_t - sliding).abs() < 0.02 * sliding,
+            "θ = {angle}: Δv_t {dv_t} m/s, sliding theory {sliding}"
+        );
+    }
+    // Sticking at 20° keeps more of the tangential speed than sliding would leave.
+    let (sin, cos) = 20f64.to_radians().sin_cos();
+    assert!(3.9 * sin * (1.0 - e_t[0]) < 0.1 * (1.0 + e_n[0]) * 3.9 * cos);
+    for e in e_n {
+        assert!(e > 0.0 && e < 1.0, "e_n {e}");
+    }
 }
