@@ -60,7 +60,7 @@ impl ExperimentKind {
         Self::ALL.into_iter().find(|k| k.name() == name)
     }
 
-    /// The names of every kind, for messages: `tensile, drop or shear`.
+    /// The names of every kind, for messages: `tensile, drop, shear or oblique`.
     pub fn list() -> String {
         let names: Vec<&str> = Self::ALL.iter().map(|k| k.name()).collect();
         match names.split_last() {
