@@ -38,13 +38,15 @@ pub enum Param {
     ContactDampingRatio,
     /// Coulomb friction coefficient μ.
     ContactFriction,
+    /// Contact tangential-to-normal stiffness ratio k_t / k_n.
+    ContactTangentialRatio,
     /// Viscoelastic contact damping time A, s.
     ContactViscoelasticTime,
 }
 
 impl Param {
     /// Every parameter, in the order of `calibration/README.md`.
-    pub const ALL: [Param; 10] = {
+    pub const ALL: [Param; 11] = {
         use Param::*;
         [
             BondMicroModulus,
@@ -56,6 +58,7 @@ impl Param {
             ContactModulus,
             ContactDampingRatio,
             ContactFriction,
+            ContactTangentialRatio,
             ContactViscoelasticTime,
         ]
     };
@@ -73,6 +76,7 @@ impl Param {
             ContactModulus => "contact.modulus_pa",
             ContactDampingRatio => "contact.damping_ratio",
             ContactFriction => "contact.friction",
+            ContactTangentialRatio => "contact.tangential_ratio",
             ContactViscoelasticTime => "contact.viscoelastic_time_s",
         }
     }
@@ -93,8 +97,14 @@ impl Param {
         match self {
             BondMicroModulus | ContactModulus => "Pa",
             ContactViscoelasticTime => "s",
-            BondCompressionRatio | BondShearRatio | BondDampingRatio | BondMaxStrain
-            | BondSearchRadius | ContactDampingRatio | ContactFriction => "",
+            BondCompressionRatio
+            | BondShearRatio
+            | BondDampingRatio
+            | BondMaxStrain
+            | BondSearchRadius
+            | ContactDampingRatio
+            | ContactFriction
+            | ContactTangentialRatio => "",
         }
     }
 
@@ -109,6 +119,7 @@ impl Param {
             | BondShearRatio
             | BondMaxStrain
             | ContactModulus
+            | ContactTangentialRatio
             | ContactViscoelasticTime => Scale::Log,
             BondDampingRatio | BondSearchRadius | ContactDampingRatio | ContactFriction => {
                 Scale::Linear
@@ -131,6 +142,7 @@ impl Param {
             BondSearchRadius => closed(limits::SEARCH_RADIUS),
             ContactDampingRatio => closed(limits::CONTACT_DAMPING_RATIO),
             ContactFriction => closed(limits::FRICTION),
+            ContactTangentialRatio => closed(limits::TANGENTIAL_RATIO),
         }
     }
 
@@ -147,6 +159,7 @@ impl Param {
             ContactModulus => cfg.contact.modulus_pa = Some(value),
             ContactDampingRatio => cfg.contact.damping_ratio = value,
             ContactFriction => cfg.contact.friction = value,
+            ContactTangentialRatio => cfg.contact.tangential_ratio = value,
             ContactViscoelasticTime => cfg.contact.viscoelastic_time_s = Some(value),
         }
     }
@@ -165,6 +178,7 @@ impl Param {
             ContactModulus => cfg.contact.modulus_pa.unwrap_or(cfg.bond.micro_modulus_pa),
             ContactDampingRatio => cfg.contact.damping_ratio,
             ContactFriction => cfg.contact.friction,
+            ContactTangentialRatio => cfg.contact.tangential_ratio,
             ContactViscoelasticTime => cfg.contact.viscoelastic_time_s?,
         })
     }

@@ -220,7 +220,8 @@ pub struct OutputConfig {
 pub struct SpecimenConfig {
     /// Reuse this module file (relative to the experiment file) instead of packing.
     pub module: Option<PathBuf>,
-    /// Spheres of the packed module.
+    /// Spheres of the packed module (1: the specimen is one sphere of the shape's radius,
+    /// nothing packed; give no `mean_radius_mm` then).
     pub particles: Option<usize>,
     /// Mean radius, mm.
     pub mean_radius_mm: Option<f64>,
@@ -339,6 +340,18 @@ pub struct ContactConfig {
     pub damping_ratio: f64,
     /// Coulomb friction μ (static = dynamic).
     pub friction: f64,
+    /// Linear law: tangential-to-normal stiffness ratio k_t / k_n (default 2/7, for which a
+    /// sphere's tangential and normal contact oscillations have one period). Written only
+    /// when set otherwise, so that files without it keep their hash.
+    #[serde(skip_serializing_if = "is_default_tangential_ratio")]
+    pub tangential_ratio: f64,
+}
+
+/// The default tangential-to-normal contact stiffness ratio.
+pub const DEFAULT_TANGENTIAL_RATIO: f64 = 2.0 / 7.0;
+
+fn is_default_tangential_ratio(r: &f64) -> bool {
+    *r == DEFAULT_TANGENTIAL_RATIO
 }
 
 impl Default for ContactConfig {
@@ -350,6 +363,7 @@ impl Default for ContactConfig {
             viscoelastic_time_s: None,
             damping_ratio: default_damping_ratio(),
             friction: 0.3,
+            tangential_ratio: DEFAULT_TANGENTIAL_RATIO,
         }
     }
 }
@@ -500,6 +514,8 @@ pub mod limits {
     pub const CONTACT_DAMPING_RATIO: (f64, f64) = (0.0, 0.99);
     /// Coulomb friction μ.
     pub const FRICTION: (f64, f64) = (0.0, 10.0);
+    /// Contact tangential-to-normal stiffness ratio.
+    pub const TANGENTIAL_RATIO: (f64, f64) = (0.01, 10.0);
     /// Micro-moduli and contact moduli, Pa: from soft gels to well past diamond (1.2e12 Pa).
     pub const MODULUS: (f64, f64) = (1.0, 1e14);
     /// Particle density, kg/m³: from aerogels to well past osmium (2.3e4 kg/m³).
@@ -538,6 +554,8 @@ impl ExperimentFile {
         let s = &self.specimen;
         if s.module.is_none() {
             match (s.particles, s.mean_radius_mm) {
+                // One sphere of the shape's radius (checked against the shape when built).
+                (Some(1), None) => {}
                 (Some(n), Some(r)) => {
                     at_least("specimen.particles", n as u64, 2)?;
                     positive("specimen.mean_radius_mm", r)?;
@@ -590,6 +608,11 @@ impl ExperimentFile {
             limits::CONTACT_DAMPING_RATIO,
         )?;
         range("contact.friction", c.friction, limits::FRICTION)?;
+        range(
+            "contact.tangential_ratio",
+            c.tangential_ratio,
+            limits::TANGENTIAL_RATIO,
+        )?;
         let e = &self.engine;
         within("engine.safety_factor", e.safety_factor, 1e-6, 1.0)?;
         within("engine.local_damping", e.local_damping, 0.0, 0.99)?;

@@ -213,7 +213,7 @@ fn interaction_laws(cfg: &ExperimentFile) -> (BondParams, ContactParams) {
             },
             ContactLawName::Linear => ContactLaw::Linear {
                 modulus,
-                tangential_ratio: 2.0 / 7.0,
+                tangential_ratio: c.tangential_ratio,
             },
         },
         damping_ratio: c.damping_ratio,
@@ -607,6 +607,9 @@ pub fn prepare(
     pool: &rayon::ThreadPool,
 ) -> Result<Prepared, RunError> {
     let start = Instant::now();
+    if cfg.specimen.particles == Some(1) {
+        return single_sphere(cfg, file, start);
+    }
     let (module, shape) = pool.install(|| module_and_shape(&cfg, file))?;
     let kind = cfg.kind();
     if kind == ExperimentKind::Oblique && shape.name() != "sphere" {
@@ -651,6 +654,43 @@ pub fn prepare(
         bodies.push(body);
     }
     check_clamps(&cfg, file, &shape, &bodies)?;
+    Ok(Prepared {
+        cfg,
+        file: file.to_path_buf(),
+        shape,
+        bodies: Arc::new(bodies),
+        setup_seconds: start.elapsed().as_secs_f64(),
+    })
+}
+
+/// `specimen.particles = 1`: the specimen is one sphere of the shape's radius (the classic
+/// case of impact theory), nothing packed or cut.
+fn single_sphere(cfg: ExperimentFile, file: &Path, start: Instant) -> Result<Prepared, RunError> {
+    let dims: Vec<(String, f64)> = cfg
+        .specimen
+        .dims
+        .iter()
+        .map(|(k, v)| (k.clone(), *v))
+        .collect();
+    let shape =
+        Shape::from_name(&cfg.specimen.shape, &dims).map_err(|e| bad(file, "specimen.shape", e))?;
+    let Shape::Sphere { radius } = shape else {
+        return Err(bad(
+            file,
+            "specimen.particles",
+            format!(
+                "one particle makes a sphere specimen only, not {}",
+                shape.name()
+            ),
+        ));
+    };
+    let one = Module::new(
+        vec![DVec3::ZERO],
+        vec![radius],
+        [DVec3::splat(-radius), DVec3::splat(radius)],
+        serde_json::json!({ "single_sphere": { "radius_m": radius } }),
+    );
+    let bodies = vec![one; cfg.specimen.replicas];
     Ok(Prepared {
         cfg,
         file: file.to_path_buf(),

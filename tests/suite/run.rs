@@ -232,6 +232,15 @@ fn bad_experiment_files_name_the_file_and_field() {
             ),
             "specimen.shape",
         ),
+        // One particle makes a sphere, nothing else; a stiffness ratio out of range.
+        (
+            TENSILE.replace("particles = 1500\nmean_radius_mm = 0.3", "particles = 1"),
+            "specimen.particles",
+        ),
+        (
+            single_sphere_oblique("[30.0]", "tangential_ratio = 0.0"),
+            "contact.tangential_ratio",
+        ),
         // Clamp zones that meet, and extensometer marks that reach into a clamp.
         (
             TENSILE.replace("clamp_length_mm = 1.5", "clamp_length_mm = 6.0"),
@@ -463,4 +472,58 @@ fn an_oblique_impact_file_measures_each_angle_and_slides_as_theory_says_at_large
     for e in e_n {
         assert!(e > 0.0 && e < 1.0, "e_n {e}");
     }
+}
+
+/// One sphere (`particles = 1`) of radius 2.5 mm at 3.9 m/s, friction 0.1, at `angles`.
+fn single_sphere_oblique(angles: &str, extra_contact: &str) -> String {
+    format!(
+        r#"
+experiment = "oblique"
+[specimen]
+particles = 1
+shape = "sphere"
+dims = {{ radius_mm = 2.5 }}
+[bond]
+search_radius = 1.2
+micro_modulus_pa = 2.1e11
+max_strain = 0.01
+[contact]
+friction = 0.1
+{extra_contact}
+[oblique]
+speed_m_per_s = 3.9
+angles_deg = {angles}
+"#
+    )
+}
+
+#[test]
+fn one_sphere_specimens_impact_as_rigid_body_theory_says_and_take_their_stiffness_ratio() {
+    let (_d, _run, s) = run_experiment(&single_sphere_oblique("[10.0, 60.0]", ""));
+    assert_eq!(s["particles"], 1);
+    let get = |s: &serde_json::Value, key: &str, k: usize| s[key][k].as_f64().unwrap();
+    // Sliding at 60°: Δv_t = μ (1 + e_n) v_n and spin 5 μ (1 + e_n) v_n / (2 R).
+    let e_n = get(&s, "normal_restitution", 1);
+    let (sin, cos) = 60f64.to_radians().sin_cos();
+    let dv_t = 3.9 * sin * (1.0 - get(&s, "tangential_restitution", 1));
+    let sliding = 0.1 * (1.0 + e_n) * 3.9 * cos;
+    assert!(
+        (dv_t - sliding).abs() < 1e-3 * sliding,
+        "{dv_t} against {sliding}"
+    );
+    let spin = 5.0 * sliding / (2.0 * 2.5e-3);
+    assert!((get(&s, "spin_rad_per_s", 1) - spin).abs() < 1e-2 * spin);
+    // Sticking at 10° is set by the tangential spring: a stiffer one changes it.
+    let (_d2, _run2, stiff) = run_experiment(&single_sphere_oblique(
+        "[10.0, 60.0]",
+        "tangential_ratio = 1.0",
+    ));
+    let (soft_10, stiff_10) = (
+        get(&s, "tangential_restitution", 0),
+        get(&stiff, "tangential_restitution", 0),
+    );
+    assert!(
+        (soft_10 - stiff_10).abs() > 0.02,
+        "e_t at 10°: {soft_10} and {stiff_10}"
+    );
 }
