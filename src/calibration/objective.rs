@@ -5,7 +5,7 @@
 //! store.
 
 use super::study::Study;
-use super::target::{Rebound, ReboundTarget, Target};
+use super::target::{ObliqueQuantity, ObliqueTarget, Rebound, ReboundTarget, Target};
 use crate::run::{
     evaluate, prepare, Curve, Evaluation, Experiment, ExperimentKind, Prepared, Property, RunError,
     DROP_GRAVITY,
@@ -125,6 +125,84 @@ pub struct TrialMetrics {
     /// The shear test, when the study ran one.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub shear: Option<ShearMetrics>,
+    /// The oblique impacts, when the study ran them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub oblique: Option<ObliqueMetrics>,
+}
+
+/// What the oblique impacts measured in one trial, angle by angle (means over replicas).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ObliqueMetrics {
+    /// Impact angles from the normal, degrees.
+    pub angles_deg: Vec<f64>,
+    /// Normal restitution at each angle.
+    pub normal_restitution: Vec<f64>,
+    /// Tangential restitution at each angle.
+    pub tangential_restitution: Vec<f64>,
+    /// Rebound angle at each angle, degrees.
+    pub rebound_angle_deg: Vec<f64>,
+    /// Spin at each angle, rad/s.
+    pub spin_rad_per_s: Vec<f64>,
+    /// Spheres, bonds, steps.
+    #[serde(flatten)]
+    pub sizes: SizeMetrics,
+}
+
+impl ObliqueMetrics {
+    /// The simulated series of a target quantity.
+    pub fn series(&self, q: ObliqueQuantity) -> &[f64] {
+        match q {
+            ObliqueQuantity::TangentialRestitution => &self.tangential_restitution,
+            ObliqueQuantity::ReboundAngle => &self.rebound_angle_deg,
+            ObliqueQuantity::Spin => &self.spin_rad_per_s,
+        }
+    }
+}
+
+fn oblique_metrics(eval: &Evaluation) -> ObliqueMetrics {
+    ObliqueMetrics {
+        angles_deg: eval.oblique_series(|o| &o.angles_deg),
+        normal_restitution: eval.oblique_series(|o| &o.normal_restitution),
+        tangential_restitution: eval.oblique_series(|o| &o.tangential_restitution),
+        rebound_angle_deg: eval.oblique_series(|o| &o.rebound_angle_deg),
+        spin_rad_per_s: eval.oblique_series(|o| &o.spin_rad_per_s),
+        sizes: size_metrics(eval),
+    }
+}
+
+/// One residual per fitted point of every oblique-impact curve: the simulated value at the
+/// point's angle (the experiment runs at every target angle) against the measured one.
+pub fn oblique_residuals(
+    target: &ObliqueTarget,
+    m: &ObliqueMetrics,
+    out: &mut Vec<Residual>,
+) -> Result<(), String> {
+    for (q, curve) in target.curves() {
+        if curve.weight == 0.0 {
+            continue;
+        }
+        for &[angle, value] in curve.points.iter().filter(|p| p[0] >= curve.fit_from_deg) {
+            let sim = m
+                .angles_deg
+                .iter()
+                .position(|a| *a == angle)
+                .and_then(|k| m.series(q).get(k).copied())
+                .filter(|v| v.is_finite())
+                .ok_or_else(|| format!("oblique: no {} at {angle}°", q.key()))?;
+            let scale = if curve.relative {
+                curve.tolerance * value.abs()
+            } else {
+                curve.tolerance
+            };
+            out.push(Residual {
+                name: format!("oblique.{}@{angle}°", q.key()),
+                value: curve.weight * (sim - value) / scale,
+                target: value,
+                simulated: sim,
+            });
+        }
+    }
+    Ok(())
 }
 
 /// What one trial measured and how far it is from the target.
@@ -206,6 +284,11 @@ impl Objective {
                     }
                     Rebound::Constant(_) => {}
                 }
+            }
+            // The impacts run at the target's speed and at every angle it has data for.
+            if let (Experiment::Oblique(o), Some(t)) = (&mut cfg.experiment, &target.oblique) {
+                o.speed_m_per_s = t.speed_m_per_s;
+                o.angles_deg = t.angles();
             }
             prepared.insert(*kind, prepare(cfg, study_path, pool)?);
         }
@@ -317,8 +400,13 @@ impl Objective {
             match kind {
                 ExperimentKind::Tensile => metrics.tensile = Some(tensile_metrics(&eval)),
                 ExperimentKind::Shear => metrics.shear = Some(shear_metrics(&eval)),
-                // No target form uses it yet, so a study never runs it (`Target::needs`).
-                ExperimentKind::Oblique => {}
+                ExperimentKind::Oblique => {
+                    let m = oblique_metrics(&eval);
+                    if let Some(o) = &self.target.oblique {
+                        oblique_residuals(o, &m, &mut residuals)?;
+                    }
+                    metrics.oblique = Some(m);
+                }
                 ExperimentKind::Drop => {
                     let m = drop_metrics(&eval);
                     if let Some(rebound) = &self.target.rebound {

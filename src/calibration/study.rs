@@ -156,9 +156,26 @@ struct ParameterFile {
     #[serde(default)]
     scale: Option<Scale>,
     #[serde(default)]
-    when: Option<String>,
+    when: Option<When>,
     #[serde(default)]
     experiments: Option<Vec<String>>,
+}
+
+/// `when = "rebound"` or `when = ["rebound", "oblique"]`: vary when the target has any.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(untagged)]
+enum When {
+    One(String),
+    Any(Vec<String>),
+}
+
+impl When {
+    fn names(&self) -> Vec<String> {
+        match self {
+            When::One(n) => vec![n.clone()],
+            When::Any(ns) => ns.clone(),
+        }
+    }
 }
 
 /// A study file as written.
@@ -203,11 +220,13 @@ struct StudyJson {
     drop: Option<ExperimentFile>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     shear: Option<ExperimentFile>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    oblique: Option<ExperimentFile>,
 }
 
 impl From<StudyJson> for Study {
     fn from(j: StudyJson) -> Self {
-        let experiments = [j.tensile, j.drop, j.shear]
+        let experiments = [j.tensile, j.drop, j.shear, j.oblique]
             .into_iter()
             .flatten()
             .map(|f| (f.kind(), f))
@@ -228,6 +247,7 @@ impl From<Study> for StudyJson {
             tensile: take(ExperimentKind::Tensile),
             drop: take(ExperimentKind::Drop),
             shear: take(ExperimentKind::Shear),
+            oblique: take(ExperimentKind::Oblique),
             name: s.name,
             optimiser: s.optimiser,
             parameters: s.parameters,
@@ -417,8 +437,16 @@ impl Study {
                 None => None,
             };
             if let Some(w) = &p.when {
-                let data = TargetData::try_from(w.clone()).map_err(|m| at("when", m))?;
-                if !target.has(data) {
+                let data = w
+                    .names()
+                    .into_iter()
+                    .map(TargetData::try_from)
+                    .collect::<Result<Vec<_>, _>>()
+                    .map_err(|m| at("when", m))?;
+                if data.is_empty() {
+                    return Err(at("when", "names no quantity".into()));
+                }
+                if !data.into_iter().any(|d| target.has(d)) {
                     continue;
                 }
             }

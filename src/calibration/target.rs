@@ -16,6 +16,10 @@ pub struct Target {
     pub source: String,
     /// Density, kg/m³ (used as the particle density of every experiment).
     pub density_kg_per_m3: f64,
+    /// Where the density comes from, when not the file's source (left out of the stored
+    /// JSON when absent).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub density_source: Option<String>,
     /// Tensile-test quantities.
     #[serde(default)]
     pub tensile: Option<TensileTarget>,
@@ -26,6 +30,171 @@ pub struct Target {
     /// without them keep their identity hash).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub shear: Option<ShearTarget>,
+    /// Oblique-impact curves (left out of the stored JSON when absent).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub oblique: Option<ObliqueTarget>,
+}
+
+/// Oblique-impact data: curves against the impact angle from the normal, all at one speed.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ObliqueTarget {
+    /// Where the data come from.
+    pub source: String,
+    /// Impact speed of the measurements, m/s.
+    pub speed_m_per_s: f64,
+    /// Tangential restitution `v_t'/v_t` of the centre against the angle.
+    #[serde(default)]
+    pub tangential_restitution: Option<AngleCurve>,
+    /// Rebound angle from the normal, degrees, against the angle.
+    #[serde(default)]
+    pub rebound_angle_deg: Option<AngleCurve>,
+    /// Spin after impact, rad/s, against the angle.
+    #[serde(default)]
+    pub spin_rad_per_s: Option<AngleCurve>,
+}
+
+/// A measured curve against the impact angle.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct AngleCurve {
+    /// `[impact angle from the normal (degrees), value]`, angles increasing.
+    pub points: Vec<[f64; 2]>,
+    /// Tolerance per point: in the value's unit, or relative to it with `relative`.
+    pub tolerance: f64,
+    /// Whether the tolerance is relative to each value.
+    #[serde(default)]
+    pub relative: bool,
+    /// Weight of every residual of the curve (0: reported, not fitted).
+    #[serde(default = "one")]
+    pub weight: f64,
+    /// Only the points at or above this angle are fitted (the others are reported), degrees.
+    #[serde(default)]
+    pub fit_from_deg: f64,
+}
+
+/// The quantities an oblique-impact target may give, with their keys.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ObliqueQuantity {
+    /// Tangential restitution.
+    TangentialRestitution,
+    /// Rebound angle, degrees.
+    ReboundAngle,
+    /// Spin, rad/s.
+    Spin,
+}
+
+impl ObliqueQuantity {
+    /// Every quantity.
+    pub const ALL: [ObliqueQuantity; 3] =
+        [Self::TangentialRestitution, Self::ReboundAngle, Self::Spin];
+
+    /// Its key in targets and in `summary.json`.
+    pub fn key(self) -> &'static str {
+        match self {
+            Self::TangentialRestitution => "tangential_restitution",
+            Self::ReboundAngle => "rebound_angle_deg",
+            Self::Spin => "spin_rad_per_s",
+        }
+    }
+}
+
+impl ObliqueTarget {
+    /// The curves given, with their quantity.
+    pub fn curves(&self) -> Vec<(ObliqueQuantity, &AngleCurve)> {
+        ObliqueQuantity::ALL
+            .into_iter()
+            .zip([
+                &self.tangential_restitution,
+                &self.rebound_angle_deg,
+                &self.spin_rad_per_s,
+            ])
+            .filter_map(|(q, c)| c.as_ref().map(|c| (q, c)))
+            .collect()
+    }
+
+    /// Every angle of every curve, increasing, each once, degrees: the angles to simulate.
+    pub fn angles(&self) -> Vec<f64> {
+        let mut all: Vec<f64> = self
+            .curves()
+            .iter()
+            .flat_map(|(_, c)| c.points.iter().map(|p| p[0]))
+            .collect();
+        all.sort_by(f64::total_cmp);
+        all.dedup();
+        all
+    }
+
+    fn fitted(&self) -> bool {
+        self.curves().iter().any(|(_, c)| c.weight > 0.0)
+    }
+
+    fn validate(&self) -> Result<(), FieldError> {
+        if self.source.trim().is_empty() {
+            return Err(FieldError::new(
+                "oblique.source",
+                "name where the data come from",
+            ));
+        }
+        crate::run::check::within(
+            "oblique.speed_m_per_s",
+            self.speed_m_per_s,
+            f64::MIN_POSITIVE,
+            5e3,
+        )?;
+        if self.curves().is_empty() {
+            return Err(FieldError::new(
+                "oblique",
+                "give tangential_restitution, rebound_angle_deg or spin_rad_per_s",
+            ));
+        }
+        for (q, c) in self.curves() {
+            let f = format!("oblique.{}", q.key());
+            if c.points.is_empty() || c.points.len() > crate::run::file::MAX_ANGLES {
+                return Err(FieldError::new(
+                    format!("{f}.points"),
+                    format!(
+                        "give 1 to {} points, got {}",
+                        crate::run::file::MAX_ANGLES,
+                        c.points.len()
+                    ),
+                ));
+            }
+            for (i, [angle, value]) in c.points.iter().copied().enumerate() {
+                let at = format!("{f}.points[{i}]");
+                if !(angle > 0.0 && angle < 90.0) {
+                    return Err(FieldError::new(
+                        at,
+                        format!("angles lie in (0, 90) degrees from the normal, got {angle}"),
+                    ));
+                }
+                if i > 0 && angle <= c.points[i - 1][0] {
+                    return Err(FieldError::new(
+                        at,
+                        format!(
+                            "angles must increase, without repeats: {} then {angle}",
+                            c.points[i - 1][0]
+                        ),
+                    ));
+                }
+                if !value.is_finite() || (c.relative && value == 0.0) {
+                    return Err(FieldError::new(
+                        at,
+                        format!("the value must be finite (and not 0 with a relative tolerance), got {value}"),
+                    ));
+                }
+            }
+            crate::run::check::within(&format!("{f}.tolerance"), c.tolerance, 1e-9, 1e6)?;
+            if !(c.weight >= 0.0 && c.weight.is_finite()) {
+                return Err(FieldError::new(
+                    format!("{f}.weight"),
+                    format!("must be zero or positive, got {}", c.weight),
+                ));
+            }
+            crate::run::check::within(&format!("{f}.fit_from_deg"), c.fit_from_deg, 0.0, 90.0)?;
+        }
+        Ok(())
+    }
 }
 
 /// One measured quantity: the value, how closely it must be met and how much it counts.
@@ -119,6 +288,8 @@ pub enum TargetData {
     Property(Property),
     /// Any rebound data.
     Rebound,
+    /// Any oblique-impact data.
+    Oblique,
 }
 
 impl TargetData {
@@ -127,6 +298,7 @@ impl TargetData {
         match self {
             TargetData::Property(p) => p.name(),
             TargetData::Rebound => "rebound",
+            TargetData::Oblique => "oblique",
         }
     }
 }
@@ -144,13 +316,16 @@ impl TryFrom<String> for TargetData {
         if name == "rebound" {
             return Ok(TargetData::Rebound);
         }
+        if name == "oblique" {
+            return Ok(TargetData::Oblique);
+        }
         Property::from_name(&name)
             .filter(|p| TARGET_PROPERTIES.contains(p))
             .map(TargetData::Property)
             .ok_or_else(|| {
                 let names: Vec<&str> = TARGET_PROPERTIES.iter().map(|p| p.name()).collect();
                 format!(
-                    "unknown quantity '{name}' (expected rebound or {})",
+                    "unknown quantity '{name}' (expected rebound, oblique or {})",
                     names.join(", ")
                 )
             })
@@ -293,6 +468,7 @@ impl Target {
     pub fn has(&self, data: TargetData) -> bool {
         match data {
             TargetData::Rebound => self.rebound.as_ref().is_some_and(|r| r.weight > 0.0),
+            TargetData::Oblique => self.oblique.as_ref().is_some_and(ObliqueTarget::fitted),
             TargetData::Property(p) => self
                 .quantities()
                 .iter()
@@ -304,6 +480,7 @@ impl Target {
     pub fn needs(&self, kind: ExperimentKind) -> bool {
         match kind {
             ExperimentKind::Drop => self.has(TargetData::Rebound),
+            ExperimentKind::Oblique => self.has(TargetData::Oblique),
             _ => self
                 .quantities()
                 .iter()
@@ -368,11 +545,18 @@ impl Target {
         }
         let (lo, hi) = crate::run::file::limits::DENSITY;
         crate::run::check::within("density_kg_per_m3", self.density_kg_per_m3, lo, hi)?;
-        if self.tensile.is_none() && self.rebound.is_none() && self.shear.is_none() {
+        if self.tensile.is_none()
+            && self.rebound.is_none()
+            && self.shear.is_none()
+            && self.oblique.is_none()
+        {
             return Err(FieldError::new(
                 "tensile",
-                "a target needs tensile, shear or rebound data",
+                "a target needs tensile, shear, rebound or oblique data",
             ));
+        }
+        if let Some(o) = &self.oblique {
+            o.validate()?;
         }
         if let Some(t) = &self.tensile {
             if t.youngs_modulus_pa.is_none() {
@@ -406,7 +590,8 @@ impl Target {
             weight(format!("{f}.weight"), q.weight)?;
         }
         let fitted = self.quantities().iter().any(|(_, q)| q.weight > 0.0)
-            || self.rebound.as_ref().is_some_and(|r| r.weight > 0.0);
+            || self.rebound.as_ref().is_some_and(|r| r.weight > 0.0)
+            || self.oblique.as_ref().is_some_and(ObliqueTarget::fitted);
         if !fitted {
             let field = match self.quantities().first() {
                 Some((p, _)) => format!("{}.{}.weight", p.experiment(), p.key()),

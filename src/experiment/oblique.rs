@@ -57,6 +57,8 @@ pub struct ObliqueResult {
     pub contact_time_s: f64,
     /// Steps integrated.
     pub steps: u64,
+    /// Time step used, s.
+    pub time_step_s: f64,
 }
 
 fn lowest_gap(sim: &Simulation) -> f64 {
@@ -67,6 +69,9 @@ fn lowest_gap(sim: &Simulation) -> f64 {
         .map(|(x, r)| x.z - r)
         .fold(f64::INFINITY, f64::min)
 }
+
+/// Steps over the half period of a lone sphere's floor contact.
+const CONTACT_STEPS: f64 = 100.0;
 
 /// Why an oblique impact gave no result.
 #[derive(Debug, thiserror::Error)]
@@ -90,6 +95,16 @@ pub fn run_oblique(
     sim: &mut Simulation,
     spec: &ObliqueSpec,
 ) -> Result<ObliqueResult, ObliqueError> {
+    // The stability bound leaves a lone sphere's floor contact about four steps; its
+    // restitution then depends on where in a step the contact begins. ω_max bounds that
+    // contact's frequency: resolve its half period with CONTACT_STEPS steps. (A bonded
+    // body's contact lasts thousands of steps already.)
+    if sim.particles.len() == 1 {
+        let resolved = std::f64::consts::PI / sim.time_step().omega_max / CONTACT_STEPS;
+        if resolved < sim.dt() {
+            sim.set_time_step(resolved);
+        }
+    }
     let gap = spec.start_gap * sim.particles.mean_radius();
     let (sin, cos) = spec.angle_deg.to_radians().sin_cos();
     let v_in = DVec3::new(spec.speed * sin, 0.0, -spec.speed * cos);
@@ -131,5 +146,6 @@ pub fn run_oblique(
         spin_rad_per_s: spin,
         contact_time_s: touched_at.map_or(f64::NAN, |t| left_at - t),
         steps,
+        time_step_s: sim.dt(),
     })
 }

@@ -634,7 +634,11 @@ impl ExperimentFile {
                 positive("tensile.max_strain", t.max_strain)?;
                 at_least("tensile.sample_every", t.sample_every, 1)?;
                 // Fewer steps than three samples give no curve to take properties from.
-                at_least("tensile.max_steps", t.max_steps, 3 * t.sample_every)?;
+                at_least(
+                    "tensile.max_steps",
+                    t.max_steps,
+                    t.sample_every.saturating_mul(3),
+                )?;
             }
             Experiment::Shear(t) => {
                 let v = t.velocity_m_per_s;
@@ -648,7 +652,11 @@ impl ExperimentFile {
                 within("shear.stop_fraction", t.stop_fraction, 0.0, 1.0)?;
                 positive("shear.max_strain", t.max_strain)?;
                 at_least("shear.sample_every", t.sample_every, 1)?;
-                at_least("shear.max_steps", t.max_steps, 3 * t.sample_every)?;
+                at_least(
+                    "shear.max_steps",
+                    t.max_steps,
+                    t.sample_every.saturating_mul(3),
+                )?;
             }
             Experiment::Drop(d) => {
                 positive("drop.height_mm", d.height_mm)?;

@@ -281,6 +281,8 @@ fn run_replica(
             });
     // Experiments step one at a time; running them inside the pool keeps each step from
     // waking the pool's threads anew.
+    // The oblique impact may refine the step of its bodies (a lone sphere's contact).
+    let mut time_step = sim.dt();
     let (measured, steps, curve) = match &cfg.experiment {
         Experiment::Drop(d) => {
             let spec = DropSpec {
@@ -332,6 +334,7 @@ fn run_replica(
                 })
                 .map_err(|e| e.to_string())?;
             let steps = impacts.iter().map(|r| r.steps).sum();
+            time_step = impacts.first().map_or(time_step, |r| r.time_step_s);
             let curve = Curve {
                 columns: [
                     "angle_deg",
@@ -481,7 +484,7 @@ fn run_replica(
         steps,
         particles: n_particles,
         bonds: n_bonds,
-        time_step: sim.dt(),
+        time_step,
     })
 }
 
@@ -739,6 +742,24 @@ impl Evaluation {
     /// The element-wise mean over replicas of a series every drop replica measured.
     pub fn drop_series(&self, series: impl Fn(&DropMeasured) -> &[f64]) -> Vec<f64> {
         let all: Vec<&[f64]> = self.drops().into_iter().map(series).collect();
+        series_over_replicas(&all).0
+    }
+
+    /// The oblique-impact measurement of every replica.
+    pub fn obliques(&self) -> Vec<&ObliqueMeasured> {
+        self.replicas
+            .iter()
+            .filter_map(|r| match &r.measured {
+                Measured::Oblique(o) => Some(o),
+                _ => None,
+            })
+            .collect()
+    }
+
+    /// The element-wise mean over replicas of a series every oblique-impact replica
+    /// measured.
+    pub fn oblique_series(&self, series: impl Fn(&ObliqueMeasured) -> &[f64]) -> Vec<f64> {
+        let all: Vec<&[f64]> = self.obliques().into_iter().map(series).collect();
         series_over_replicas(&all).0
     }
 

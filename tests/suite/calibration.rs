@@ -203,6 +203,15 @@ fn nelder_mead_recovers_known_parameters_from_a_synthetic_target() {
     recovers("nelder-mead", 90);
 }
 
+/// A target with one tangential-restitution curve (`points` as JSON) at `speed` m/s.
+fn oblique_target(points: &str, speed: &str) -> String {
+    format!(
+        r#"{{"material":"m","source":"s","density_kg_per_m3":4000,
+            "oblique":{{"source":"s","speed_m_per_s":{speed},
+            "tangential_restitution":{{"points":{points},"tolerance":0.05}}}}}}"#
+    )
+}
+
 #[test]
 fn bad_targets_and_studies_are_one_line_errors_and_create_no_study() {
     let dir = tempfile::tempdir().unwrap();
@@ -229,6 +238,33 @@ fn bad_targets_and_studies_are_one_line_errors_and_create_no_study() {
             "colour",
         ),
         ("not-json.json", "E = 210 GPa", "line 1"),
+        // Oblique curves: an angle outside (0°, 90°), unsorted or repeated angles, an empty
+        // curve, a speed of 0.
+        (
+            "grazing.json",
+            &oblique_target("[[30, 0.7], [90, 0.9]]", "3.9"),
+            "oblique.tangential_restitution.points[1]",
+        ),
+        (
+            "unsorted.json",
+            &oblique_target("[[40, 0.7], [30, 0.9]]", "3.9"),
+            "oblique.tangential_restitution.points[1]",
+        ),
+        (
+            "repeated.json",
+            &oblique_target("[[30, 0.7], [30, 0.9]]", "3.9"),
+            "oblique.tangential_restitution.points[1]",
+        ),
+        (
+            "empty.json",
+            &oblique_target("[]", "3.9"),
+            "oblique.tangential_restitution.points",
+        ),
+        (
+            "still.json",
+            &oblique_target("[[30, 0.7]]", "0"),
+            "oblique.speed_m_per_s",
+        ),
     ];
     for (name, text, field) in cases {
         std::fs::write(d.join(name), text).unwrap();
@@ -800,4 +836,190 @@ fn an_unreachable_poisson_ratio_is_said_up_front_and_does_not_drag_e_off() {
         .collect();
     assert_eq!(names, vec!["tensile.youngs_modulus_pa"], "ν is not fitted");
     assert_eq!(report["within_tolerance"], true, "E is met: {text}");
+}
+
+/// Friction and floor damping of one sphere against sliding-regime curves made by the
+/// simulator at known values (no noise): recovered to 2 %. (With angles in the sticking
+/// regime and the tangential stiffness ratio free as well, Gauss–Newton from the default
+/// start stops in a local minimum: the sticking regime's cost is not convex in k_t/k_n.)
+#[test]
+fn oblique_impact_curves_made_at_known_contact_parameters_are_recovered() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let angles = [60.0, 70.0, 80.0];
+    let sphere = |contact: &str, angles: &str| {
+        format!(
+            r#"experiment = "oblique"
+[specimen]
+particles = 1
+shape = "sphere"
+dims = {{ radius_mm = 2.5 }}
+[material]
+density_kg_per_m3 = 4000
+[bond]
+search_radius = 1.2
+micro_modulus_pa = 2.0e11
+max_strain = 0.01
+[contact]
+{contact}
+[oblique]
+speed_m_per_s = 3.9
+angles_deg = {angles}
+"#
+        )
+    };
+    let truth = sphere(
+        "damping_ratio = 0.03\nfriction = 0.15",
+        &format!("{angles:?}"),
+    );
+    std::fs::write(d.join("truth.toml"), truth).unwrap();
+    let out = demcal_in(&["run", "truth.toml", "--out", "runs"], d);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(d.join("runs/0001-oblique/summary.json")).unwrap(),
+    )
+    .unwrap();
+    let curve = |key: &str| -> String {
+        let values = summary[key].as_array().unwrap();
+        let points: Vec<String> = angles
+            .iter()
+            .zip(values)
+            .map(|(a, v)| format!("[{a}, {}]", v.as_f64().unwrap()))
+            .collect();
+        format!("[{}]", points.join(", "))
+    };
+    let target = format!(
+        r#"{{"material":"synthetic","source":"demcal run truth.toml","density_kg_per_m3":4000,
+            "oblique":{{"source":"demcal run truth.toml","speed_m_per_s":3.9,
+            "tangential_restitution":{{"points":{},"tolerance":0.01}},
+            "rebound_angle_deg":{{"points":{},"tolerance":0.5}}}}}}"#,
+        curve("tangential_restitution"),
+        curve("rebound_angle_deg")
+    );
+    std::fs::write(d.join("synthetic.json"), target).unwrap();
+    let study = format!(
+        r#"[optimiser]
+method = "gauss-newton"
+max_trials = 30
+stop_at = 0.01
+[[parameter]]
+name = "contact.friction"
+min = 0.0
+max = 1.0
+[[parameter]]
+name = "contact.damping_ratio"
+min = 0.0
+max = 0.9
+[experiments.oblique]
+{}"#,
+        sphere("damping_ratio = 0.1\nfriction = 0.1", "[30.0]")
+            .replace("[specimen]", "[experiments.oblique.specimen]")
+            .replace("[material]", "[experiments.oblique.material]")
+            .replace("[bond]", "[experiments.oblique.bond]")
+            .replace("[contact]", "[experiments.oblique.contact]")
+            .replace("[oblique]", "[experiments.oblique.oblique]")
+    );
+    std::fs::write(d.join("study.toml"), study).unwrap();
+    let out = demcal_in(
+        &[
+            "calibrate",
+            "--target",
+            "synthetic.json",
+            "--config",
+            "study.toml",
+            "--report",
+            "r.json",
+        ],
+        d,
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("r.json")).unwrap()).unwrap();
+    let text = report.to_string();
+    for (name, truth) in [("contact.friction", 0.15), ("contact.damping_ratio", 0.03)] {
+        let v = report["parameters"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|p| p["name"] == name)
+            .unwrap_or_else(|| panic!("{name} not in {text}"))["value"]
+            .as_f64()
+            .unwrap();
+        assert!(
+            (v - truth).abs() < 0.02 * truth,
+            "{name}: {v} against {truth}"
+        );
+    }
+    assert!(report["trials"].as_u64().unwrap() <= 30);
+}
+
+#[test]
+fn the_alumina_on_glass_target_is_met_at_every_fitted_angle() {
+    // Kharaz, Gorham & Salman 2001: one smooth sphere with a linear contact follows the
+    // tangential restitution within 0.05, the rebound angle within 3° and the spin within
+    // 15 % at every measured angle from 20°, and friction comes out near the paper's own
+    // sliding fit (about 0.09).
+    let dir = tempfile::tempdir().unwrap();
+    let target = Path::new(env!("CARGO_MANIFEST_DIR")).join("targets/alumina-on-glass.json");
+    let out = demcal_in(
+        &[
+            "calibrate",
+            "--target",
+            target.to_str().unwrap(),
+            "--report",
+            "r.json",
+        ],
+        dir.path(),
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("r.json")).unwrap()).unwrap();
+    let text = report.to_string();
+    for r in report["quantities"]
+        .as_array()
+        .unwrap_or_else(|| panic!("{text}"))
+    {
+        let name = r["name"].as_str().unwrap();
+        let (target, simulated) = (
+            r["target"].as_f64().unwrap(),
+            r["simulated"].as_f64().unwrap(),
+        );
+        let angle: f64 = name
+            .split('@')
+            .nth(1)
+            .unwrap()
+            .trim_end_matches('°')
+            .parse()
+            .unwrap();
+        let off = (simulated - target).abs();
+        if name.contains("rebound_angle") {
+            assert!(off < 3.0, "{name}: {simulated} against {target}");
+        } else if name.contains("spin") {
+            assert!(off < 0.15 * target, "{name}: {simulated} against {target}");
+        } else {
+            assert!(off < 0.05, "{name}: {simulated} against {target}");
+        }
+        assert!(angle >= 20.0, "{name} is fitted below 20°");
+    }
+    let friction = report["parameters"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["name"] == "contact.friction")
+        .unwrap_or_else(|| panic!("no friction in {text}"));
+    let mu = friction["value"].as_f64().unwrap();
+    assert!((0.08..0.11).contains(&mu), "μ = {mu}");
+    assert_eq!(friction["status"], "identified", "{friction}");
 }
