@@ -171,7 +171,11 @@ fn mutated_targets_studies_and_experiment_files_parse_or_are_refused_in_one_line
     let mut rng = Rng(0x9e37_79b9_7f4a_7c15);
     let file = Path::new("fuzzed/input.file");
     let steel = Target::parse(&read("targets/steel.json"), file).unwrap();
-    let targets = [read("targets/steel.json"), read("targets/glass.json")];
+    let targets = [
+        read("targets/steel.json"),
+        read("targets/glass.json"),
+        read("targets/alumina-on-glass.json"),
+    ];
     let study = read("calibration/default.toml");
     let experiments: Vec<String> = [
         "examples/tensile-steel.toml",
@@ -329,7 +333,11 @@ fn bad_inputs_on_the_command_line_exit_2_in_one_line_and_write_no_database() {
     let d = dir.path();
     let mut rng = Rng(0x853c_49e6_748f_ea9b);
     let file = Path::new("x");
-    let targets = [read("targets/steel.json"), read("targets/glass.json")];
+    let targets = [
+        read("targets/steel.json"),
+        read("targets/glass.json"),
+        read("targets/alumina-on-glass.json"),
+    ];
     let experiments = [
         read("examples/tensile-steel.toml"),
         read("examples/drop-steel.toml"),
