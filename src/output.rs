@@ -60,6 +60,8 @@ pub enum Unit {
     Metre,
     /// A speed in m/s.
     MetrePerSecond,
+    /// An angle in degrees.
+    Degree,
 }
 
 impl Unit {
@@ -68,6 +70,8 @@ impl Unit {
     pub fn of_column(name: &str) -> Unit {
         if name.ends_with("_pa") {
             Unit::Pascal
+        } else if name.ends_with("_deg") {
+            Unit::Degree
         } else if name.ends_with("_m_per_s") {
             Unit::MetrePerSecond
         } else if name.ends_with("_s") {
@@ -88,7 +92,7 @@ impl Unit {
             Unit::Modulus => 1e-9,
             Unit::Strain => 100.0,
             Unit::Second | Unit::Metre => 1e3,
-            Unit::Number | Unit::MetrePerSecond => 1.0,
+            Unit::Number | Unit::MetrePerSecond | Unit::Degree => 1.0,
         }
     }
 
@@ -101,6 +105,7 @@ impl Unit {
             Unit::Second => "ms",
             Unit::Metre => "mm",
             Unit::MetrePerSecond => "m/s",
+            Unit::Degree => "°",
             Unit::Number => "",
         }
     }
