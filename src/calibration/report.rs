@@ -48,6 +48,10 @@ pub enum ParameterStatus {
     NotAssessed,
 }
 
+/// The share of a parameter's range (on its scale) beyond which its 95 % interval marks it
+/// not identified.
+const WIDE_INTERVAL: f64 = 0.5;
+
 impl ParameterStatus {
     fn text(self) -> &'static str {
         match self {
@@ -236,6 +240,19 @@ pub async fn build(
         let largest_u = jtj.diagonal().max().max(1e-300);
         if let Ok(cov) = jtj.clone().pseudo_inverse(1e-12 * largest_u) {
             let std: Vec<f64> = (0..p).map(|k| cov[(k, k)].max(0.0).sqrt()).collect();
+            // An interval over more than half of the study's range (on the parameter's
+            // scale) says the targets barely constrain it, however the Jacobian's rank
+            // looks: not identified.
+            let position = |u: f64| 1.0 / (1.0 + (-u).exp());
+            for k in 0..p {
+                let spread = position(b.u[k] + 1.96 * std[k]) - position(b.u[k] - 1.96 * std[k]);
+                if spread > WIDE_INTERVAL
+                    && !at_bound[k]
+                    && !unidentified.contains(&parameters[k].name)
+                {
+                    unidentified.push(parameters[k].name.clone());
+                }
+            }
             for (k, par) in parameters.iter_mut().enumerate() {
                 par.status = if at_bound[k] {
                     ParameterStatus::AtBound

@@ -1022,4 +1022,14 @@ fn the_alumina_on_glass_target_is_met_at_every_fitted_angle() {
     let mu = friction["value"].as_f64().unwrap();
     assert!((0.08..0.11).contains(&mu), "μ = {mu}");
     assert_eq!(friction["status"], "identified", "{friction}");
+    // With e_n near 1 the floor damping is barely constrained: its interval would cover
+    // most of [0, 0.9], so it is reported not identified, without an interval.
+    let damping = report["parameters"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["name"] == "contact.damping_ratio")
+        .unwrap();
+    assert_eq!(damping["status"], "not-identified", "{damping}");
+    assert!(damping["ci95"].is_null());
 }
