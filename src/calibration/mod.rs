@@ -537,17 +537,7 @@ mod tests {
         let owner = crate::store::this_process();
         let id = rt.block_on(async {
             let store = Store::open(&opts.db).await.unwrap();
-            let row = store
-                .create_study(&NewStudy {
-                    name: "s",
-                    target_path: "t.json",
-                    target_json: "{}",
-                    config_json: "{}",
-                    config_hash: "h",
-                    optimiser: "nelder-mead",
-                })
-                .await
-                .unwrap();
+            let row = store.create_study(&NewStudy::EXAMPLE).await.unwrap();
             assert_eq!(store.claim_study(row.id, &owner, 60.0).await.unwrap(), None);
             store.close().await;
             row.id

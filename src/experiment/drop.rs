@@ -122,8 +122,8 @@ fn internal_kinetic_energy(sim: &Simulation) -> f64 {
         .sum()
 }
 
-/// Lowest gap between a sphere and the floor, m.
-fn lowest_gap(sim: &Simulation) -> f64 {
+/// Lowest gap between a sphere and the floor z = 0, m.
+pub(crate) fn lowest_gap(sim: &Simulation) -> f64 {
     sim.particles
         .position
         .iter()

@@ -8,6 +8,7 @@
 //! The impact lies in the x–z plane: the body moves along +x and −z; the floor is z = 0
 //! (wall 0 of the simulation). Spin is positive in the sense of rolling along +x (+y).
 
+use super::drop::lowest_gap;
 use crate::dem::{Diverged, Simulation};
 use glam::DVec3;
 use serde::Serialize;
@@ -59,15 +60,6 @@ pub struct ObliqueResult {
     pub steps: u64,
     /// Time step used, s.
     pub time_step_s: f64,
-}
-
-fn lowest_gap(sim: &Simulation) -> f64 {
-    sim.particles
-        .position
-        .iter()
-        .zip(&sim.particles.radius)
-        .map(|(x, r)| x.z - r)
-        .fold(f64::INFINITY, f64::min)
 }
 
 /// Steps over the half period of a lone sphere's floor contact.

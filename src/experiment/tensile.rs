@@ -375,16 +375,21 @@ mod tests {
         }
     }
 
-    #[test]
-    fn curves_with_no_or_one_sample_give_no_properties_and_no_panic() {
-        let spec = TensileSpec {
+    /// A 10 mm gauge on a 10 mm² section.
+    fn spec() -> TensileSpec {
+        TensileSpec {
             clamp_length: 1e-3,
             gauge_length: 1e-2,
             area: 1e-5,
             sensors: vec![0.0],
             modulus_window: (0.1, 0.5),
             loading: loading(),
-        };
+        }
+    }
+
+    #[test]
+    fn curves_with_no_or_one_sample_give_no_properties_and_no_panic() {
+        let spec = spec();
         let p = extract(&[], &spec, None);
         assert!(p.youngs_modulus_pa.is_nan() && p.strain_at_break.is_none());
         let one = TensileSample {
@@ -440,14 +445,7 @@ mod tests {
 
     #[test]
     fn elongation_after_fracture_is_taken_at_fracture_and_only_between_the_marks() {
-        let spec = TensileSpec {
-            clamp_length: 1e-3,
-            gauge_length: 1e-2,
-            area: 1e-5,
-            sensors: vec![0.0],
-            modulus_window: (0.1, 0.5),
-            loading: loading(),
-        };
+        let spec = spec();
         // Crack between the marks: A_t is the strain just before the force fell, and an
         // elastic–brittle bar keeps no elongation once its elastic part is taken off.
         let p = extract(&brittle_curve(3e-3), &spec, Some(1e-3));

@@ -586,6 +586,12 @@ fn check_clamps(
     Ok(())
 }
 
+/// The element-wise mean of one series over replicas' measurements.
+fn mean_series<T>(replicas: Vec<&T>, series: impl Fn(&T) -> &[f64]) -> Vec<f64> {
+    let all: Vec<&[f64]> = replicas.into_iter().map(series).collect();
+    series_over_replicas(&all).0
+}
+
 /// An experiment ready to run: its validated file, the shape, and the cut bodies of every
 /// replica. Packing and cutting happen once; the bodies do not depend on the bond and
 /// contact parameters, so a calibration runs many trials on the same prepared experiment.
@@ -730,37 +736,37 @@ impl Evaluation {
 
     /// The drop tests' measurements, one per replica.
     pub fn drops(&self) -> Vec<&DropMeasured> {
-        self.replicas
-            .iter()
-            .filter_map(|r| match &r.measured {
-                Measured::Drop(d) => Some(d),
-                _ => None,
-            })
-            .collect()
+        self.each(|m| match m {
+            Measured::Drop(d) => Some(d),
+            _ => None,
+        })
     }
 
     /// The element-wise mean over replicas of a series every drop replica measured.
     pub fn drop_series(&self, series: impl Fn(&DropMeasured) -> &[f64]) -> Vec<f64> {
-        let all: Vec<&[f64]> = self.drops().into_iter().map(series).collect();
-        series_over_replicas(&all).0
+        mean_series(self.drops(), series)
     }
 
     /// The oblique-impact measurement of every replica.
     pub fn obliques(&self) -> Vec<&ObliqueMeasured> {
-        self.replicas
-            .iter()
-            .filter_map(|r| match &r.measured {
-                Measured::Oblique(o) => Some(o),
-                _ => None,
-            })
-            .collect()
+        self.each(|m| match m {
+            Measured::Oblique(o) => Some(o),
+            _ => None,
+        })
     }
 
     /// The element-wise mean over replicas of a series every oblique-impact replica
     /// measured.
     pub fn oblique_series(&self, series: impl Fn(&ObliqueMeasured) -> &[f64]) -> Vec<f64> {
-        let all: Vec<&[f64]> = self.obliques().into_iter().map(series).collect();
-        series_over_replicas(&all).0
+        mean_series(self.obliques(), series)
+    }
+
+    /// What `pick` takes from every replica's measurement.
+    fn each<'a, T>(&'a self, pick: impl Fn(&'a Measured) -> Option<&'a T>) -> Vec<&'a T> {
+        self.replicas
+            .iter()
+            .filter_map(|r| pick(&r.measured))
+            .collect()
     }
 
     /// Spheres, bonds and time step of the first replica, and the steps of all.

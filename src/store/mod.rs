@@ -340,6 +340,19 @@ pub struct NewStudy<'a> {
     pub optimiser: &'a str,
 }
 
+#[cfg(test)]
+impl NewStudy<'static> {
+    /// A study row for tests of the store and of what runs on it.
+    pub(crate) const EXAMPLE: NewStudy<'static> = NewStudy {
+        name: "s",
+        target_path: "t.json",
+        target_json: "{}",
+        config_json: "{}",
+        config_hash: "h",
+        optimiser: "gauss-newton",
+    };
+}
+
 impl Store {
     /// Open (creating if needed) the database file and apply the migrations.
     pub async fn open(path: &Path) -> Result<Self, StoreError> {
@@ -803,17 +816,7 @@ mod tests {
     async fn a_trial_is_claimed_finished_and_read_back_with_typed_status_and_role() {
         let dir = tempfile::tempdir().unwrap();
         let store = Store::open(&dir.path().join("t.sqlite")).await.unwrap();
-        let study = store
-            .create_study(&NewStudy {
-                name: "s",
-                target_path: "t.json",
-                target_json: "{}",
-                config_json: "{}",
-                config_hash: "h",
-                optimiser: "gauss-newton",
-            })
-            .await
-            .unwrap();
+        let study = store.create_study(&NewStudy::EXAMPLE).await.unwrap();
         assert_eq!(study.status, StudyStatus::Running);
         let (id, sequence) = store
             .claim_trial(study.id, "h", "k", "{}", 2, TrialRole::Jacobian(1), 1)
@@ -842,17 +845,7 @@ mod tests {
     async fn a_study_is_held_by_one_live_process_at_a_time() {
         let dir = tempfile::tempdir().unwrap();
         let store = Store::open(&dir.path().join("t.sqlite")).await.unwrap();
-        let study = store
-            .create_study(&NewStudy {
-                name: "s",
-                target_path: "t.json",
-                target_json: "{}",
-                config_json: "{}",
-                config_hash: "h",
-                optimiser: "nelder-mead",
-            })
-            .await
-            .unwrap();
+        let study = store.create_study(&NewStudy::EXAMPLE).await.unwrap();
         let me = this_process();
         assert_eq!(store.claim_study(study.id, &me, 60.0).await.unwrap(), None);
         // A second process on another host is refused while the claim is fresh...

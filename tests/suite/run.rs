@@ -63,7 +63,13 @@ fn run_experiment_with(
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("t.toml");
     std::fs::write(&file, text).unwrap();
-    let runs = dir.path().join("runs");
+    let (run, summary) = run_file(&file, &dir.path().join("runs"), extra);
+    (dir, run, summary)
+}
+
+/// Run the experiment file `file` with `extra` arguments into the folder `runs` (empty
+/// before), and return its run folder and summary.
+fn run_file(file: &Path, runs: &Path, extra: &[&str]) -> (std::path::PathBuf, serde_json::Value) {
     let mut args = vec![
         "run",
         file.to_str().unwrap(),
@@ -78,7 +84,7 @@ fn run_experiment_with(
         String::from_utf8_lossy(&out.stderr)
     );
     // The one run folder, `0001-<experiment>`.
-    let run = std::fs::read_dir(&runs)
+    let run = std::fs::read_dir(runs)
         .unwrap()
         .map(|e| e.unwrap().path())
         .find(|p| {
@@ -90,7 +96,7 @@ fn run_experiment_with(
         .expect("a run folder");
     let summary =
         serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
-    (dir, run, summary)
+    (run, summary)
 }
 
 #[test]
@@ -390,25 +396,7 @@ fn shipped_example(name: &str) -> serde_json::Value {
     let file = Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("examples")
         .join(name);
-    let runs = dir.path().join("runs");
-    let out = demcal(&[
-        "run",
-        file.to_str().unwrap(),
-        "--out",
-        runs.to_str().unwrap(),
-    ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let run = std::fs::read_dir(&runs)
-        .unwrap()
-        .next()
-        .unwrap()
-        .unwrap()
-        .path();
-    serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap()
+    run_file(&file, &dir.path().join("runs"), &[]).1
 }
 
 #[test]
