@@ -1,7 +1,9 @@
 //! `demcal bench`: speed of whole engine steps on a bonded random bar under a small
 //! tensile load (bonds, contacts, neighbour search and integration all included).
 
-use crate::dem::{BondParams, Bonds, ContactParams, Particles, SimParams, Simulation};
+use crate::dem::{
+    BondParams, BondPlasticity, Bonds, ContactParams, Particles, SimParams, Simulation,
+};
 use crate::specimen::module::Module;
 use crate::specimen::packing::{pack, PackSpec};
 use glam::DVec3;
@@ -26,6 +28,25 @@ pub struct BenchSpec {
     pub seed: u64,
     /// Reuse this packed module instead of packing a new bar.
     pub module: Option<Module>,
+    /// Bond law to time.
+    pub law: BenchLaw,
+}
+
+/// The bond laws `demcal bench` can time (all on the same bar and load).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum BenchLaw {
+    /// Elastic bonds (the default study's law).
+    #[default]
+    Elastic,
+    /// Elastic–plastic bonds whose yield strain (1e-3) the load never reaches: the cost of
+    /// the plastic state alone.
+    Plastic,
+    /// Elastic–plastic bonds with a yield strain (1e-7) below the load's, so that loaded bonds
+    /// yield in most steps: the return mapping's cost at its worst.
+    Yielding,
+    /// Elastic bonds with the volumetric term (K_v = E_b).
+    Volumetric,
 }
 
 /// Measured speed.
@@ -65,6 +86,10 @@ pub struct BenchReport {
     pub engine_bytes_per_particle: f64,
     /// Where the time went, s per pass.
     pub pass_seconds: crate::dem::PassTimes,
+    /// Bond law timed.
+    pub law: BenchLaw,
+    /// Bonds that had yielded by the end.
+    pub yielded_bonds: usize,
 }
 
 /// Pack, bond and load a bar, then time `steps` steps.
@@ -98,8 +123,26 @@ pub fn run(spec: &BenchSpec) -> Result<BenchReport, String> {
         }
     };
     let particles = Particles::from_spheres(&positions, &radii, 7850.0);
+    let plastic = |yield_strain: f64| {
+        Some(BondPlasticity {
+            yield_strain,
+            tangent_ratio: 0.1,
+            saturation_strain: 1e-3,
+            saturation_scale: 0.01,
+        })
+    };
     let bond = BondParams {
         max_strain: 0.02,
+        plasticity: match spec.law {
+            BenchLaw::Plastic => plastic(1e-3),
+            BenchLaw::Yielding => plastic(1e-7),
+            BenchLaw::Elastic | BenchLaw::Volumetric => None,
+        },
+        volumetric_modulus: if spec.law == BenchLaw::Volumetric {
+            210e9
+        } else {
+            0.0
+        },
         ..BondParams::default()
     };
     let bonds = pool.install(|| Bonds::within_search_radius(&particles, &bond, 1.2));
@@ -147,6 +190,7 @@ pub fn run(spec: &BenchSpec) -> Result<BenchReport, String> {
     let bytes = n * Particles::BYTES_PER_PARTICLE
         + sim.bonds.len() * Bonds::BYTES_PER_BOND
         + sim.bonds.force_slot_bytes()
+        + sim.bonds.plastic.stretch.len() * crate::dem::PlasticState::BYTES_PER_BOND
         + sim.contacts.len() * (8 + 8 + 24 + 1 + 24 + 24 + 8)
         + 2 * 4 * n
         + 24 * n;
@@ -177,6 +221,8 @@ pub fn run(spec: &BenchSpec) -> Result<BenchReport, String> {
                 particles: a.particles - b.particles,
             }
         },
+        law: spec.law,
+        yielded_bonds: sim.bonds.plastic.yielded_count(),
     })
 }
 

@@ -161,6 +161,9 @@ struct BenchArgs {
     /// Use this packed module instead of packing a bar.
     #[arg(long)]
     module: Option<PathBuf>,
+    /// Bond law to time.
+    #[arg(long, value_enum, default_value_t = demcal::bench::BenchLaw::Elastic)]
+    law: demcal::bench::BenchLaw,
     /// Print JSON.
     #[arg(long)]
     json: bool,
@@ -546,6 +549,7 @@ fn bench_command(a: BenchArgs) -> Result<(), Failure> {
         threads: a.threads,
         seed: a.seed,
         module,
+        law: a.law,
     })
     .map_err(failed)?;
     if a.json {
@@ -556,9 +560,10 @@ fn bench_command(a: BenchArgs) -> Result<(), Failure> {
         return Ok(());
     }
     say!(
-        "{} particles, {} bonds, {} threads: {} × {} steps in {:.3} s = {:.3e} particle-steps/s, {:.3e} bond updates/s (median of the runs {:.3e}; dt {:.3e} s, peak RSS {:.1} MiB)",
+        "{} particles, {} bonds, {:?} bonds, {} threads: {} × {} steps in {:.3} s = {:.3e} particle-steps/s, {:.3e} bond updates/s (median of the runs {:.3e}; bond pass {:.3} s; dt {:.3e} s, peak RSS {:.1} MiB)",
         report.particles,
         report.bonds,
+        report.law,
         report.threads,
         report.repeat,
         report.steps,
@@ -566,6 +571,7 @@ fn bench_command(a: BenchArgs) -> Result<(), Failure> {
         report.particle_steps_per_s,
         report.bond_updates_per_s,
         report.bond_updates_per_s_median,
+        report.pass_seconds.bonds,
         report.time_step_s,
         report.peak_rss_bytes.unwrap_or(0) as f64 / 1048576.0
     );

@@ -20,6 +20,8 @@ mod fuzz;
 mod lattice;
 #[path = "suite/oblique.rs"]
 mod oblique;
+#[path = "suite/plasticity.rs"]
+mod plasticity;
 #[path = "suite/run.rs"]
 mod run;
 #[path = "suite/shear.rs"]
@@ -30,3 +32,5 @@ mod specimen;
 mod tensile;
 #[path = "suite/util.rs"]
 mod util;
+#[path = "suite/volumetric.rs"]
+mod volumetric;

@@ -7,7 +7,7 @@
 //! reads and writes them in place.
 
 use super::incidence::{Incidence, INDEX};
-use super::params::BondParams;
+use super::params::{BondParams, BondPlasticity};
 use super::particles::Particles;
 use glam::DVec3;
 use rayon::prelude::*;
@@ -114,6 +114,11 @@ pub struct Bonds {
     pub shear: [Vec<f64>; 3],
     /// Step in which the bond broke, or [`INTACT`].
     pub broken_step: Vec<u32>,
+    /// Plastic state per bond, held only when the bond law is elastic–plastic.
+    pub plastic: PlasticState,
+    /// Volumetric-term coefficient `3 K_v V_i θ_i / m_i` per particle, N/m², written by the
+    /// volumetric pass each step (empty when the term is off).
+    volumetric: Vec<f64>,
     /// Per-bond forces of the last step: always for bonds added during a run, for the
     /// others only in steps whose forces are recorded (see `Simulation::set_record_forces`).
     /// Empty until a step needs them (48 B a bond a run without sensors does not hold);
@@ -250,6 +255,9 @@ impl Bonds {
             u.push(0.0);
         }
         self.broken_step.push(INTACT);
+        if let Some(law) = params.plasticity {
+            self.plastic.grow(self.pairs.len(), &law);
+        }
         self.len() - 1
     }
 
@@ -404,12 +412,45 @@ impl Bonds {
         bonds
     }
 
-    /// Bytes held per bond by these arrays (incidence included), without the force slots.
+    /// Bytes held per bond by these arrays (incidence included), without the force slots
+    /// and the plastic state ([`PlasticState::BYTES_PER_BOND`] more where it is held).
     pub const BYTES_PER_BOND: usize = 8 + 8 + 8 + 24 + 4 + 4;
 
     /// Bytes held by the per-bond force slots (zero until a step needs them).
     pub fn force_slot_bytes(&self) -> usize {
         self.output.len() * std::mem::size_of::<PairForce>()
+    }
+}
+
+/// Plastic state of elastic–plastic bonds, per bond (all empty for elastic bonds).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PlasticState {
+    /// Plastic stretch `ε_p L0`, m: the rest length has grown by this much.
+    pub stretch: Vec<f64>,
+    /// Accumulated plastic strain α = `Σ|Δε_p|`.
+    pub accumulated: Vec<f64>,
+    /// Current yield strain `e_y(α)` (kept so that the kernel's yield test needs no `exp`).
+    pub yield_strain: Vec<f64>,
+    /// Whether the bond has ever yielded: a block of bonds none of which has reads the
+    /// virgin state from constants instead of the arrays above (no memory traffic).
+    pub yielded: Vec<bool>,
+}
+
+impl PlasticState {
+    /// Bytes per bond.
+    pub const BYTES_PER_BOND: usize = 25;
+
+    /// Give bonds up to `n` a virgin state under `law` (bonds that have one keep it).
+    fn grow(&mut self, n: usize, law: &BondPlasticity) {
+        self.stretch.resize(n, 0.0);
+        self.accumulated.resize(n, 0.0);
+        self.yield_strain.resize(n, law.yield_strain);
+        self.yielded.resize(n, false);
+    }
+
+    /// Number of bonds that have yielded.
+    pub fn yielded_count(&self) -> usize {
+        self.yielded.iter().filter(|&&y| y).count()
     }
 }
 
@@ -432,6 +473,10 @@ pub(crate) struct BondLaw {
     pub max_strain: f64,
     pub shear_strength_pi: f64,
     pub check_shear: bool,
+    /// Elastic–plastic normal spring, if any.
+    pub plasticity: Option<BondPlasticity>,
+    /// Volumetric modulus `K_v`, Pa (0: off).
+    pub volumetric_modulus: f64,
     pub dt: f64,
     /// Widest SIMD the CPU offers for the bond law.
     pub simd: Simd,
@@ -448,6 +493,8 @@ impl BondLaw {
             max_strain: p.max_strain,
             shear_strength_pi: p.shear_strength.unwrap_or(f64::INFINITY) * PI,
             check_shear: p.shear_strength.is_some(),
+            plasticity: p.plasticity,
+            volumetric_modulus: p.volumetric_modulus,
             dt,
             simd: Simd::detect(),
         }
@@ -532,6 +579,11 @@ struct BondSlice<'a> {
     damping: &'a [f64],
     shear: [&'a mut [f64]; 3],
     broken: &'a mut [u32],
+    /// Plastic stretch, accumulated plastic strain and current yield strain (empty slices
+    /// for elastic bonds).
+    plastic: [&'a mut [f64]; 3],
+    /// Whether each bond has yielded (empty for elastic bonds).
+    yielded: &'a mut [bool],
 }
 
 impl<'a> BondSlice<'a> {
@@ -551,19 +603,45 @@ impl<'a> BondSlice<'a> {
         self.shear = [ux.1, uy.1, uz.1];
         let (b, rest_b) = std::mem::take(&mut self.broken).split_at_mut(n);
         self.broken = rest_b;
+        let [sp, sa, sy] = std::mem::take(&mut self.plastic).map(|u| {
+            let k = n.min(u.len());
+            u.split_at_mut(k)
+        });
+        self.plastic = [sp.1, sa.1, sy.1];
+        let k = n.min(self.yielded.len());
+        let (y, rest_y) = std::mem::take(&mut self.yielded).split_at_mut(k);
+        self.yielded = rest_y;
         BondSlice {
+            yielded: y,
             pairs: p,
             rest_length: l,
             damping: g,
             shear: [ux.0, uy.0, uz.0],
             broken: b,
+            plastic: [sp.0, sa.0, sy.0],
         }
     }
 
     /// Bonds `range`, borrowed.
     fn sub(&mut self, range: std::ops::Range<usize>) -> BondSlice<'_> {
         let [ux, uy, uz] = &mut self.shear;
+        let plastic_range = |u: &mut [f64]| -> std::ops::Range<usize> {
+            if u.is_empty() {
+                0..0
+            } else {
+                range.clone()
+            }
+        };
+        let [sp, sa, sy] = &mut self.plastic;
+        let (rp, ra, ry) = (plastic_range(sp), plastic_range(sa), plastic_range(sy));
+        let yielded_range = if self.yielded.is_empty() {
+            0..0
+        } else {
+            range.clone()
+        };
         BondSlice {
+            yielded: &mut self.yielded[yielded_range],
+            plastic: [&mut sp[rp], &mut sa[ra], &mut sy[ry]],
             pairs: &self.pairs[range.clone()],
             rest_length: &self.rest_length[range.clone()],
             damping: &self.damping[range.clone()],
@@ -593,6 +671,7 @@ pub(crate) fn bond_pass(
             vel: &particles.velocity,
             omega: &particles.angular_velocity,
             rad: &particles.radius,
+            volumetric: &[],
         },
         law,
         step,
@@ -602,16 +681,35 @@ pub(crate) fn bond_pass(
     if record {
         bonds.hold_forces();
     }
+    if let Some(p) = &law.plasticity {
+        if bonds.plastic.stretch.len() != bonds.pairs.len() {
+            bonds.plastic.grow(bonds.pairs.len(), p);
+        }
+    }
+    let ctx = BondCtx {
+        particles: ParticleView {
+            volumetric: &bonds.volumetric,
+            ..ctx.particles
+        },
+        ..ctx
+    };
     // Split every array along the chunk boundaries into disjoint mutable pieces (the force
     // slots only where they are held).
     let mut work = Vec::with_capacity(bonds.chunks.len());
     let [ux, uy, uz] = &mut bonds.shear;
+    let plastic = &mut bonds.plastic;
     let mut all = BondSlice {
         pairs: &bonds.pairs,
         rest_length: &bonds.rest_length,
         damping: &bonds.damping,
         shear: [&mut ux[..], &mut uy[..], &mut uz[..]],
         broken: &mut bonds.broken_step,
+        plastic: [
+            &mut plastic.stretch[..],
+            &mut plastic.accumulated[..],
+            &mut plastic.yield_strain[..],
+        ],
+        yielded: &mut plastic.yielded[..],
     };
     let (mut out, mut sums) = (&mut bonds.output[..], &mut bonds.first_sum[..]);
     for c in &bonds.chunks {
@@ -643,6 +741,51 @@ pub(crate) fn bond_pass(
         })
 }
 
+/// Particles per task of the volumetric pass (fixed, so the energy sum's order does not
+/// depend on the thread count).
+const VOLUMETRIC_CHUNK: usize = 1024;
+
+/// The volumetric term's first pass (see [`BondParams::volumetric_modulus`]): each particle's
+/// volumetric strain θ_i from its intact bonds, stored as the coefficient
+/// `c_i = 3 K_v V_i θ_i / m_i` that the bond pass turns into forces (`−L0 (c_i + c_j)` along
+/// each bond). Returns the term's energy `Σ ½ K_v V_i θ_i²`, J. Costs one walk over every
+/// particle's bonds with a distance each, about half a bond pass.
+pub(crate) fn volumetric_pass(bonds: &mut Bonds, particles: &Particles, modulus: f64) -> f64 {
+    let mut coefficients = std::mem::take(&mut bonds.volumetric);
+    coefficients.resize(particles.len(), 0.0);
+    let pos = &particles.position;
+    let shared: &Bonds = bonds;
+    let partial: Vec<f64> = coefficients
+        .par_chunks_mut(VOLUMETRIC_CHUNK)
+        .enumerate()
+        .map(|(ch, out)| {
+            let mut energy = 0.0;
+            for (k, c) in out.iter_mut().enumerate() {
+                let i = ch * VOLUMETRIC_CHUNK + k;
+                let (mut extension, mut weight) = (0.0, 0.0);
+                for b in shared.of_particle(i).filter(|&b| shared.is_intact(b)) {
+                    let [a, e] = shared.pair(b);
+                    let l0 = shared.rest_length[b];
+                    extension += l0 * ((pos[a] - pos[e]).length() - l0);
+                    weight += l0 * l0;
+                }
+                if weight > 0.0 {
+                    let r = particles.radius[i];
+                    let volume = 4.0 / 3.0 * PI * r * r * r;
+                    let theta = 3.0 * extension / weight;
+                    *c = 3.0 * modulus * volume * theta / weight;
+                    energy += 0.5 * modulus * volume * theta * theta;
+                } else {
+                    *c = 0.0;
+                }
+            }
+            energy
+        })
+        .collect();
+    bonds.volumetric = coefficients;
+    partial.into_iter().sum()
+}
+
 /// Bonds evaluated together: BLOCK consecutive bonds at a time. The particle data of each
 /// pair are gathered into structure-of-arrays lanes; the bond constants, the shear
 /// displacement and the break state are read and written in place. The bond law is then a
@@ -664,6 +807,8 @@ struct Block {
     sy: [f64; BLOCK],
     sz: [f64; BLOCK],
     rm: [f64; BLOCK],
+    /// Sum of the members' volumetric coefficients (zero when the term is off).
+    cv: [f64; BLOCK],
     fx: [f64; BLOCK],
     fy: [f64; BLOCK],
     fz: [f64; BLOCK],
@@ -673,6 +818,12 @@ struct Block {
     energy: [f64; BLOCK],
     /// Lanes whose bond breaks in this step.
     breaks: [bool; BLOCK],
+    /// Lanes whose (intact) bond yields in this step.
+    yields: [bool; BLOCK],
+    /// The virgin plastic state (zero plastic stretch, the initial yield strain), read for
+    /// blocks none of whose bonds has yielded.
+    virgin_stretch: [f64; BLOCK],
+    virgin_yield: [f64; BLOCK],
 }
 
 impl Block {
@@ -689,6 +840,7 @@ impl Block {
             sy: z,
             sz: z,
             rm: z,
+            cv: z,
             fx: z,
             fy: z,
             fz: z,
@@ -697,6 +849,9 @@ impl Block {
             mz: z,
             energy: z,
             breaks: [false; BLOCK],
+            yields: [false; BLOCK],
+            virgin_stretch: z,
+            virgin_yield: z,
         })
     }
 
@@ -708,6 +863,7 @@ impl Block {
             vel,
             omega,
             rad,
+            volumetric,
         } = *particles;
         let n = pos.len();
         let (vel, omega, rad) = (&vel[..n], &omega[..n], &rad[..n]);
@@ -729,15 +885,24 @@ impl Block {
             self.sz[t] = ri * wi.z + rj * wj.z;
             self.rm[t] = 0.5 * (ri + rj);
         }
+        if !volumetric.is_empty() {
+            let volumetric = &volumetric[..n];
+            for (t, pair) in pairs.iter().enumerate().take(BLOCK) {
+                let [i, j] = pair.map(|v| v as usize);
+                self.cv[t] = volumetric[i] + volumetric[j];
+            }
+        }
     }
 
     /// The bond law (thesis §4.1.2; docs/ARCHITECTURE.md, "Interaction laws") on the lanes of `bonds` (at
     /// most BLOCK). Updates the shear displacements and break steps in place: a bond already
     /// broken keeps zero force and zero shear displacement; one whose strain first exceeds
     /// the limit gets `broken = step`. Returns the number of bonds that broke.
-    /// `ENERGY`: also fill `energy`; `SHEAR_LIMIT`: also break on the shear strength.
+    /// `ENERGY`: also fill `energy`; `SHEAR_LIMIT`: also break on the shear strength;
+    /// `PLASTIC`: the normal spring is elastic–plastic (its plastic state is read here, and
+    /// the return mapping of the lanes that yield runs after the vector loop).
     #[inline(always)]
-    fn evaluate_lanes<const ENERGY: bool, const SHEAR_LIMIT: bool>(
+    fn evaluate_lanes<const ENERGY: bool, const SHEAR_LIMIT: bool, const PLASTIC: bool>(
         &mut self,
         law: &BondLaw,
         step: u32,
@@ -749,7 +914,34 @@ impl Block {
         let [ux_s, uy_s, uz_s] = &mut bonds.shear;
         let (ux_s, uy_s, uz_s) = (&mut ux_s[..n], &mut uy_s[..n], &mut uz_s[..n]);
         let broken = &mut bonds.broken[..n];
+        let [plastic_stretch, accumulated, yield_strain] = &mut bonds.plastic;
+        let plastic_stretch = if PLASTIC {
+            &mut plastic_stretch[..n]
+        } else {
+            &mut [][..]
+        };
+        // Most blocks of a specimen never yield: they read the virgin state from the
+        // block's constants, which costs no memory traffic.
+        let virgin = PLASTIC && !bonds.yielded[..n].iter().any(|&y| y);
+        let (stretch_read, yield_now): (&[f64], &[f64]) = if !PLASTIC {
+            (&[], &[])
+        } else if virgin {
+            let y0 = law.plasticity.map_or(0.0, |p| p.yield_strain);
+            if self.virgin_yield[0] != y0 {
+                self.virgin_yield = [y0; BLOCK];
+            }
+            (&self.virgin_stretch[..n], &self.virgin_yield[..n])
+        } else {
+            (&plastic_stretch[..n], &yield_strain[..n])
+        };
+        // Both exactly `n` long, where the loop can see it (no bounds checks in the loop).
+        let (stretch_read, yield_now) = if PLASTIC {
+            (&stretch_read[..n], &yield_now[..n])
+        } else {
+            (stretch_read, yield_now)
+        };
         let mut newly_broken = 0u32;
+        let mut newly_yielded = 0u32;
         for t in 0..n {
             let d = (self.dx[t] * self.dx[t] + self.dy[t] * self.dy[t] + self.dz[t] * self.dz[t])
                 .sqrt();
@@ -757,6 +949,12 @@ impl Block {
             let (nx, ny, nz) = (self.dx[t] * inv_d, self.dy[t] * inv_d, self.dz[t] * inv_d);
             let l0 = l0s[t];
             let stretch = d - l0;
+            // Elastic part of the stretch: the plastic stretch has lengthened the rest length.
+            let elastic = if PLASTIC {
+                stretch - stretch_read[t]
+            } else {
+                stretch
+            };
             // Relative velocity of the contact points (thesis eq. 2.21–2.22):
             // v_rel = v_i − v_j − (r_i ω_i + r_j ω_j) × n.
             let (sx, sy, sz) = (self.sx[t], self.sy[t], self.sz[t]);
@@ -769,7 +967,7 @@ impl Block {
             let k_t = law.micro_modulus_pi * rm * rm / l0;
             let gamma = gammas[t];
             // Tension or compression spring ("Zugfeder" / "Druckfeder").
-            let compressed = stretch < 0.0;
+            let compressed = elastic < 0.0;
             let k_n = if compressed {
                 k_t * law.compression_ratio
             } else {
@@ -793,7 +991,8 @@ impl Block {
                 -k_s * uy - gamma_s * ty,
                 -k_s * uz - gamma_s * tz,
             );
-            let f_n = -(k_n * stretch + gamma_n * vn);
+            // The volumetric term's share `−L0 (c_i + c_j)` (zero when off).
+            let f_n = -(k_n * elastic + gamma_n * vn) - l0 * self.cv[t];
             // Tension-only failure: a compressed bond never breaks.
             let mut fails = stretch > law.max_strain * l0;
             if SHEAR_LIMIT {
@@ -803,6 +1002,15 @@ impl Block {
             let intact = broken[t] == INTACT;
             let breaks = intact & fails;
             let acts = intact & !fails;
+            if PLASTIC {
+                // Past the normal yield force, or the shear spring past its slip force (see
+                // `shear_slip_force`): the lane goes to the return mapping below.
+                let slip = shear_slip_force(law, rm, yield_now[t]);
+                let spring2 = k_s * k_s * (ux * ux + uy * uy + uz * uz);
+                let yields = acts & ((elastic.abs() > yield_now[t] * l0) | (spring2 > slip * slip));
+                self.yields[t] = yields;
+                newly_yielded += yields as u32;
+            }
             let z = |x: f64| if acts { x } else { 0.0 };
             self.fx[t] = z(f_n * nx + fsx);
             self.fy[t] = z(f_n * ny + fsy);
@@ -815,7 +1023,7 @@ impl Block {
             uz_s[t] = z(uz);
             if ENERGY {
                 self.energy[t] =
-                    z(0.5 * k_n * stretch * stretch + 0.5 * k_s * (ux * ux + uy * uy + uz * uz));
+                    z(0.5 * k_n * elastic * elastic + 0.5 * k_s * (ux * ux + uy * uy + uz * uz));
             }
             self.breaks[t] = breaks;
             newly_broken += breaks as u32;
@@ -829,8 +1037,85 @@ impl Block {
                 }
             }
         }
+        // Only the lanes that yield take the return mapping (scalar, with the Voce law's
+        // `exp`); the vector loop above only tests for it. The lane's geometry is recomputed
+        // with the same operations, so it matches the loop's bit for bit.
+        if PLASTIC && newly_yielded > 0 {
+            let plastic = law.plasticity.expect("a plastic kernel has a plastic law");
+            let (accumulated, yield_now) = (&mut accumulated[..n], &mut yield_strain[..n]);
+            let yielded = &mut bonds.yielded[..n];
+            for t in (0..n).filter(|&t| self.yields[t]) {
+                yielded[t] = true;
+                let d =
+                    (self.dx[t] * self.dx[t] + self.dy[t] * self.dy[t] + self.dz[t] * self.dz[t])
+                        .sqrt();
+                let inv_d = 1.0 / d;
+                let (nx, ny, nz) = (self.dx[t] * inv_d, self.dy[t] * inv_d, self.dz[t] * inv_d);
+                let (l0, rm) = (l0s[t], self.rm[t]);
+                let k_t = law.micro_modulus_pi * rm * rm / l0;
+                let trial = d - l0 - plastic_stretch[t];
+                let k_n = if trial < 0.0 {
+                    k_t * law.compression_ratio
+                } else {
+                    k_t
+                };
+                // Normal spring: back onto the yield surface; the force drops by k_n times
+                // the stretch that became plastic.
+                if trial.abs() > yield_now[t] * l0 {
+                    let delta = plastic.return_mapping(trial.abs() / l0, accumulated[t]);
+                    let step_back = delta * l0 * if trial < 0.0 { -1.0 } else { 1.0 };
+                    let returned = trial - step_back;
+                    plastic_stretch[t] += step_back;
+                    accumulated[t] += delta;
+                    yield_now[t] = plastic.yield_strain_at(accumulated[t]);
+                    let change = k_n * step_back;
+                    self.fx[t] += change * nx;
+                    self.fy[t] += change * ny;
+                    self.fz[t] += change * nz;
+                    if ENERGY {
+                        self.energy[t] += 0.5 * k_n * (returned * returned - trial * trial);
+                    }
+                }
+                // Shear spring: slips back to its slip force.
+                let k_s = k_t * law.shear_ratio;
+                let (ux, uy, uz) = (ux_s[t], uy_s[t], uz_s[t]);
+                let spring2 = k_s * k_s * (ux * ux + uy * uy + uz * uz);
+                let slip = shear_slip_force(law, rm, yield_now[t]);
+                if spring2 > slip * slip {
+                    let keep = slip / spring2.sqrt();
+                    let (dfx, dfy, dfz) = (
+                        k_s * ux * (1.0 - keep),
+                        k_s * uy * (1.0 - keep),
+                        k_s * uz * (1.0 - keep),
+                    );
+                    self.fx[t] += dfx;
+                    self.fy[t] += dfy;
+                    self.fz[t] += dfz;
+                    self.mx[t] += ny * dfz - nz * dfy;
+                    self.my[t] += nz * dfx - nx * dfz;
+                    self.mz[t] += nx * dfy - ny * dfx;
+                    ux_s[t] = ux * keep;
+                    uy_s[t] = uy * keep;
+                    uz_s[t] = uz * keep;
+                    if ENERGY {
+                        self.energy[t] -= 0.5 * spring2 / k_s * (1.0 - keep * keep);
+                    }
+                }
+            }
+        }
         newly_broken
     }
+}
+
+/// Shear yield force of an elastic–plastic bond over its normal yield force (von Mises).
+const SHEAR_YIELD_SHARE: f64 = 0.577_350_269_189_625_8;
+
+/// Slip force of an elastic–plastic bond's shear spring, N: the von Mises share `1/√3` of
+/// its normal spring's current yield force `E_b A e_y` (without a slip a bar drawn
+/// plastically to tens of percent would load its elastic shear springs far past any yield).
+#[inline(always)]
+fn shear_slip_force(law: &BondLaw, rm: f64, yield_strain: f64) -> f64 {
+    SHEAR_YIELD_SHARE * law.micro_modulus_pi * rm * rm * yield_strain
 }
 
 /// Positions, velocities, angular velocities and radii of all particles.
@@ -840,6 +1125,8 @@ struct ParticleView<'a> {
     vel: &'a [DVec3],
     omega: &'a [DVec3],
     rad: &'a [f64],
+    /// Volumetric coefficients per particle (empty when the term is off).
+    volumetric: &'a [f64],
 }
 
 /// Gather and evaluate one block; the same code compiled for each SIMD width.
@@ -853,11 +1140,15 @@ fn block_kernel(
     energy: bool,
 ) -> u32 {
     block.gather(bonds.pairs, particles);
-    match (energy, law.check_shear) {
-        (false, false) => block.evaluate_lanes::<false, false>(law, step, bonds),
-        (false, true) => block.evaluate_lanes::<false, true>(law, step, bonds),
-        (true, false) => block.evaluate_lanes::<true, false>(law, step, bonds),
-        (true, true) => block.evaluate_lanes::<true, true>(law, step, bonds),
+    match (energy, law.check_shear, law.plasticity.is_some()) {
+        (false, false, false) => block.evaluate_lanes::<false, false, false>(law, step, bonds),
+        (false, true, false) => block.evaluate_lanes::<false, true, false>(law, step, bonds),
+        (true, false, false) => block.evaluate_lanes::<true, false, false>(law, step, bonds),
+        (true, true, false) => block.evaluate_lanes::<true, true, false>(law, step, bonds),
+        (false, false, true) => block.evaluate_lanes::<false, false, true>(law, step, bonds),
+        (false, true, true) => block.evaluate_lanes::<false, true, true>(law, step, bonds),
+        (true, false, true) => block.evaluate_lanes::<true, false, true>(law, step, bonds),
+        (true, true, true) => block.evaluate_lanes::<true, true, true>(law, step, bonds),
     }
 }
 
@@ -1147,9 +1438,17 @@ mod tests {
 
     /// Every SIMD build of the bond kernel gives bit-identical results, so runs on machines
     /// with and without AVX2 or AVX-512 agree (trial memoisation depends on it). The block
-    /// mixes intact, already broken and breaking bonds, and has a ragged tail.
+    /// mixes intact, already broken and breaking bonds, and has a ragged tail; with the
+    /// elastic–plastic law it also mixes yielding, earlier yielded and elastic bonds, and the
+    /// volumetric term's coefficients are on.
     #[test]
     fn simd_paths_agree_bit_for_bit() {
+        let plasticity = BondPlasticity {
+            yield_strain: 0.004,
+            tangent_ratio: 0.1,
+            saturation_strain: 0.002,
+            saturation_scale: 0.01,
+        };
         let law = BondLaw::new(
             &BondParams {
                 shear_strength: Some(3e7),
@@ -1183,28 +1482,57 @@ mod tests {
         let broken0: Vec<u32> = (0..count)
             .map(|b| if b % 7 == 3 { 5 } else { INTACT })
             .collect();
-        let view = ParticleView {
-            pos: &pos,
-            vel: &vel,
-            omega: &omega,
-            rad: &rad,
-        };
+        let accumulated0: Vec<f64> = (0..count)
+            .map(|b| {
+                if b % 3 == 0 {
+                    rng.range(0.0, 0.01)
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let plastic0: [Vec<f64>; 3] = [
+            accumulated0.iter().map(|a| 0.5 * a * 1.9e-3).collect(),
+            accumulated0.clone(),
+            accumulated0
+                .iter()
+                .map(|&a| plasticity.yield_strain_at(a))
+                .collect(),
+        ];
+        let volumetric: Vec<f64> = (0..n).map(|_| 1e9 * rng.normal()).collect();
         type Outcome = (Vec<u64>, Vec<u32>, u32);
-        let run = |simd: Simd, check_shear: bool, energy: bool| -> Outcome {
+        let run = |simd: Simd, check_shear: bool, energy: bool, plastic: bool| -> Outcome {
+            let view = ParticleView {
+                pos: &pos,
+                vel: &vel,
+                omega: &omega,
+                rad: &rad,
+                volumetric: if plastic { &volumetric } else { &[] },
+            };
             let mut block = Block::new();
             let mut shear = shear0.clone();
             let mut broken = broken0.clone();
+            let mut state = plastic0.clone();
+            let mut yielded: Vec<bool> = plastic0[1].iter().map(|&a| a > 0.0).collect();
+            if !plastic {
+                state = Default::default();
+                yielded.clear();
+            }
             let [ux, uy, uz] = &mut shear;
+            let [sp, sa, sy] = &mut state;
             let mut bonds = BondSlice {
                 pairs: &pairs,
                 rest_length: &rest_length,
                 damping: &damping,
                 shear: [&mut ux[..], &mut uy[..], &mut uz[..]],
                 broken: &mut broken,
+                plastic: [&mut sp[..], &mut sa[..], &mut sy[..]],
+                yielded: &mut yielded,
             };
             let law = BondLaw {
                 simd,
                 check_shear,
+                plasticity: plastic.then_some(plasticity),
                 ..law
             };
             let k = run_block(&mut block, &view, &law, 9, &mut bonds, energy);
@@ -1215,23 +1543,39 @@ mod tests {
             .iter()
             .flat_map(|a| a[..count].iter())
             .chain(shear.iter().flatten())
+            .chain(state.iter().flatten())
             .map(|x| x.to_bits())
             .collect();
+            let yielded = state[1]
+                .iter()
+                .zip(&plastic0[1])
+                .filter(|(a, b)| a > b)
+                .count();
+            if plastic {
+                assert!(
+                    yielded > 0 && yielded < count / 2,
+                    "the block should mix yielding and elastic bonds ({yielded} yielded)"
+                );
+            }
             (bits, broken, k)
         };
-        for (check_shear, energy) in [(true, true), (true, false), (false, true), (false, false)] {
-            let baseline = run(Simd::Baseline, check_shear, energy);
-            let breaks = baseline.2;
-            assert!(
-                breaks > 0 && (breaks as usize) < count - count / 7 - 1,
-                "the block should mix breaking and surviving bonds ({breaks} broke)"
-            );
-            for simd in [Simd::Avx2, Simd::Avx512] {
-                if simd <= Simd::available() {
-                    assert!(
-                        run(simd, check_shear, energy) == baseline,
-                        "{simd:?} differs from the baseline (shear limit {check_shear}, energy {energy})"
-                    );
+        for plastic in [false, true] {
+            for (check_shear, energy) in
+                [(true, true), (true, false), (false, true), (false, false)]
+            {
+                let baseline = run(Simd::Baseline, check_shear, energy, plastic);
+                let breaks = baseline.2;
+                assert!(
+                    breaks > 0 && (breaks as usize) < count - count / 7 - 1,
+                    "the block should mix breaking and surviving bonds ({breaks} broke)"
+                );
+                for simd in [Simd::Avx2, Simd::Avx512] {
+                    if simd <= Simd::available() {
+                        assert!(
+                            run(simd, check_shear, energy, plastic) == baseline,
+                            "{simd:?} differs from the baseline (shear limit {check_shear}, energy {energy}, plastic {plastic})"
+                        );
+                    }
                 }
             }
         }

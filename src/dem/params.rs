@@ -22,7 +22,82 @@ pub struct BondParams {
     pub max_strain: f64,
     /// Optional shear strength, Pa: a bond breaks when `|F_s| / A` exceeds it.
     pub shear_strength: Option<f64>,
+    /// Elastic–plastic normal spring (thesis §4.1.2, idea (a)); `None`: elastic to breakage.
+    pub plasticity: Option<BondPlasticity>,
+    /// Many-body volumetric stiffness `K_v`, Pa; 0 switches the term off. Each particle gets
+    /// the volumetric strain of its intact bonds, `θ_i = (3/m_i) Σ_j L0 (d − L0)` with
+    /// `m_i = Σ_j L0²` (the dilatation of the linear peridynamic solid, Silling et al. 2007,
+    /// J. Elasticity 88:151), and the energy `½ K_v V_i θ_i²` (`V_i` its volume); the bond
+    /// forces are that energy's gradient. A uniform dilatation ε gives `θ = 3ε` exactly, so
+    /// the term adds `K_v · (ΣV_i / V)` to the bulk modulus and nothing to shear, which lifts
+    /// Poisson's ratio above the pairwise springs' limit.
+    pub volumetric_modulus: f64,
 }
+
+/// Yield and hardening of the bond's normal spring, in strains of the rest length so that
+/// the values carry over to other particle sizes.
+///
+/// The elastic strain `e = (d − L0)/L0 − ε_p` obeys `|e| ≤ e_y(α)` with the accumulated
+/// plastic strain α (`Σ|Δε_p|`) and the yield strain
+/// `e_y(α) = ε_y + h α + q (1 − exp(−α/α_q))`, `h = r/(1 − r)`: a bond loaded beyond
+/// `ε_y` follows the tangent `r·E_b` (linear part, the thesis's bilinear law) plus a
+/// saturating (Voce) part of height `q`; unloading and reloading follow the elastic stiffness
+/// (permanent set, hysteresis). Compression yields at the same elastic strain (its force is
+/// the compression stiffness times it). Breakage stays on the total strain
+/// (`max_strain`). The shear spring slips, perfectly plastic, where its force exceeds
+/// `1/√3` (von Mises) of the normal spring's current yield force `E_b A e_y(α)`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BondPlasticity {
+    /// Initial yield strain ε_y (elastic strain at first yield), > 0.
+    pub yield_strain: f64,
+    /// Tangent-to-elastic stiffness ratio `r` of the linear hardening, in [0, 1).
+    pub tangent_ratio: f64,
+    /// Saturation height `q` of the Voce hardening, as a yield strain, ≥ 0 (0: bilinear).
+    pub saturation_strain: f64,
+    /// Accumulated plastic strain `α_q` over which the Voce part saturates (by 1 − 1/e), > 0.
+    pub saturation_scale: f64,
+}
+
+impl BondPlasticity {
+    /// Plastic modulus `h = r/(1 − r)` of the linear part, in units of `E_b`.
+    pub fn plastic_modulus(&self) -> f64 {
+        self.tangent_ratio / (1.0 - self.tangent_ratio)
+    }
+
+    /// Yield strain `e_y(α)` after an accumulated plastic strain `alpha`.
+    pub fn yield_strain_at(&self, alpha: f64) -> f64 {
+        self.yield_strain
+            + self.plastic_modulus() * alpha
+            + self.saturation_strain * (1.0 - (-alpha / self.saturation_scale).exp())
+    }
+
+    /// `d e_y / d α` at `alpha`.
+    pub fn hardening_slope_at(&self, alpha: f64) -> f64 {
+        self.plastic_modulus()
+            + self.saturation_strain / self.saturation_scale
+                * (-alpha / self.saturation_scale).exp()
+    }
+
+    /// Return mapping: the plastic strain increment `Δα ≥ 0` that brings a trial elastic
+    /// strain of magnitude `trial` back onto the yield surface from the state `alpha`
+    /// (solves `trial − Δα = e_y(α + Δα)` by Newton's method; the residual is convex and
+    /// falling in Δα, so the iterates rise monotonically to the root). Zero when `trial ≤ e_y(α)`.
+    pub fn return_mapping(&self, trial: f64, alpha: f64) -> f64 {
+        let mut delta = 0.0;
+        for _ in 0..RETURN_ITERATIONS {
+            let residual = trial - delta - self.yield_strain_at(alpha + delta);
+            if residual <= 0.0 {
+                break;
+            }
+            delta += residual / (1.0 + self.hardening_slope_at(alpha + delta));
+        }
+        delta
+    }
+}
+
+/// Newton iterations of the return mapping: one is exact for the linear law; a DEM step's
+/// increment is a tiny fraction of `α_q`, where two leave an error far below round-off.
+const RETURN_ITERATIONS: usize = 4;
 
 impl Default for BondParams {
     /// Steel-like defaults: `E_b` = 210 GPa, `k_c = k_t`, `κ = 0.5`, ζ = 0.1, ε_max = 1 %.
@@ -34,6 +109,8 @@ impl Default for BondParams {
             damping_ratio: 0.1,
             max_strain: 0.01,
             shear_strength: None,
+            plasticity: None,
+            volumetric_modulus: 0.0,
         }
     }
 }

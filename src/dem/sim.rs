@@ -471,6 +471,11 @@ impl Simulation {
                 s.recording.forces_at = Some(step);
             }
             s.recording.forces_next = false;
+            let volumetric_energy = if bond_law.volumetric_modulus > 0.0 {
+                bonds::volumetric_pass(&mut s.bonds, &s.particles, bond_law.volumetric_modulus)
+            } else {
+                0.0
+            };
             let bond_result = bond_pass(
                 &mut s.bonds,
                 &s.particles,
@@ -481,7 +486,7 @@ impl Simulation {
             );
             let t1 = std::time::Instant::now();
             s.recording.timing.bonds += (t1 - t0).as_secs_f64();
-            let mut potential = bond_result.potential_energy;
+            let mut potential = bond_result.potential_energy + volumetric_energy;
             let mut in_walls = 0.0;
             if let Some(law) = &contact_law {
                 potential += contact_pass(&mut s.contacts, &s.particles, law, track);

@@ -93,6 +93,67 @@ fn row_bound(p: &Particles, i: usize, springs: impl Iterator<Item = Spring>) -> 
     (u.max_element(), t.max_element())
 }
 
+/// Gershgorin bound of the volumetric term's translational rows, mass-normalised, per
+/// particle (empty when the term is off). Particle `i`'s energy `½ K_v V_i θ_i²` has the
+/// Hessian `K_v V_i g gᵀ` (plus a term in θ_i, zero at rest) with `g` the gradient of θ_i:
+/// `3 L0 n / m_i` at each partner and minus their sum at `i`. A row of particle `a` sums
+/// to at most `K_v V_i |g_a| √3 Σ_b |g_b|` over the masses; every θ_i that `a` enters adds.
+fn volumetric_rows(particles: &Particles, bonds: &Bonds, modulus: f64) -> Vec<f64> {
+    if modulus <= 0.0 {
+        return Vec::new();
+    }
+    let n = particles.len();
+    let intact_of = |i: usize| {
+        bonds
+            .of_particle(i)
+            .filter(|&b| bonds.is_intact(b))
+            .map(move |b| {
+                let [a, c] = bonds.pair(b);
+                (if a == i { c } else { a }, bonds.rest_length[b])
+            })
+    };
+    // Per particle: (3/m_i, Σ_b |g_b|, K_v V_i √3 Σ_b|g_b| / smallest mass of the stencil).
+    let stencil: Vec<(f64, f64, f64)> = (0..n)
+        .into_par_iter()
+        .with_min_len(512)
+        .map(|i| {
+            let (mut weight, mut sum_l0, mut lightest) = (0.0, 0.0, particles.mass[i]);
+            for (q, l0) in intact_of(i) {
+                weight += l0 * l0;
+                sum_l0 += l0;
+                lightest = lightest.min(particles.mass[q]);
+            }
+            if weight == 0.0 {
+                return (0.0, 0.0, 0.0);
+            }
+            let r = particles.radius[i];
+            let volume = 4.0 / 3.0 * std::f64::consts::PI * r * r * r;
+            let scale = 3.0 / weight;
+            // Partners' gradients plus the centre's (at most their sum).
+            let grad_sum = 2.0 * scale * sum_l0;
+            (
+                scale,
+                grad_sum,
+                modulus * volume * 3f64.sqrt() * grad_sum / lightest,
+            )
+        })
+        .collect();
+    (0..n)
+        .into_par_iter()
+        .with_min_len(512)
+        .map(|a| {
+            let (_, own_grad, own) = stencil[a];
+            // |g_a| in its own θ is at most half of Σ_b |g_b|.
+            let mut row = own * 0.5 * own_grad;
+            for (i, l0) in intact_of(a) {
+                let (scale, _, coupling) = stencil[i];
+                row += coupling * scale * l0;
+            }
+            row
+        })
+        .collect()
+}
+
 /// Bound ω_max over bonds, contact candidates (as if all touching) and walls, and derive the
 /// step.
 pub fn compute(
@@ -150,6 +211,7 @@ pub fn compute(
         }
     };
     let x = &particles.position;
+    let volumetric = volumetric_rows(particles, bonds, bp.volumetric_modulus);
     let (omega2, rotational, contact_omega2) = (0..particles.len())
         .into_par_iter()
         .with_min_len(512)
@@ -209,11 +271,13 @@ pub fn compute(
             } else {
                 (0.0, 0.0)
             };
-            let (u, t) = row_bound(
+            let (mut u, t) = row_bound(
                 particles,
                 i,
                 bond_springs.chain(contact_springs).chain(wall_springs),
             );
+            // Row sums of a sum of matrices add: the volumetric term's bound on top.
+            u += volumetric.get(i).copied().unwrap_or(0.0);
             if t > u {
                 (t, true, cu.max(ct))
             } else {

@@ -296,8 +296,51 @@ pub struct BondConfig {
     /// Damping ratio ζ.
     #[serde(default = "default_damping_ratio")]
     pub damping_ratio: f64,
-    /// Tensile strain limit ε_max.
+    /// Tensile strain limit ε_max (of the total strain, plastic part included).
     pub max_strain: f64,
+    /// Elastic–plastic bonds: elastic strain at first yield ε_y (absent: elastic bonds).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub yield_strain: Option<f64>,
+    /// Linear hardening: tangent-to-elastic stiffness ratio after yield, in [0, 1).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub tangent_ratio: f64,
+    /// Voce hardening: the yield strain's rise at saturation (0: bilinear).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub saturation_strain: f64,
+    /// Voce hardening: accumulated plastic strain over which it saturates (by 1 − 1/e).
+    #[serde(
+        default = "default_saturation_scale",
+        skip_serializing_if = "is_default_saturation_scale"
+    )]
+    pub saturation_scale: f64,
+    /// Many-body volumetric modulus over the micro-modulus, `K_v / E_b` (0: off); raises
+    /// Poisson's ratio.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub volumetric_ratio: f64,
+}
+
+impl BondConfig {
+    /// The elastic–plastic law the keys describe, if `yield_strain` is given.
+    pub fn plasticity(&self) -> Option<crate::dem::BondPlasticity> {
+        self.yield_strain
+            .map(|yield_strain| crate::dem::BondPlasticity {
+                yield_strain,
+                tangent_ratio: self.tangent_ratio,
+                saturation_strain: self.saturation_strain,
+                saturation_scale: self.saturation_scale,
+            })
+    }
+}
+
+// Optional keys are written only when set, so that files without them keep their hash.
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
+}
+fn default_saturation_scale() -> f64 {
+    0.05
+}
+fn is_default_saturation_scale(v: &f64) -> bool {
+    *v == default_saturation_scale()
 }
 
 fn one() -> f64 {
@@ -516,6 +559,9 @@ pub mod limits {
     pub const FRICTION: (f64, f64) = (0.0, 10.0);
     /// Contact tangential-to-normal stiffness ratio.
     pub const TANGENTIAL_RATIO: (f64, f64) = (0.01, 10.0);
+    /// Volumetric-to-micro modulus ratio `K_v / E_b`: 0 (off) to well past what ν = 0.45
+    /// needs.
+    pub const VOLUMETRIC_RATIO: (f64, f64) = (0.0, 20.0);
     /// Micro-moduli and contact moduli, Pa: from soft gels to well past diamond (1.2e12 Pa).
     pub const MODULUS: (f64, f64) = (1.0, 1e14);
     /// Particle density, kg/m³: from aerogels to well past osmium (2.3e4 kg/m³).
@@ -594,6 +640,44 @@ impl ExperimentFile {
             limits::BOND_DAMPING_RATIO,
         )?;
         positive("bond.max_strain", b.max_strain)?;
+        if let Some(y) = b.yield_strain {
+            positive("bond.yield_strain", y)?;
+            if y >= b.max_strain {
+                return Err(FieldError::new(
+                    "bond.yield_strain",
+                    format!(
+                        "must be below bond.max_strain ({}): the bond would break before it yields, got {y}",
+                        b.max_strain
+                    ),
+                ));
+            }
+        }
+        if b.tangent_ratio < 0.0 {
+            return Err(FieldError::new(
+                "bond.tangent_ratio",
+                format!(
+                    "must be >= 0: the hardening law has no softening branch, got {}",
+                    b.tangent_ratio
+                ),
+            ));
+        }
+        within("bond.tangent_ratio", b.tangent_ratio, 0.0, 0.99)?;
+        if b.saturation_strain < 0.0 {
+            return Err(FieldError::new(
+                "bond.saturation_strain",
+                format!(
+                    "must be >= 0: Voce hardening saturates upwards, got {}",
+                    b.saturation_strain
+                ),
+            ));
+        }
+        within("bond.saturation_strain", b.saturation_strain, 0.0, 1.0)?;
+        within("bond.saturation_scale", b.saturation_scale, 1e-6, 10.0)?;
+        range(
+            "bond.volumetric_ratio",
+            b.volumetric_ratio,
+            limits::VOLUMETRIC_RATIO,
+        )?;
         let c = &self.contact;
         if let Some(m) = c.modulus_pa {
             range("contact.modulus_pa", m, limits::MODULUS)?;

@@ -202,6 +202,8 @@ fn interaction_laws(cfg: &ExperimentFile) -> (BondParams, ContactParams) {
         damping_ratio: b.damping_ratio,
         max_strain: b.max_strain,
         shear_strength: None,
+        plasticity: b.plasticity(),
+        volumetric_modulus: b.volumetric_ratio * b.micro_modulus_pa,
     };
     let c = &cfg.contact;
     let modulus = c.modulus_pa.unwrap_or(b.micro_modulus_pa);

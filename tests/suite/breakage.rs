@@ -3,7 +3,9 @@
 //! steps. Plus bit-identical results for 1 and 2 threads.
 
 use crate::util::{pool, STEEL};
-use demcal::dem::{BondParams, Bonds, ContactParams, Particles, SimParams, Simulation, INTACT};
+use demcal::dem::{
+    BondParams, BondPlasticity, Bonds, ContactParams, Particles, SimParams, Simulation, INTACT,
+};
 use demcal::specimen::packing::{pack, PackSpec};
 use demcal::util::Rng;
 use glam::DVec3;
@@ -60,6 +62,22 @@ fn pulled_bar(threads: usize, steps: u64) -> Simulation {
 /// particle starts with a small random velocity; `record` keeps every bond's force of every
 /// step (otherwise only the per-particle sums are kept).
 fn bar(threads: usize, shuffled: bool, shake: bool, record: bool, steps: u64) -> Simulation {
+    let bond = BondParams {
+        max_strain: 0.002,
+        ..BondParams::default()
+    };
+    bar_with(bond, threads, shuffled, shake, record, steps)
+}
+
+/// [`bar`] with the bond law `bond`.
+fn bar_with(
+    bond: BondParams,
+    threads: usize,
+    shuffled: bool,
+    shake: bool,
+    record: bool,
+    steps: u64,
+) -> Simulation {
     let p = pack(&PackSpec {
         particles: 2000,
         mean_radius: 1e-3,
@@ -69,10 +87,6 @@ fn bar(threads: usize, shuffled: bool, shake: bool, record: bool, steps: u64) ->
     })
     .unwrap();
     let particles = Particles::from_spheres(&p.positions, &p.radii, STEEL);
-    let bond = BondParams {
-        max_strain: 0.002,
-        ..BondParams::default()
-    };
     let sorted = Bonds::within_search_radius(&particles, &bond, 1.2);
     let params = SimParams {
         bond,
@@ -172,6 +186,46 @@ fn reruns_and_thread_counts_give_bit_identical_states() {
         broken.len(),
         one.contacts.active_count()
     );
+}
+
+/// The same with elastic–plastic bonds and the volumetric term: the return mapping and the
+/// per-particle volumetric strains keep every result independent of the thread count.
+#[test]
+fn plastic_bonds_and_the_volumetric_term_give_bit_identical_states_for_any_thread_count() {
+    let bond = BondParams {
+        max_strain: 0.004,
+        plasticity: Some(BondPlasticity {
+            yield_strain: 0.001,
+            tangent_ratio: 0.05,
+            saturation_strain: 0.001,
+            saturation_scale: 0.002,
+        }),
+        volumetric_modulus: 150e9,
+        ..BondParams::default()
+    };
+    let one = bar_with(bond.clone(), 1, false, true, false, 500);
+    let two = bar_with(bond.clone(), 2, false, true, false, 500);
+    // Bonds made during a run take the other path through the pass (in another order, so
+    // they are compared with each other, not with the sorted bonds).
+    let added_one = bar_with(bond.clone(), 1, true, true, false, 500);
+    let added_two = bar_with(bond, 2, true, true, false, 500);
+    let yielded = one.bonds.plastic.yielded_count();
+    let broken = one.bonds.len() - one.bonds.intact_count();
+    assert!(
+        yielded > 100 && broken > 10,
+        "the test must yield and break bonds: {yielded} yielded, {broken} broke"
+    );
+    for (one, other) in [(&one, &two), (&added_one, &added_two)] {
+        assert_eq!(one.bonds.broken_step, other.bonds.broken_step);
+        assert_eq!(one.bonds.plastic, other.bonds.plastic);
+        for (a, b) in one.particles.position.iter().zip(&other.particles.position) {
+            assert_eq!(
+                a.to_array().map(f64::to_bits),
+                b.to_array().map(f64::to_bits)
+            );
+        }
+    }
+    eprintln!("plastic determinism: {yielded} bonds yielded, {broken} broke in 500 steps");
 }
 
 /// Without recording, the bar holds no per-bond force slots; one step recorded on request

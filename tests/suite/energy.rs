@@ -15,6 +15,7 @@ fn undamped(shear_ratio: f64) -> BondParams {
         damping_ratio: 0.0,
         max_strain: f64::INFINITY,
         shear_strength: None,
+        ..BondParams::default()
     }
 }
 

@@ -20,6 +20,7 @@ fn sc_lattice_bar_has_the_analytic_modulus_and_no_lateral_contraction() {
         damping_ratio: 0.0,
         max_strain: f64::INFINITY,
         shear_strength: None,
+        ..BondParams::default()
     };
     // Nearest neighbours only (diagonals are at 2√2 r).
     let bonds = Bonds::within_search_radius(&particles, &bond, 1.05);

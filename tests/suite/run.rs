@@ -223,6 +223,43 @@ fn bad_experiment_files_name_the_file_and_field() {
             ),
             "specimen.replicas",
         ),
+        // Elastic–plastic bonds: a softening linear law, a softening Voce law, a yield strain
+        // at or above the break strain, a volumetric (ν) ratio out of range.
+        (
+            TENSILE.replace(
+                "max_strain = 0.002",
+                "max_strain = 0.002\nyield_strain = 0.001\ntangent_ratio = -0.1",
+            ),
+            "bond.tangent_ratio: must be >= 0",
+        ),
+        (
+            TENSILE.replace(
+                "max_strain = 0.002",
+                "max_strain = 0.002\nyield_strain = 0.001\nsaturation_strain = -1e-3",
+            ),
+            "bond.saturation_strain: must be >= 0",
+        ),
+        (
+            TENSILE.replace(
+                "max_strain = 0.002",
+                "max_strain = 0.002\nyield_strain = 0.003",
+            ),
+            "bond.yield_strain: must be below bond.max_strain",
+        ),
+        (
+            TENSILE.replace(
+                "max_strain = 0.002",
+                "max_strain = 0.002\nvolumetric_ratio = 50",
+            ),
+            "bond.volumetric_ratio",
+        ),
+        (
+            TENSILE.replace(
+                "max_strain = 0.002",
+                "max_strain = 0.002\nvolumetric_ratio = -1",
+            ),
+            "bond.volumetric_ratio",
+        ),
         // Oblique impacts: angles outside (0°, 90°), unsorted or repeated, none, a speed
         // of 0, a specimen that is not a sphere.
         (oblique("[30.0, 90.0]", "3.9"), "oblique.angles_deg"),
