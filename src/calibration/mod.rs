@@ -10,6 +10,7 @@ pub mod param;
 pub mod progress;
 pub mod report;
 pub mod space;
+pub mod specimens;
 pub mod study;
 pub mod target;
 
@@ -154,6 +155,12 @@ pub fn calibrate(
     opts: &Options,
 ) -> Result<report::Report, CalibrateError> {
     let target = Target::load(target_path)?;
+    // The target's own study, when it names one and the command names none.
+    let own_study = target
+        .study
+        .as_ref()
+        .map(|s| target_path.parent().unwrap_or(Path::new(".")).join(s));
+    let study_path = study_path.or(own_study.as_deref());
     let study = match study_path {
         Some(p) => Study::load(p, &target)?,
         None => Study::default_for(&target)?,

@@ -4,6 +4,7 @@
 //! as the scale. Results stay typed here; the orchestrator turns them into JSON for the
 //! store.
 
+use super::specimens::SpecimenCurves;
 use super::study::Study;
 use super::target::{ObliqueQuantity, ObliqueTarget, Rebound, ReboundTarget, Target};
 use crate::run::{
@@ -59,6 +60,22 @@ pub struct TensileMetrics {
     pub strain_at_break: Option<f64>,
     /// 0.2 % offset yield strength, Pa.
     pub rp02_pa: Option<f64>,
+    /// Upper yield strength ReH, Pa.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub upper_yield_pa: Option<f64>,
+    /// Lower yield strength ReL (Rp0.2 without a yield point), Pa.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lower_yield_pa: Option<f64>,
+    /// Plastic extension at maximum force Ag.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub uniform_elongation: Option<f64>,
+    /// Reduction of area Z.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reduction_of_area: Option<f64>,
+    /// Share of the target's band strains at which the first replica's curve lies inside
+    /// the specimens' band widened by its tolerance (None: the target has no specimens).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub band_share: Option<f64>,
     /// Largest relative difference of the force sensors at the peak.
     pub sensor_disagreement: Option<f64>,
     /// Whether the first replica's sensors agreed within 2 %.
@@ -205,6 +222,47 @@ pub fn oblique_residuals(
     Ok(())
 }
 
+/// Engineering stress of a tensile curve (columns `strain` and `stress_pa`) at extensometer
+/// strain `e`: linear between samples at its first crossing, 0 when the bar broke before
+/// reaching it.
+fn curve_stress_at(curve: &Curve, e: f64) -> f64 {
+    let col = |name: &str| curve.columns.iter().position(|c| c == name);
+    let (Some(x), Some(y)) = (col("strain"), col("stress_pa")) else {
+        return f64::NAN;
+    };
+    for w in curve.rows.windows(2) {
+        let (e0, e1) = (w[0][x], w[1][x]);
+        if e0 <= e && e <= e1 && e1 > e0 {
+            let t = (e - e0) / (e1 - e0);
+            return w[0][y] + t * (w[1][y] - w[0][y]);
+        }
+    }
+    0.0
+}
+
+/// One residual per band strain of the measured specimens: the simulated stress there
+/// against the specimens' mean, over the band's half width plus the tolerance (so 1 at the
+/// widened band's edge). Returns the share of the strains inside the widened band.
+pub fn band_residuals(curves: &SpecimenCurves, curve: &Curve, out: &mut Vec<Residual>) -> f64 {
+    let band = curves.band();
+    let mut inside = 0usize;
+    for (&e, &(mean, half)) in curves.strains.iter().zip(&band) {
+        let sim = curve_stress_at(curve, e);
+        let allowance = half + curves.tolerance * mean.abs();
+        let off = (sim - mean) / allowance;
+        inside += (off.abs() <= 1.0) as usize;
+        if curves.weight > 0.0 {
+            out.push(Residual {
+                name: format!("tensile.stress_pa@{e}"),
+                value: curves.weight * off,
+                target: mean,
+                simulated: sim,
+            });
+        }
+    }
+    inside as f64 / curves.strains.len() as f64
+}
+
 /// What one trial measured and how far it is from the target.
 #[derive(Clone, Debug)]
 pub struct TrialResult {
@@ -254,6 +312,14 @@ impl Objective {
         study_path: &Path,
         pool: &rayon::ThreadPool,
     ) -> Result<Self, RunError> {
+        let many_body = study
+            .parameters
+            .iter()
+            .any(|p| p.name == super::param::Param::BondVolumetricRatio)
+            || study
+                .experiments
+                .get(&ExperimentKind::Tensile)
+                .is_some_and(|c| c.bond.volumetric_ratio > 0.0);
         let mut prepared = BTreeMap::new();
         for (kind, cfg) in &study.experiments {
             let mut cfg = cfg.clone();
@@ -294,7 +360,7 @@ impl Objective {
         }
         Ok(Self {
             study,
-            unreachable: target.unreachable(),
+            unreachable: target.unreachable(many_body),
             target,
             prepared,
         })
@@ -398,7 +464,18 @@ impl Objective {
             }
             self.scalar_residuals(*kind, &eval, &mut residuals)?;
             match kind {
-                ExperimentKind::Tensile => metrics.tensile = Some(tensile_metrics(&eval)),
+                ExperimentKind::Tensile => {
+                    let mut m = tensile_metrics(&eval);
+                    let specimens = self
+                        .target
+                        .tensile
+                        .as_ref()
+                        .and_then(|t| t.specimens.as_ref());
+                    if let (Some(curves), Some(r)) = (specimens, eval.replicas.first()) {
+                        m.band_share = Some(band_residuals(curves, &r.curve, &mut residuals));
+                    }
+                    metrics.tensile = Some(m);
+                }
                 ExperimentKind::Shear => metrics.shear = Some(shear_metrics(&eval)),
                 ExperimentKind::Oblique => {
                     let m = oblique_metrics(&eval);
@@ -520,6 +597,11 @@ fn tensile_metrics(eval: &Evaluation) -> TensileMetrics {
         strain_at_peak: mean(Property::StrainAtPeak),
         strain_at_break: mean(Property::StrainAtBreak),
         rp02_pa: mean(Property::Rp02),
+        upper_yield_pa: mean(Property::UpperYield),
+        lower_yield_pa: mean(Property::LowerYield),
+        uniform_elongation: mean(Property::UniformElongation),
+        reduction_of_area: mean(Property::ReductionOfArea),
+        band_share: None,
         sensor_disagreement: mean(Property::SensorDisagreement),
         quasi_static,
         sizes: size_metrics(eval),

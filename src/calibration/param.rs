@@ -32,6 +32,16 @@ pub enum Param {
     BondMaxStrain,
     /// Bond search radius factor (bond pairs closer than this × (r_i + r_j)).
     BondSearchRadius,
+    /// Elastic strain at first yield of elastic–plastic bonds ε_y.
+    BondYieldStrain,
+    /// Linear hardening: tangent-to-elastic stiffness ratio after yield.
+    BondTangentRatio,
+    /// Voce hardening: rise of the yield strain at saturation.
+    BondSaturationStrain,
+    /// Voce hardening: accumulated plastic strain over which it saturates.
+    BondSaturationScale,
+    /// Volumetric-to-micro modulus ratio K_v / E_b (raises Poisson's ratio).
+    BondVolumetricRatio,
     /// Contact micro-modulus (linear) or particle Young's modulus (Hertz), Pa.
     ContactModulus,
     /// Contact damping ratio ζ.
@@ -46,7 +56,7 @@ pub enum Param {
 
 impl Param {
     /// Every parameter, in the order of `calibration/README.md`.
-    pub const ALL: [Param; 11] = {
+    pub const ALL: [Param; 16] = {
         use Param::*;
         [
             BondMicroModulus,
@@ -55,6 +65,11 @@ impl Param {
             BondDampingRatio,
             BondMaxStrain,
             BondSearchRadius,
+            BondYieldStrain,
+            BondTangentRatio,
+            BondSaturationStrain,
+            BondSaturationScale,
+            BondVolumetricRatio,
             ContactModulus,
             ContactDampingRatio,
             ContactFriction,
@@ -73,6 +88,11 @@ impl Param {
             BondDampingRatio => "bond.damping_ratio",
             BondMaxStrain => "bond.max_strain",
             BondSearchRadius => "bond.search_radius",
+            BondYieldStrain => "bond.yield_strain",
+            BondTangentRatio => "bond.tangent_ratio",
+            BondSaturationStrain => "bond.saturation_strain",
+            BondSaturationScale => "bond.saturation_scale",
+            BondVolumetricRatio => "bond.volumetric_ratio",
             ContactModulus => "contact.modulus_pa",
             ContactDampingRatio => "contact.damping_ratio",
             ContactFriction => "contact.friction",
@@ -102,6 +122,11 @@ impl Param {
             | BondDampingRatio
             | BondMaxStrain
             | BondSearchRadius
+            | BondYieldStrain
+            | BondTangentRatio
+            | BondSaturationStrain
+            | BondSaturationScale
+            | BondVolumetricRatio
             | ContactDampingRatio
             | ContactFriction
             | ContactTangentialRatio => "",
@@ -118,12 +143,13 @@ impl Param {
             | BondCompressionRatio
             | BondShearRatio
             | BondMaxStrain
+            | BondYieldStrain
+            | BondSaturationScale
             | ContactModulus
             | ContactTangentialRatio
             | ContactViscoelasticTime => Scale::Log,
-            BondDampingRatio | BondSearchRadius | ContactDampingRatio | ContactFriction => {
-                Scale::Linear
-            }
+            BondDampingRatio | BondSearchRadius | BondTangentRatio | BondSaturationStrain
+            | BondVolumetricRatio | ContactDampingRatio | ContactFriction => Scale::Linear,
         }
     }
 
@@ -140,6 +166,11 @@ impl Param {
             BondShearRatio => closed(limits::SHEAR_RATIO),
             BondDampingRatio => closed(limits::BOND_DAMPING_RATIO),
             BondSearchRadius => closed(limits::SEARCH_RADIUS),
+            BondYieldStrain => closed(limits::YIELD_STRAIN),
+            BondTangentRatio => closed(limits::TANGENT_RATIO),
+            BondSaturationStrain => closed(limits::SATURATION_STRAIN),
+            BondSaturationScale => closed(limits::SATURATION_SCALE),
+            BondVolumetricRatio => closed(limits::VOLUMETRIC_RATIO),
             ContactDampingRatio => closed(limits::CONTACT_DAMPING_RATIO),
             ContactFriction => closed(limits::FRICTION),
             ContactTangentialRatio => closed(limits::TANGENTIAL_RATIO),
@@ -156,6 +187,11 @@ impl Param {
             BondDampingRatio => cfg.bond.damping_ratio = value,
             BondMaxStrain => cfg.bond.max_strain = value,
             BondSearchRadius => cfg.bond.search_radius = value,
+            BondYieldStrain => cfg.bond.yield_strain = Some(value),
+            BondTangentRatio => cfg.bond.tangent_ratio = value,
+            BondSaturationStrain => cfg.bond.saturation_strain = value,
+            BondSaturationScale => cfg.bond.saturation_scale = value,
+            BondVolumetricRatio => cfg.bond.volumetric_ratio = value,
             ContactModulus => cfg.contact.modulus_pa = Some(value),
             ContactDampingRatio => cfg.contact.damping_ratio = value,
             ContactFriction => cfg.contact.friction = value,
@@ -175,6 +211,11 @@ impl Param {
             BondDampingRatio => cfg.bond.damping_ratio,
             BondMaxStrain => cfg.bond.max_strain,
             BondSearchRadius => cfg.bond.search_radius,
+            BondYieldStrain => cfg.bond.yield_strain?,
+            BondTangentRatio => cfg.bond.tangent_ratio,
+            BondSaturationStrain => cfg.bond.saturation_strain,
+            BondSaturationScale => cfg.bond.saturation_scale,
+            BondVolumetricRatio => cfg.bond.volumetric_ratio,
             ContactModulus => cfg.contact.modulus_pa.unwrap_or(cfg.bond.micro_modulus_pa),
             ContactDampingRatio => cfg.contact.damping_ratio,
             ContactFriction => cfg.contact.friction,
@@ -256,6 +297,8 @@ mod tests {
                 Admissible::Closed(lo, hi) => lo + 0.37 * (hi - lo),
             };
             let mut f = file();
+            // Room for any yield strain below the break strain.
+            f.bond.max_strain = 2.0;
             p.apply(&mut f, v);
             assert_eq!(p.read(&f), Some(v), "{p}");
             f.check(Path::new("x.toml"), "").unwrap();
@@ -270,6 +313,7 @@ mod tests {
                 Admissible::Closed(_, hi) => hi * 1.01 + 0.01,
             };
             let mut f = file();
+            f.bond.max_strain = 2.0;
             p.apply(&mut f, outside);
             assert!(f.check(Path::new("x.toml"), "").is_err(), "{p} = {outside}");
         }

@@ -125,6 +125,17 @@ pub struct Report {
     /// Target Young's modulus, Pa, for the stress–strain plot.
     #[serde(skip)]
     pub target_modulus: Option<f64>,
+    /// The target's measured specimen curves (file, strain–stress points), for the plot.
+    #[serde(skip)]
+    pub specimen_curves: Vec<(String, Vec<(f64, f64)>)>,
+    /// The best trial's tensile test: largest relative difference of its force sensors at
+    /// Rm (quasi-static below 2 %; above, the trial is flagged here and in its metrics).
+    pub sensor_disagreement: Option<f64>,
+    /// The best trial's tensile test was quasi-static (sensors within 2 % at Rm).
+    pub quasi_static: Option<bool>,
+    /// Share of the target's band strains at which the best trial's curve lies inside the
+    /// specimens' band widened by its tolerance.
+    pub band_share: Option<f64>,
 }
 
 /// Index of the lowest-cost finished trial (the earliest on ties).
@@ -303,7 +314,31 @@ pub async fn build(
             ))
         })
         .collect();
+    let tensile_metrics = trial
+        .metrics_json
+        .as_deref()
+        .and_then(|m| serde_json::from_str::<super::objective::TrialMetrics>(m).ok())
+        .and_then(|m| m.tensile);
+    let specimen_curves = objective
+        .target
+        .tensile
+        .as_ref()
+        .and_then(|t| t.specimens.as_ref())
+        .map(|c| {
+            c.specimens
+                .iter()
+                .map(|s| {
+                    let points = s.strain.iter().copied().zip(s.stress.iter().copied());
+                    (s.file.clone(), points.collect())
+                })
+                .collect()
+        })
+        .unwrap_or_default();
     Ok(Report {
+        specimen_curves,
+        sensor_disagreement: tensile_metrics.as_ref().and_then(|m| m.sensor_disagreement),
+        quasi_static: tensile_metrics.as_ref().and_then(|m| m.quasi_static),
+        band_share: tensile_metrics.as_ref().and_then(|m| m.band_share),
         unreachable: objective.unreachable.clone(),
         curves,
         target_modulus: objective
@@ -431,6 +466,26 @@ impl Report {
                 let _ = writeln!(t, "{says}: {}", names.join(", "));
             }
         }
+        if let (Some(q), Some(d)) = (self.quasi_static, self.sensor_disagreement) {
+            let _ = writeln!(
+                t,
+                "tensile test: force sensors differ by {:.2} % at Rm: {}",
+                100.0 * d,
+                if q {
+                    "quasi-static"
+                } else {
+                    "NOT quasi-static (over 2 %): flagged; slow the clamp or raise the mass scale's \
+                     margin"
+                }
+            );
+        }
+        if let Some(b) = self.band_share {
+            let _ = writeln!(
+                t,
+                "tensile curve inside the specimens' band (widened by its tolerance) at {:.0} % of its strains",
+                100.0 * b
+            );
+        }
         let _ = writeln!(
             t,
             "{}",
@@ -541,12 +596,23 @@ impl Report {
             if let (Some(x), Some(y)) = (column(cols, "strain"), column(cols, "stress_pa")) {
                 let calibrated = series(x, y);
                 let peak = calibrated.iter().map(|p| p.1).fold(0.0, f64::max);
+                let title = if self.specimen_curves.is_empty() {
+                    "Tensile test: calibrated curve and target modulus"
+                } else {
+                    "Tensile test: calibrated curve over the measured specimens"
+                };
                 let mut plot = Plot::new(
-                    "Tensile test: calibrated curve and target modulus",
+                    title,
                     Axis::new("strain (extensometer)", Unit::Strain),
                     Axis::new("engineering stress", Unit::Pascal),
                 )
                 .with(Series::line("calibrated", calibrated));
+                for (file, points) in &self.specimen_curves {
+                    let label = Path::new(file)
+                        .file_stem()
+                        .map_or(file.clone(), |s| s.to_string_lossy().into_owned());
+                    plot = plot.with(Series::line(format!("measured {label}"), points.clone()));
+                }
                 // The target's modulus as the line σ = E ε up to the calibrated peak.
                 if let Some(e) = self.target_modulus {
                     plot = plot.with(Series::line(

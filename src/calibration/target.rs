@@ -33,6 +33,10 @@ pub struct Target {
     /// Oblique-impact curves (left out of the stored JSON when absent).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub oblique: Option<ObliqueTarget>,
+    /// The study `demcal calibrate` runs for this target when given no `--config`, relative
+    /// to the target file (absent: the built-in default study).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub study: Option<String>,
 }
 
 /// Oblique-impact data: curves against the impact angle from the normal, all at one speed.
@@ -201,7 +205,9 @@ impl ObliqueTarget {
 #[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct Quantity {
-    /// Target value (SI).
+    /// Target value (SI); in a tensile target with measured specimens it may be left out,
+    /// and is then the specimens' mean.
+    #[serde(default = "missing_value")]
     pub value: f64,
     /// Relative tolerance: the residual is `weight (sim − value) / (tolerance |value|)`, so a
     /// residual of 1 is one tolerance off. Taken as one standard deviation in the report.
@@ -213,6 +219,11 @@ pub struct Quantity {
     /// Where this number comes from, when not the file's source.
     #[serde(default)]
     pub source: Option<String>,
+}
+
+/// A value not given (filled from the specimens, or refused on validation).
+fn missing_value() -> f64 {
+    f64::NAN
 }
 
 fn default_tolerance() -> f64 {
@@ -234,9 +245,26 @@ pub struct TensileTarget {
     /// Tensile strength Rm, Pa.
     #[serde(default)]
     pub tensile_strength_pa: Option<Quantity>,
-    /// Strain at break.
+    /// Elongation after fracture A.
     #[serde(default)]
     pub strain_at_break: Option<Quantity>,
+    /// Upper yield strength ReH, Pa (left out of the stored JSON when absent, as the keys
+    /// below: targets without them keep their identity hash).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub upper_yield_pa: Option<Quantity>,
+    /// Lower yield strength ReL (Rp0.2 where a curve has no yield point), Pa.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lower_yield_pa: Option<Quantity>,
+    /// Plastic extension at maximum force Ag.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub uniform_elongation: Option<Quantity>,
+    /// Reduction of area Z.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reduction_of_area: Option<Quantity>,
+    /// Measured curves of several specimens: the band the simulated curve is fitted to,
+    /// and the values of the quantities above that leave theirs out.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub specimens: Option<super::specimens::SpecimenCurves>,
 }
 
 impl TensileTarget {
@@ -247,6 +275,10 @@ impl TensileTarget {
             (Property::PoissonRatio, &self.poisson_ratio),
             (Property::TensileStrength, &self.tensile_strength_pa),
             (Property::StrainAtBreak, &self.strain_at_break),
+            (Property::UpperYield, &self.upper_yield_pa),
+            (Property::LowerYield, &self.lower_yield_pa),
+            (Property::UniformElongation, &self.uniform_elongation),
+            (Property::ReductionOfArea, &self.reduction_of_area),
         ]
         .into_iter()
         .filter_map(|(k, q)| q.as_ref().map(|q| (k, q)))
@@ -333,11 +365,15 @@ impl TryFrom<String> for TargetData {
 }
 
 /// The scalar properties a target may give.
-pub const TARGET_PROPERTIES: [Property; 6] = [
+pub const TARGET_PROPERTIES: [Property; 10] = [
     Property::YoungsModulus,
     Property::PoissonRatio,
     Property::TensileStrength,
     Property::StrainAtBreak,
+    Property::UpperYield,
+    Property::LowerYield,
+    Property::UniformElongation,
+    Property::ReductionOfArea,
     Property::ShearModulus,
     Property::ShearStrength,
 ];
@@ -430,19 +466,23 @@ impl Target {
     /// The fitted quantities that the bonded-sphere model cannot reach by its known limits;
     /// a study reports them and leaves them out of the fit, so that they do not drag the
     /// others off.
-    pub fn unreachable(&self) -> Vec<Unreachable> {
+    /// `many_body`: the model has the volumetric term (varied, or on in the tensile
+    /// experiment), which lifts the pairwise limit on ν.
+    pub fn unreachable(&self, many_body: bool) -> Vec<Unreachable> {
         self.quantities()
             .into_iter()
             .filter(|(_, q)| q.weight > 0.0)
             .filter_map(|(p, q)| match p {
-                Property::PoissonRatio if q.value > PAIRWISE_POISSON_LIMIT => Some(Unreachable {
-                    name: format!("{}.{}", p.experiment(), p.key()),
-                    target: q.value,
-                    reason: format!(
+                Property::PoissonRatio if q.value > PAIRWISE_POISSON_LIMIT && !many_body => {
+                    Some(Unreachable {
+                        name: format!("{}.{}", p.experiment(), p.key()),
+                        target: q.value,
+                        reason: format!(
                         "pairwise bonds give ν ≤ {PAIRWISE_POISSON_LIMIT} (the Cauchy limit; shear \
                          springs lower it)"
                     ),
-                }),
+                    })
+                }
                 _ => None,
             })
             .collect()
@@ -507,8 +547,43 @@ impl Target {
             };
             err(field, message)
         })?;
+        let mut target = target;
+        target
+            .read_specimens(path.parent().unwrap_or(Path::new(".")))
+            .map_err(|e| e.in_file(path, ""))?;
         target.validate().map_err(|e| e.in_file(path, ""))?;
         Ok(target)
+    }
+
+    /// Read the measured specimens (files relative to `dir`) and give the tensile quantities
+    /// that leave their value out the specimens' mean.
+    fn read_specimens(&mut self, dir: &Path) -> Result<(), FieldError> {
+        let Some(t) = self.tensile.as_mut() else {
+            return Ok(());
+        };
+        let Some(curves) = t.specimens.as_mut() else {
+            return Ok(());
+        };
+        curves.load(dir)?;
+        let curves = t.specimens.clone().expect("just loaded");
+        type Pick = fn(&super::specimens::SpecimenProperties) -> Option<f64>;
+        let fill: [(&mut Option<Quantity>, Pick); 7] = [
+            (&mut t.youngs_modulus_pa, |p| Some(p.youngs_modulus_pa)),
+            (&mut t.tensile_strength_pa, |p| Some(p.tensile_strength_pa)),
+            (&mut t.strain_at_break, |p| p.strain_at_break),
+            (&mut t.upper_yield_pa, |p| p.upper_yield_pa),
+            (&mut t.lower_yield_pa, |p| p.lower_yield_pa),
+            (&mut t.uniform_elongation, |p| Some(p.uniform_elongation)),
+            (&mut t.reduction_of_area, |p| p.reduction_of_area),
+        ];
+        for (quantity, pick) in fill {
+            if let Some(q) = quantity.as_mut().filter(|q| q.value.is_nan()) {
+                if let Some(mean) = curves.mean(pick) {
+                    q.value = mean;
+                }
+            }
+        }
+        Ok(())
     }
 
     fn validate(&self) -> Result<(), FieldError> {
@@ -576,6 +651,12 @@ impl Target {
         }
         for (property, q) in self.quantities() {
             let f = format!("{}.{}", property.experiment(), property.key());
+            if q.value.is_nan() {
+                return Err(FieldError::new(
+                    format!("{f}.value"),
+                    "missing: give the value, or measured specimens that have it",
+                ));
+            }
             if property == Property::PoissonRatio {
                 if !(q.value > -1.0 && q.value < 0.5) {
                     return Err(FieldError::new(
@@ -766,12 +847,16 @@ mod tests {
             ))
             .unwrap()
         };
-        let u = t(0.33, 1.0).unreachable();
+        let u = t(0.33, 1.0).unreachable(false);
+        assert!(
+            t(0.33, 1.0).unreachable(true).is_empty(),
+            "the volumetric term lifts the limit"
+        );
         assert_eq!(u.len(), 1);
         assert_eq!(u[0].name, "tensile.poisson_ratio");
-        assert!(t(0.2, 1.0).unreachable().is_empty());
+        assert!(t(0.2, 1.0).unreachable(false).is_empty());
         // Reported only (weight 0): nothing to leave out.
-        assert!(t(0.33, 0.0).unreachable().is_empty());
+        assert!(t(0.33, 0.0).unreachable(false).is_empty());
     }
 
     #[test]

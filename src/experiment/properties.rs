@@ -71,10 +71,55 @@ pub struct TensileProperties {
     pub fracture_in_gauge: Option<bool>,
     /// 0.2 % offset yield strength, Pa (None: the curve never left the offset line).
     pub rp02_pa: Option<f64>,
+    /// Upper yield strength ReH, Pa: the stress before the first fall of at least 1 % below
+    /// the peak (None: no yield point).
+    pub upper_yield_pa: Option<f64>,
+    /// Lower yield strength, Pa: ReL, the lowest stress of the yield plateau after ReH,
+    /// where the curve has a yield point; Rp0.2 where it has none (ISO 6892-1 reports the
+    /// one or the other).
+    pub lower_yield_pa: Option<f64>,
+    /// Percentage plastic extension at maximum force Ag (ISO 6892-1): the strain at Rm
+    /// less Rm/E.
+    pub uniform_elongation: f64,
+    /// Percentage reduction of area Z at fracture, `1 − S_u/S_0`, from the narrowest layer of
+    /// the gauge section just before fracture (None: no fracture in the gauge).
+    pub reduction_of_area: Option<f64>,
     /// Largest relative difference of the sensors from the gauge sensor at the peak.
     pub sensor_disagreement: f64,
     /// Sensors agreed within 2 % at the peak.
     pub quasi_static: bool,
+}
+
+/// Fall that makes a yield point, as a fraction of the stress before it.
+pub const YIELD_DROP: f64 = 0.01;
+
+/// Upper and lower yield strength (ISO 6892-1 ReH, ReL) of a curve with a yield point, Pa:
+/// ReH is the stress at the first sample before the peak `peak` after which the stress
+/// falls by at least [`YIELD_DROP`] of it before rising past it again; ReL the lowest stress
+/// from there until the curve first rises past ReH (the yield plateau; the standard's rule
+/// of ignoring an initial transient is not applied). A yield point opens plastic flow, so
+/// only falls in the first quarter of the strain to the peak count (later ones are damage).
+/// None when the curve has no such fall.
+pub fn yield_point(strain: &[f64], stress: &[f64], peak: usize) -> Option<(f64, f64)> {
+    let end = peak.min(stress.len().saturating_sub(1));
+    let early = 0.25 * strain.get(end).copied().unwrap_or(0.0);
+    for k in (1..end).take_while(|&k| strain[k] <= early) {
+        let top = stress[k];
+        if !(top > 0.0 && top >= stress[k - 1]) {
+            continue;
+        }
+        let mut lowest = top;
+        for &s in &stress[k + 1..=end] {
+            if s > top {
+                break;
+            }
+            lowest = lowest.min(s);
+        }
+        if lowest < (1.0 - YIELD_DROP) * top {
+            return Some((top, lowest));
+        }
+    }
+    None
 }
 
 /// 0.2 % offset yield (ISO 6892-1): the first point before the peak where the curve falls

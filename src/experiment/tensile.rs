@@ -9,7 +9,7 @@
 //! elongation after fracture A is A_t less its elastic part (stress at fracture / E), and
 //! either is valid only when the fracture lies between the extensometer's marks.
 
-use super::properties::{peak_index, rp02, window_slope, TensileProperties};
+use super::properties::{peak_index, rp02, window_slope, yield_point, TensileProperties};
 use super::sensors::{DisplacementSensor, ForcePlane};
 use crate::dem::{Diverged, Simulation};
 use glam::DVec3;
@@ -51,6 +51,9 @@ pub struct TensileSample {
     pub stress_pa: f64,
     /// Broken bonds so far.
     pub broken_bonds: usize,
+    /// Cross-section of the narrowest layer of the gauge section over its initial one (from
+    /// the layers' polar second moments about their centroids).
+    pub neck_area_ratio: f64,
 }
 
 /// Curve and properties of one test.
@@ -151,6 +154,10 @@ pub struct Loading {
     pub max_strain: f64,
     /// ParaView frames, if wanted.
     pub frames: Option<super::vtk::Frames>,
+    /// A second, faster pace for the plastic range (ISO 6892-1 method A allows a higher
+    /// strain rate there than in the elastic range): `(clamp strain, velocity m/s)`, reached
+    /// through a half-cosine ramp of `ramp_time` once the clamp path passes that strain.
+    pub later: Option<(f64, DVec3)>,
 }
 
 /// What one sample of a clamp-driven test reports to the loop.
@@ -173,8 +180,15 @@ pub(crate) fn drive(
     let mut peak = 0.0f64;
     let mut broken_total = 0usize;
     let mut step = 0u64;
+    // When the clamp path passed the strain of the faster pace (None: not yet).
+    let mut faster_since: Option<f64> = None;
     while step < loading.max_steps {
-        sim.set_group_velocity(TOP, loading.velocity * ramp(sim.time(), loading.ramp_time));
+        let mut velocity = loading.velocity * ramp(sim.time(), loading.ramp_time);
+        if let (Some(since), Some((_, fast))) = (faster_since, loading.later) {
+            let t = ramp(sim.time() - since, loading.ramp_time);
+            velocity = velocity * (1.0 - t) + fast * t;
+        }
+        sim.set_group_velocity(TOP, velocity);
         if (step + 1) % loading.sample_every == 0
             || loading.frames.as_ref().is_some_and(|f| f.due_next(step))
         {
@@ -187,6 +201,11 @@ pub(crate) fn drive(
             continue;
         }
         let reading = sample(sim, broken_total);
+        if let Some((switch, _)) = loading.later {
+            if faster_since.is_none() && reading.clamp_strain > switch {
+                faster_since = Some(sim.time());
+            }
+        }
         peak = peak.max(reading.force);
         if peak > 0.0 && reading.force < loading.stop_fraction * peak && broken_total > 0 {
             return Ok((step, true));
@@ -211,6 +230,7 @@ pub fn run_tensile(sim: &mut Simulation, spec: &TensileSpec) -> Result<TensileRe
     );
     let planes: Vec<ForcePlane> = spec.sensors.iter().map(|&s| ForcePlane::z(s)).collect();
     let clamp_probe = clamp_probe(sim);
+    let neck = NeckGauge::new(sim, &gauge.particles);
     let mut curve = Vec::new();
     let (steps, fractured) = drive(sim, &spec.loading, |sim, broken_total| {
         let forces: Vec<f64> = planes.iter().map(|p| p.read(sim).z).collect();
@@ -230,6 +250,7 @@ pub fn run_tensile(sim: &mut Simulation, spec: &TensileSpec) -> Result<TensileRe
             stress_pa: force / spec.area,
             forces_n: forces,
             broken_bonds: broken_total,
+            neck_area_ratio: neck.narrowest(sim),
         };
         let clamp_strain = sample.clamp_strain;
         curve.push(sample);
@@ -251,6 +272,62 @@ pub fn run_tensile(sim: &mut Simulation, spec: &TensileSpec) -> Result<TensileRe
         fractured,
         fracture_position_m,
     })
+}
+
+/// The gauge section in layers one mean diameter thick, for the narrowest cross-section.
+struct NeckGauge {
+    /// Particles of each layer (layers of fewer than [`NeckGauge::MIN_LAYER`] are left out).
+    layers: Vec<Vec<usize>>,
+    /// Initial polar second moment per particle about the layer's centroid, m².
+    initial: Vec<f64>,
+}
+
+impl NeckGauge {
+    /// Fewest particles a layer needs for its spread to stand for its cross-section.
+    const MIN_LAYER: usize = 8;
+
+    fn new(sim: &Simulation, gauge: &[usize]) -> Self {
+        let width = 2.0 * sim.particles.mean_radius();
+        let mut by_layer: std::collections::BTreeMap<i64, Vec<usize>> = Default::default();
+        for &i in gauge {
+            let z = sim.particles.position[i].z;
+            by_layer
+                .entry((z / width).floor() as i64)
+                .or_default()
+                .push(i);
+        }
+        let layers: Vec<Vec<usize>> = by_layer
+            .into_values()
+            .filter(|l| l.len() >= Self::MIN_LAYER)
+            .collect();
+        let initial = layers.iter().map(|l| Self::moment(sim, l)).collect();
+        Self { layers, initial }
+    }
+
+    /// Mean squared distance of the layer's particles from their centroid in x–y, m².
+    fn moment(sim: &Simulation, layer: &[usize]) -> f64 {
+        let p = &sim.particles.position;
+        let n = layer.len() as f64;
+        let (cx, cy) = layer
+            .iter()
+            .fold((0.0, 0.0), |(x, y), &i| (x + p[i].x, y + p[i].y));
+        let (cx, cy) = (cx / n, cy / n);
+        layer
+            .iter()
+            .map(|&i| (p[i].x - cx).powi(2) + (p[i].y - cy).powi(2))
+            .sum::<f64>()
+            / n
+    }
+
+    /// Smallest current-over-initial cross-section of the layers (1 without layers).
+    fn narrowest(&self, sim: &Simulation) -> f64 {
+        self.layers
+            .iter()
+            .zip(&self.initial)
+            .filter(|(_, &i0)| i0 > 0.0)
+            .map(|(l, &i0)| Self::moment(sim, l) / i0)
+            .fold(1.0, f64::min)
+    }
 }
 
 /// Force-plane heights (m from the centre; the gauge sensor at 0 first) for a bar whose
@@ -336,12 +413,19 @@ pub fn extract(
     let total_at_break = at_fracture
         .filter(|_| in_gauge == Some(true))
         .map(|s| s.strain);
+    let rp02_pa = if e.is_finite() {
+        rp02(&strain, &stress, e, peak)
+    } else {
+        None
+    };
+    let yield_pt = yield_point(&strain, &stress, peak);
+    let strain_at_peak = curve.get(peak).map_or(0.0, |s| s.strain);
     TensileProperties {
         youngs_modulus_pa: e,
         youngs_modulus_clamp_pa: e_clamp,
         poisson_ratio: nu,
         tensile_strength_pa: rm,
-        strain_at_peak: curve.get(peak).map_or(0.0, |s| s.strain),
+        strain_at_peak,
         total_strain_at_break: total_at_break,
         strain_at_break: total_at_break
             .zip(at_fracture)
@@ -349,11 +433,17 @@ pub fn extract(
             .map(|(a_t, s)| a_t - s.stress_pa / e),
         fracture_position_m,
         fracture_in_gauge: in_gauge,
-        rp02_pa: if e.is_finite() {
-            rp02(&strain, &stress, e, peak)
+        rp02_pa,
+        upper_yield_pa: yield_pt.map(|(high, _)| high),
+        lower_yield_pa: yield_pt.map(|(_, low)| low).or(rp02_pa),
+        uniform_elongation: if e.is_finite() && e > 0.0 {
+            strain_at_peak - rm / e
         } else {
-            None
+            f64::NAN
         },
+        reduction_of_area: at_fracture
+            .filter(|_| in_gauge == Some(true))
+            .map(|s| 1.0 - s.neck_area_ratio),
         sensor_disagreement: disagreement,
         quasi_static: disagreement < 0.02,
     }
@@ -372,6 +462,7 @@ mod tests {
             stop_fraction: 0.3,
             max_strain: 0.01,
             frames: None,
+            later: None,
         }
     }
 
@@ -401,6 +492,7 @@ mod tests {
             forces_n: vec![0.0],
             stress_pa: 0.0,
             broken_bonds: 0,
+            neck_area_ratio: 1.0,
         };
         assert!(extract(&[one], &spec, Some(0.0)).youngs_modulus_pa.is_nan());
         let shear = crate::experiment::shear::ShearSpec {
@@ -431,6 +523,7 @@ mod tests {
                     forces_n: vec![e * strain * 1e-5],
                     stress_pa: e * strain,
                     broken_bonds: 0,
+                    neck_area_ratio: 1.0,
                 }
             })
             .collect();
@@ -462,5 +555,96 @@ mod tests {
         // No fracture: no elongation at break either.
         let p = extract(&brittle_curve(1e-4), &spec, None);
         assert_eq!((p.strain_at_break, p.fracture_in_gauge), (None, None));
+    }
+
+    /// A steel-like curve sampled finely: elastic to ReH = 520 MPa, a fall to a plateau at
+    /// 495 MPa (the lowest point 494 MPa) up to 1.7 %, hardening to Rm = 750 MPa at 12 %,
+    /// a neck that lowers the force to 600 MPa and halves the narrowest section at 25 %,
+    /// then fracture. `yield_drop`: false leaves out the fall (a continuous yield).
+    fn ductile_curve(yield_drop: bool) -> Vec<TensileSample> {
+        let e = 2e11;
+        let stress_at = |x: f64| -> f64 {
+            let yield_end = 520e6 / e;
+            if x <= yield_end * (1.0 + 1e-9) {
+                e * x
+            } else if x <= 0.017 && yield_drop {
+                if (x - 0.01).abs() < 2e-4 {
+                    494e6
+                } else {
+                    495e6
+                }
+            } else if x <= 0.12 {
+                let start = if yield_drop { 0.017 } else { yield_end };
+                let s0 = if yield_drop { 495e6 } else { 520e6 };
+                let t = (x - start) / (0.12 - start);
+                s0 + (750e6 - s0) * (1.0 - (1.0 - t) * (1.0 - t))
+            } else {
+                750e6 - 150e6 * (x - 0.12) / 0.13
+            }
+        };
+        let mut curve: Vec<TensileSample> = (0..=2500)
+            .map(|k| {
+                let strain = 1e-4 * k as f64;
+                let stress = stress_at(strain);
+                TensileSample {
+                    time_s: k as f64,
+                    clamp_displacement_m: 0.0,
+                    clamp_strain: strain,
+                    strain,
+                    lateral_strain: -0.3 * strain,
+                    forces_n: vec![stress * 1e-5],
+                    stress_pa: stress,
+                    broken_bonds: 0,
+                    neck_area_ratio: if strain > 0.12 {
+                        1.0 - 0.5 * (strain - 0.12) / 0.13
+                    } else {
+                        1.0 - strain
+                    },
+                }
+            })
+            .collect();
+        let mut broken = curve.last().unwrap().clone();
+        broken.strain += 1e-4;
+        broken.clamp_strain += 1e-4;
+        broken.stress_pa *= 0.05;
+        broken.forces_n[0] *= 0.05;
+        broken.broken_bonds = 100;
+        curve.push(broken);
+        curve
+    }
+
+    #[test]
+    fn iso_6892_properties_of_a_ductile_curve() {
+        let mut spec = spec();
+        spec.modulus_window = (0.1, 0.5);
+        let p = extract(&ductile_curve(true), &spec, Some(0.0));
+        let close = |a: f64, b: f64, tol: f64| (a - b).abs() <= tol * b.abs();
+        assert!(
+            close(p.youngs_modulus_pa, 2e11, 1e-9),
+            "E {}",
+            p.youngs_modulus_pa
+        );
+        assert!(close(p.upper_yield_pa.unwrap(), 520e6, 1e-9), "{p:?}");
+        assert_eq!(p.lower_yield_pa, Some(494e6));
+        assert!(close(p.tensile_strength_pa, 750e6, 1e-9));
+        // Ag: strain at Rm less its elastic part.
+        assert!(
+            close(p.uniform_elongation, 0.12 - 750e6 / 2e11, 1e-6),
+            "{p:?}"
+        );
+        // A: the strain at fracture less the elastic part of the stress there.
+        let at_break = 750e6 - 150e6 * 0.13 / 0.13;
+        assert!(
+            close(p.strain_at_break.unwrap(), 0.25 - at_break / 2e11, 1e-6),
+            "{p:?}"
+        );
+        // Z from the narrowest section just before fracture.
+        assert!(close(p.reduction_of_area.unwrap(), 0.5, 1e-6), "{p:?}");
+        // Without a fall there is no ReH, and the lower yield strength is Rp0.2.
+        let p = extract(&ductile_curve(false), &spec, Some(0.0));
+        assert_eq!(p.upper_yield_pa, None);
+        let rp = p.rp02_pa.expect("Rp0.2");
+        assert_eq!(p.lower_yield_pa, Some(rp));
+        assert!(rp > 520e6 && rp < 600e6, "Rp0.2 {rp}");
     }
 }

@@ -459,6 +459,13 @@ pub struct TensileConfig {
     /// Upper limit on steps.
     #[serde(default = "max_steps")]
     pub max_steps: u64,
+    /// Clamp-path strain past which the clamp speeds up to `fast_velocity_m_per_s` (the
+    /// plastic range; ISO 6892-1 method A allows a higher rate there).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fast_after_clamp_strain: Option<f64>,
+    /// Top clamp velocity past `fast_after_clamp_strain`, m/s.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fast_velocity_m_per_s: Option<[f64; 3]>,
 }
 
 fn stop_fraction() -> f64 {
@@ -559,6 +566,14 @@ pub mod limits {
     pub const FRICTION: (f64, f64) = (0.0, 10.0);
     /// Contact tangential-to-normal stiffness ratio.
     pub const TANGENTIAL_RATIO: (f64, f64) = (0.01, 10.0);
+    /// Elastic–plastic bonds' initial yield strain ε_y (below `max_strain` too).
+    pub const YIELD_STRAIN: (f64, f64) = (1e-6, 1.0);
+    /// Linear hardening's tangent-to-elastic stiffness ratio.
+    pub const TANGENT_RATIO: (f64, f64) = (0.0, 0.99);
+    /// Voce hardening's rise of the yield strain.
+    pub const SATURATION_STRAIN: (f64, f64) = (0.0, 1.0);
+    /// Voce hardening's saturation scale (accumulated plastic strain).
+    pub const SATURATION_SCALE: (f64, f64) = (1e-6, 10.0);
     /// Volumetric-to-micro modulus ratio `K_v / E_b`: 0 (off) to well past what ν = 0.45
     /// needs.
     pub const VOLUMETRIC_RATIO: (f64, f64) = (0.0, 20.0);
@@ -641,7 +656,7 @@ impl ExperimentFile {
         )?;
         positive("bond.max_strain", b.max_strain)?;
         if let Some(y) = b.yield_strain {
-            positive("bond.yield_strain", y)?;
+            range("bond.yield_strain", y, limits::YIELD_STRAIN)?;
             if y >= b.max_strain {
                 return Err(FieldError::new(
                     "bond.yield_strain",
@@ -661,7 +676,7 @@ impl ExperimentFile {
                 ),
             ));
         }
-        within("bond.tangent_ratio", b.tangent_ratio, 0.0, 0.99)?;
+        range("bond.tangent_ratio", b.tangent_ratio, limits::TANGENT_RATIO)?;
         if b.saturation_strain < 0.0 {
             return Err(FieldError::new(
                 "bond.saturation_strain",
@@ -671,8 +686,16 @@ impl ExperimentFile {
                 ),
             ));
         }
-        within("bond.saturation_strain", b.saturation_strain, 0.0, 1.0)?;
-        within("bond.saturation_scale", b.saturation_scale, 1e-6, 10.0)?;
+        range(
+            "bond.saturation_strain",
+            b.saturation_strain,
+            limits::SATURATION_STRAIN,
+        )?;
+        range(
+            "bond.saturation_scale",
+            b.saturation_scale,
+            limits::SATURATION_SCALE,
+        )?;
         range(
             "bond.volumetric_ratio",
             b.volumetric_ratio,
@@ -711,6 +734,22 @@ impl ExperimentFile {
                     ));
                 }
                 positive("tensile.clamp_length_mm", t.clamp_length_mm)?;
+                match (t.fast_after_clamp_strain, t.fast_velocity_m_per_s) {
+                    (None, None) => {}
+                    (Some(e), Some(v)) => {
+                        within("tensile.fast_after_clamp_strain", e, 0.0, 10.0)?;
+                        if v[2] <= 0.0 || v.iter().any(|c| !c.is_finite() || c.abs() > 1e3) {
+                            return Err(FieldError::new(
+                                "tensile.fast_velocity_m_per_s",
+                                "needs a positive z component (pulling), each at most 1000 m/s",
+                            ));
+                        }
+                    }
+                    _ => return Err(FieldError::new(
+                        "tensile.fast_velocity_m_per_s",
+                        "give both fast_after_clamp_strain and fast_velocity_m_per_s, or neither",
+                    )),
+                }
                 if let Some(g) = t.gauge_length_mm {
                     positive("tensile.gauge_length_mm", g)?;
                 }

@@ -103,6 +103,14 @@ pub enum Property {
     StrainAtBreak,
     /// 0.2 % offset yield strength, Pa.
     Rp02,
+    /// Upper yield strength ReH, Pa.
+    UpperYield,
+    /// Lower yield strength ReL (Rp0.2 where the curve has no yield point), Pa.
+    LowerYield,
+    /// Plastic extension at maximum force Ag.
+    UniformElongation,
+    /// Reduction of area Z.
+    ReductionOfArea,
     /// Largest relative difference of the force sensors at the peak.
     SensorDisagreement,
     /// Shear modulus from the layer strain, Pa.
@@ -117,7 +125,7 @@ pub enum Property {
 
 impl Property {
     /// Every property.
-    pub const ALL: [Property; 12] = {
+    pub const ALL: [Property; 16] = {
         use Property::*;
         [
             YoungsModulus,
@@ -127,6 +135,10 @@ impl Property {
             StrainAtPeak,
             StrainAtBreak,
             Rp02,
+            UpperYield,
+            LowerYield,
+            UniformElongation,
+            ReductionOfArea,
             SensorDisagreement,
             ShearModulus,
             ShearModulusClamp,
@@ -140,7 +152,8 @@ impl Property {
         use Property::*;
         match self {
             YoungsModulus | YoungsModulusClamp | PoissonRatio | TensileStrength | StrainAtPeak
-            | StrainAtBreak | Rp02 | SensorDisagreement => ExperimentKind::Tensile,
+            | StrainAtBreak | Rp02 | UpperYield | LowerYield | UniformElongation
+            | ReductionOfArea | SensorDisagreement => ExperimentKind::Tensile,
             ShearModulus | ShearModulusClamp | ShearStrength | ShearStrainAtPeak => {
                 ExperimentKind::Shear
             }
@@ -158,6 +171,10 @@ impl Property {
             StrainAtPeak | ShearStrainAtPeak => "strain_at_peak",
             StrainAtBreak => "strain_at_break",
             Rp02 => "rp02_pa",
+            UpperYield => "upper_yield_pa",
+            LowerYield => "lower_yield_pa",
+            UniformElongation => "uniform_elongation",
+            ReductionOfArea => "reduction_of_area",
             SensorDisagreement => "sensor_disagreement",
             ShearModulus => "shear_modulus_pa",
             ShearModulusClamp => "shear_modulus_clamp_pa",
@@ -183,10 +200,10 @@ impl Property {
     pub fn unit(self) -> &'static str {
         use Property::*;
         match self {
-            YoungsModulus | YoungsModulusClamp | TensileStrength | Rp02 | ShearModulus
-            | ShearModulusClamp | ShearStrength => "Pa",
-            PoissonRatio | StrainAtPeak | StrainAtBreak | SensorDisagreement
-            | ShearStrainAtPeak => "",
+            YoungsModulus | YoungsModulusClamp | TensileStrength | Rp02 | UpperYield
+            | LowerYield | ShearModulus | ShearModulusClamp | ShearStrength => "Pa",
+            PoissonRatio | StrainAtPeak | StrainAtBreak | UniformElongation | ReductionOfArea
+            | SensorDisagreement | ShearStrainAtPeak => "",
         }
     }
 }
@@ -230,6 +247,10 @@ impl Measured {
                     StrainAtPeak => Some(p.strain_at_peak),
                     StrainAtBreak => p.strain_at_break,
                     Rp02 => p.rp02_pa,
+                    UpperYield => p.upper_yield_pa,
+                    LowerYield => p.lower_yield_pa,
+                    UniformElongation => Some(p.uniform_elongation),
+                    ReductionOfArea => p.reduction_of_area,
                     SensorDisagreement => Some(p.sensor_disagreement),
                     _ => None,
                 }

@@ -176,8 +176,9 @@ pub struct Replica {
 /// `ShearConfig` carry the same loading keys, kept flat in the file; `serde(flatten)` does not
 /// combine with `deny_unknown_fields`, so they stay two structs).
 macro_rules! loading_of {
-    ($t:expr, $frames:expr) => {
+    ($t:expr, $frames:expr, $later:expr) => {
         Loading {
+            later: $later,
             velocity: DVec3::from($t.velocity_m_per_s),
             ramp_time: $t.ramp_s,
             sample_every: $t.sample_every,
@@ -381,7 +382,7 @@ fn run_replica(
                 clamp_length: t.clamp_length_mm * 1e-3,
                 area,
                 modulus_window: (0.1, 1.0),
-                loading: loading_of!(t, frames),
+                loading: loading_of!(t, frames, None),
             };
             let r = pool
                 .install(|| run_shear(&mut sim, &spec))
@@ -431,7 +432,13 @@ fn run_replica(
                 area,
                 sensors: sensors.clone(),
                 modulus_window: (0.1, 0.5),
-                loading: loading_of!(t, frames),
+                loading: loading_of!(
+                    t,
+                    frames,
+                    t.fast_after_clamp_strain
+                        .zip(t.fast_velocity_m_per_s)
+                        .map(|(e, v)| (e, DVec3::from(v)))
+                ),
             };
             let r = pool
                 .install(|| run_tensile(&mut sim, &spec))

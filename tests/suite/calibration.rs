@@ -266,6 +266,58 @@ fn bad_targets_and_studies_are_one_line_errors_and_create_no_study() {
             "oblique.speed_m_per_s",
         ),
     ];
+    // Measured specimens: a missing file, a column not in the file, a comparison strain
+    // beyond a specimen's fracture, a number that is not one, a target value left out with
+    // no specimens to take it from.
+    let rows: String = (0..20)
+        .map(|k| format!("{},{}\n", 0.01 * k as f64, 10.0 * k.min(12) as f64))
+        .collect();
+    std::fs::write(
+        d.join("curve.csv"),
+        format!("Strain,Load,d0,L0\n0,0,7,25\n{rows}"),
+    )
+    .unwrap();
+    std::fs::write(
+        d.join("nan.csv"),
+        format!("Strain,Load,d0,L0\n0,0,7,25\n0.1,x,,\n{rows}"),
+    )
+    .unwrap();
+    let specimen = |file: &str, strain_col: &str, strains: &str| {
+        format!(
+            r#"{{"material":"m","source":"s","density_kg_per_m3":7850,
+            "tensile":{{"youngs_modulus_pa":{{}},"specimens":{{"source":"s","files":["{file}"],
+            "columns":{{"strain":"{strain_col}","load":"Load","load_unit_n":1000,
+            "diameter_mm":"d0","gauge_length_mm":"L0"}},"strains":{strains},"tolerance":0.03}}}}}}"#
+        )
+    };
+    let missing_file = specimen("absent.csv", "Strain", "[0.05]");
+    let missing_column = specimen("curve.csv", "Extension", "[0.05]");
+    let beyond = specimen("curve.csv", "Strain", "[0.05, 0.5]");
+    let not_a_number = specimen("nan.csv", "Strain", "[0.05]");
+    let cases: Vec<(&str, &str, &str)> = cases
+        .iter()
+        .copied()
+        .chain([
+            (
+                "absent.json",
+                missing_file.as_str(),
+                "tensile.specimens.files[0]",
+            ),
+            (
+                "column.json",
+                missing_column.as_str(),
+                "no column 'Extension'",
+            ),
+            ("beyond.json", beyond.as_str(), "tensile.specimens.strains"),
+            ("nan.json", not_a_number.as_str(), "row 3, column 'Load'"),
+            (
+                "no-value.json",
+                r#"{"material":"m","source":"s","density_kg_per_m3":7850,
+                   "tensile":{"youngs_modulus_pa":{"tolerance":0.03}}}"#,
+                "tensile.youngs_modulus_pa.value",
+            ),
+        ])
+        .collect();
     for (name, text, field) in cases {
         std::fs::write(d.join(name), text).unwrap();
         let out = demcal_in(&["calibrate", "--target", name], d);
@@ -1032,4 +1084,60 @@ fn the_alumina_on_glass_target_is_met_at_every_fitted_angle() {
         .unwrap();
     assert_eq!(damping["status"], "not-identified", "{damping}");
     assert!(damping["ci95"].is_null());
+}
+
+/// The shipped steel target reads its three specimens and gets, by its ISO 6892-1 rules,
+/// the ranges the data's own summary gives (the reference facts: E 190–220 GPa, upper
+/// yield 450–524 MPa, Rm 737–776 MPa, strain at maximum force 0.098–0.124, elongation after
+/// fracture 18.5–27.2 %); the target's values are the specimens' means.
+#[test]
+fn the_steel_target_reads_its_specimens_and_their_iso_properties() {
+    let target = Target::load(Path::new("targets/steel.json")).unwrap();
+    let t = target.tensile.as_ref().unwrap();
+    let curves = t.specimens.as_ref().unwrap();
+    assert_eq!(curves.specimens.len(), 3);
+    for s in &curves.specimens {
+        let p = &s.properties;
+        eprintln!("{}: {p:?}", s.file);
+        assert!(
+            (1.85e11..2.25e11).contains(&p.youngs_modulus_pa),
+            "{}: E {}",
+            s.file,
+            p.youngs_modulus_pa
+        );
+        assert!(
+            (7.37e8..=7.77e8).contains(&p.tensile_strength_pa),
+            "{}: Rm",
+            s.file
+        );
+        let yield_strength = p.upper_yield_pa.or(p.lower_yield_pa).unwrap();
+        assert!(
+            (4.3e8..=5.25e8).contains(&yield_strength),
+            "{}: yield {yield_strength}",
+            s.file
+        );
+        let a = p.strain_at_break.unwrap();
+        assert!((0.184..=0.273).contains(&a), "{}: A {a}", s.file);
+        let at_peak = p.uniform_elongation + p.tensile_strength_pa / p.youngs_modulus_pa;
+        assert!(
+            (0.095..=0.125).contains(&at_peak),
+            "{}: strain at Rm {at_peak}",
+            s.file
+        );
+    }
+    let mean_rm = curves
+        .specimens
+        .iter()
+        .map(|s| s.properties.tensile_strength_pa)
+        .sum::<f64>()
+        / 3.0;
+    assert_eq!(t.tensile_strength_pa.as_ref().unwrap().value, mean_rm);
+    // The band: every comparison strain has all three specimens, and the band is narrow
+    // against the stress where the curves agree (the hardening range).
+    for ((e, (mean, half)), _) in curves.strains.iter().zip(curves.band()).zip(0..) {
+        assert!(
+            mean > 0.0 && half >= 0.0 && half < 0.2 * mean,
+            "ε {e}: {mean} ± {half}"
+        );
+    }
 }

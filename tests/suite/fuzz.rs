@@ -169,7 +169,8 @@ fn parses_or_refuses<T, E: std::fmt::Display>(
 fn mutated_targets_studies_and_experiment_files_parse_or_are_refused_in_one_line() {
     let cases = env_count("DEMCAL_FUZZ_CASES", 2000);
     let mut rng = Rng(0x9e37_79b9_7f4a_7c15);
-    let file = Path::new("fuzzed/input.file");
+    // In targets/, so that a target's measured specimens (targets/data/) are found.
+    let file = Path::new("targets/fuzzed.input");
     let steel = Target::parse(&read("targets/steel.json"), file).unwrap();
     let targets = [
         read("targets/steel.json"),
@@ -343,6 +344,18 @@ fn bad_inputs_on_the_command_line_exit_2_in_one_line_and_write_no_database() {
         read("examples/drop-steel.toml"),
     ];
     let (header, spheres) = small_module(d);
+    // The steel target's measured specimens, where its file in `d` looks for them.
+    let data = d.join("data/steel-1045-normalized");
+    std::fs::create_dir_all(&data).unwrap();
+    for k in 1..=3 {
+        let name = format!("specimen-{k}.csv");
+        std::fs::copy(
+            format!("targets/data/steel-1045-normalized/{name}"),
+            data.join(&name),
+        )
+        .unwrap();
+    }
+    let target_file = d.join("t.json");
     let bad_particles = ["0", "-1", "1e12", "nan", "x", "18446744073709551616"];
     let bad_radius = ["0", "-1e-3", "nan", "inf", "1e308", "1e-320"];
     let bad_aspect = [
@@ -363,10 +376,10 @@ fn bad_inputs_on_the_command_line_exit_2_in_one_line_and_write_no_database() {
             // A target the parser refuses: calibrate exits 2 and makes no database.
             0 => {
                 let text = mutate(rng.pick::<String>(&targets), &mut rng);
-                if Target::parse(&text, file).is_ok() {
+                if Target::parse(&text, &target_file).is_ok() {
                     continue;
                 }
-                std::fs::write(d.join("t.json"), &text).unwrap();
+                std::fs::write(&target_file, &text).unwrap();
                 let args = ["calibrate", "--target", "t.json", "--db", "f.sqlite"];
                 refused(&args, d, "t.json", &text);
                 assert!(

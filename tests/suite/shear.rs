@@ -40,6 +40,7 @@ fn sheared_lattice(nxy: usize, shear_ratio: f64, velocity: f64) -> f64 {
             stop_fraction: 0.5,
             max_strain: 2e-4,
             frames: None,
+            later: None,
         },
     };
     run_shear(&mut sim, &spec)

@@ -41,6 +41,7 @@ fn spec(r: f64, area: f64, gauge_length: f64, sensors: Vec<f64>, velocity: f64) 
             stop_fraction: 0.5,
             max_strain: 2e-4,
             frames: None,
+            later: None,
         },
     }
 }

@@ -145,6 +145,7 @@ fn bar_properties(pos: &[DVec3], rad: &[f64], micro_modulus: f64, ratio: f64) ->
             stop_fraction: 0.5,
             max_strain: 2e-4,
             frames: None,
+            later: None,
         },
     };
     let p = run_tensile(&mut sim, &spec).unwrap().properties;

@@ -1,0 +1,331 @@
+//! Measured tensile specimens of a target: engineering curves read from CSV files that sit
+//! beside the target (copied unchanged with their provenance), their ISO 6892-1
+//! properties, and the scatter band between them that a simulated curve is compared with.
+
+use crate::experiment::properties::{peak_index, rp02, window_slope, yield_point};
+use crate::run::check::FieldError;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Measured tensile tests of one material, several specimens.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SpecimenCurves {
+    /// Where the data come from.
+    pub source: String,
+    /// CSV files, one per specimen, relative to the target file.
+    pub files: Vec<String>,
+    /// Which columns hold what.
+    pub columns: SpecimenColumns,
+    /// Extensometer strains at which the simulated curve is compared with the band, in
+    /// increasing order, at most the smallest strain any specimen reached before fracture.
+    pub strains: Vec<f64>,
+    /// Widening of the band, as a fraction of the specimens' mean stress at each strain: a
+    /// point counts as inside when `|σ_sim − mean| ≤ half width + tolerance · mean`, and its
+    /// residual is that difference over that allowance (1 at the band's widened edge).
+    pub tolerance: f64,
+    /// Weight of every curve residual (0: reported, not fitted).
+    #[serde(default = "one")]
+    pub weight: f64,
+    /// The specimens as read (filled on load).
+    #[serde(skip)]
+    pub specimens: Vec<Specimen>,
+}
+
+/// Column names of the specimen files.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SpecimenColumns {
+    /// Extensometer strain (dimensionless).
+    pub strain: String,
+    /// Load.
+    pub load: String,
+    /// Newtons per unit of the load column (1000 for kN).
+    pub load_unit_n: f64,
+    /// Original diameter d0, mm (the first data row).
+    pub diameter_mm: String,
+    /// Original gauge length L0, mm (the first data row).
+    pub gauge_length_mm: String,
+    /// Gauge length after fracture Lu, mm (the first data row), for A.
+    #[serde(default)]
+    pub final_length_mm: Option<String>,
+    /// Diameter at the fracture after it, mm (the first data row), for Z.
+    #[serde(default)]
+    pub final_diameter_mm: Option<String>,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+/// One measured specimen.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Specimen {
+    /// The file, as the target names it.
+    pub file: String,
+    /// Original diameter, m.
+    pub diameter_m: f64,
+    /// Original gauge length, m.
+    pub gauge_length_m: f64,
+    /// Extensometer strain of each row.
+    pub strain: Vec<f64>,
+    /// Engineering stress of each row, Pa.
+    pub stress: Vec<f64>,
+    /// Its properties.
+    pub properties: SpecimenProperties,
+}
+
+/// ISO 6892-1 properties of a measured curve (E by regression over 10–50 % of Rm on the
+/// rising branch, the window the tensile experiment uses).
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct SpecimenProperties {
+    /// Young's modulus, Pa.
+    pub youngs_modulus_pa: f64,
+    /// Upper yield strength ReH, Pa (None: no yield point).
+    pub upper_yield_pa: Option<f64>,
+    /// ReL where the curve has a yield point, else Rp0.2, Pa.
+    pub lower_yield_pa: Option<f64>,
+    /// Tensile strength Rm, Pa.
+    pub tensile_strength_pa: f64,
+    /// Plastic extension at maximum force Ag.
+    pub uniform_elongation: f64,
+    /// Elongation after fracture A = (Lu − L0)/L0 (None: no final length given).
+    pub strain_at_break: Option<f64>,
+    /// Reduction of area Z = 1 − (du/d0)² (None: no final diameter given).
+    pub reduction_of_area: Option<f64>,
+}
+
+/// Stress window for E, as fractions of Rm (the tensile experiment's).
+pub const MODULUS_WINDOW: (f64, f64) = (0.1, 0.5);
+
+/// Most rows a specimen file may hold (a tensile test logged at 100 Hz for an hour).
+const MAX_ROWS: usize = 400_000;
+
+impl SpecimenCurves {
+    /// Read and check every file (paths relative to `dir`); errors name the field under
+    /// `tensile.specimens`.
+    pub fn load(&mut self, dir: &Path) -> Result<(), FieldError> {
+        let f = "tensile.specimens";
+        if self.source.trim().is_empty() {
+            return Err(FieldError::new(
+                format!("{f}.source"),
+                "name where the data come from",
+            ));
+        }
+        if self.files.is_empty() || self.files.len() > 100 {
+            return Err(FieldError::new(
+                format!("{f}.files"),
+                format!("give 1 to 100 files, got {}", self.files.len()),
+            ));
+        }
+        crate::run::check::within(
+            &format!("{f}.columns.load_unit_n"),
+            self.columns.load_unit_n,
+            1e-9,
+            1e9,
+        )?;
+        crate::run::check::within(&format!("{f}.tolerance"), self.tolerance, 1e-6, 10.0)?;
+        if !(self.weight >= 0.0 && self.weight.is_finite()) {
+            return Err(FieldError::new(
+                format!("{f}.weight"),
+                format!("must be zero or positive, got {}", self.weight),
+            ));
+        }
+        if self.strains.is_empty() || self.strains.len() > 10_000 {
+            return Err(FieldError::new(
+                format!("{f}.strains"),
+                format!("give 1 to 10000 strains, got {}", self.strains.len()),
+            ));
+        }
+        if self
+            .strains
+            .iter()
+            .any(|s| !(s.is_finite() && *s > 0.0 && *s < 10.0))
+            || self.strains.windows(2).any(|w| w[1] <= w[0])
+        {
+            return Err(FieldError::new(
+                format!("{f}.strains"),
+                "must be positive, below 10 and increasing",
+            ));
+        }
+        self.specimens = self
+            .files
+            .iter()
+            .enumerate()
+            .map(|(i, file)| {
+                read_specimen(&dir.join(file), file, &self.columns)
+                    .map_err(|m| FieldError::new(format!("{f}.files[{i}]"), m))
+            })
+            .collect::<Result<_, _>>()?;
+        let reach = self
+            .specimens
+            .iter()
+            .map(|s| s.strain[peak_or_fracture(s)])
+            .fold(f64::INFINITY, f64::min);
+        if let Some(last) = self.strains.last().filter(|&&l| l > reach) {
+            return Err(FieldError::new(
+                format!("{f}.strains"),
+                format!("{last} lies beyond the smallest strain a specimen reached before fracture ({reach})"),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The band at each of `strains`: (mean, half width) of the specimens' stresses, Pa.
+    pub fn band(&self) -> Vec<(f64, f64)> {
+        self.strains
+            .iter()
+            .map(|&e| {
+                let at: Vec<f64> = self.specimens.iter().map(|s| s.stress_at(e)).collect();
+                let lo = at.iter().cloned().fold(f64::INFINITY, f64::min);
+                let hi = at.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+                (at.iter().sum::<f64>() / at.len() as f64, 0.5 * (hi - lo))
+            })
+            .collect()
+    }
+
+    /// Mean over the specimens of a property (None unless every specimen has it).
+    pub fn mean(&self, pick: impl Fn(&SpecimenProperties) -> Option<f64>) -> Option<f64> {
+        let values: Option<Vec<f64>> = self.specimens.iter().map(|s| pick(&s.properties)).collect();
+        values
+            .filter(|v| !v.is_empty())
+            .map(|v| v.iter().sum::<f64>() / v.len() as f64)
+    }
+}
+
+/// Index of the last row before fracture: the last row at or after the peak whose stress is
+/// still above half of Rm (the files end at or just after fracture).
+fn peak_or_fracture(s: &Specimen) -> usize {
+    let peak = peak_index(&s.stress);
+    let rm = s.stress[peak];
+    (peak..s.stress.len())
+        .take_while(|&k| s.stress[k] > 0.5 * rm)
+        .last()
+        .unwrap_or(peak)
+}
+
+impl Specimen {
+    /// Engineering stress at extensometer strain `e`, Pa: linear between the rows of the
+    /// curve up to fracture, taking the first crossing of `e` (0 past fracture).
+    pub fn stress_at(&self, e: f64) -> f64 {
+        let end = peak_or_fracture(self);
+        for k in 1..=end {
+            let (e0, e1) = (self.strain[k - 1], self.strain[k]);
+            if e0 <= e && e <= e1 && e1 > e0 {
+                let t = (e - e0) / (e1 - e0);
+                return self.stress[k - 1] + t * (self.stress[k] - self.stress[k - 1]);
+            }
+        }
+        if e < self.strain[0] {
+            self.stress[0]
+        } else {
+            0.0
+        }
+    }
+}
+
+/// Read one specimen file: a header row naming the columns, then numbers; the specimen's
+/// dimensions in the first data row.
+fn read_specimen(path: &Path, file: &str, c: &SpecimenColumns) -> Result<Specimen, String> {
+    let text = std::fs::read_to_string(path).map_err(|e| format!("{file}: {e}"))?;
+    let mut lines = text.lines().filter(|l| !l.trim().is_empty());
+    let header: Vec<&str> = lines
+        .next()
+        .ok_or_else(|| format!("{file}: empty"))?
+        .split(',')
+        .map(str::trim)
+        .collect();
+    let column = |name: &str| {
+        header
+            .iter()
+            .position(|h| *h == name)
+            .ok_or_else(|| format!("{file}: no column '{name}'"))
+    };
+    let (strain_col, load_col) = (column(&c.strain)?, column(&c.load)?);
+    let (d0_col, l0_col) = (column(&c.diameter_mm)?, column(&c.gauge_length_mm)?);
+    let lu_col = c.final_length_mm.as_deref().map(column).transpose()?;
+    let du_col = c.final_diameter_mm.as_deref().map(column).transpose()?;
+    let mut rows: Vec<Vec<&str>> = Vec::new();
+    for line in lines {
+        if rows.len() >= MAX_ROWS {
+            return Err(format!("{file}: more than {MAX_ROWS} rows"));
+        }
+        rows.push(line.split(',').map(str::trim).collect());
+    }
+    let number = |row: usize, col: usize| -> Result<f64, String> {
+        let cell = rows[row].get(col).copied().unwrap_or("");
+        cell.parse::<f64>()
+            .ok()
+            .filter(|v| v.is_finite() && v.abs() < 1e12)
+            .ok_or_else(|| {
+                format!(
+                    "{file}: row {}, column '{}': not a finite number: '{cell}'",
+                    row + 2,
+                    header[col]
+                )
+            })
+    };
+    if rows.len() < 10 {
+        return Err(format!(
+            "{file}: {} data rows, need at least 10",
+            rows.len()
+        ));
+    }
+    let size = |col: usize, what: &str| -> Result<f64, String> {
+        let v = number(0, col)?;
+        if v > 0.0 && v < 1e4 {
+            Ok(v * 1e-3)
+        } else {
+            Err(format!("{file}: {what} must be in (0, 10000) mm, got {v}"))
+        }
+    };
+    let d0 = size(d0_col, "the diameter")?;
+    let l0 = size(l0_col, "the gauge length")?;
+    let lu = lu_col.map(|k| size(k, "the final length")).transpose()?;
+    let du = du_col.map(|k| size(k, "the final diameter")).transpose()?;
+    let area = std::f64::consts::PI * d0 * d0 / 4.0;
+    let mut strain = Vec::with_capacity(rows.len());
+    let mut stress = Vec::with_capacity(rows.len());
+    for k in 0..rows.len() {
+        strain.push(number(k, strain_col)?);
+        stress.push(number(k, load_col)? * c.load_unit_n / area);
+    }
+    let peak = peak_index(&stress);
+    let rm = stress[peak];
+    if rm <= 0.0 {
+        return Err(format!("{file}: the load never rises above 0"));
+    }
+    let rising = &(0..=peak).collect::<Vec<usize>>()[..];
+    let e = window_slope(
+        rising,
+        |&k| stress[k],
+        (MODULUS_WINDOW.0 * rm, MODULUS_WINDOW.1 * rm),
+        |&k| strain[k],
+        |&k| stress[k],
+    );
+    if !(e.is_finite() && e > 0.0) {
+        return Err(format!(
+            "{file}: no elastic slope between 10 % and 50 % of Rm"
+        ));
+    }
+    let yield_pt = yield_point(&strain, &stress, peak);
+    let properties = SpecimenProperties {
+        youngs_modulus_pa: e,
+        upper_yield_pa: yield_pt.map(|y| y.0),
+        lower_yield_pa: yield_pt.map(|y| y.1).or(rp02(&strain, &stress, e, peak)),
+        tensile_strength_pa: rm,
+        // The first row at the maximum load: the load cell's resolution (10 N here) makes
+        // a plateau of equal readings at the top, and the force first reaches Fm there.
+        uniform_elongation: strain[stress.iter().position(|&s| s == rm).unwrap_or(peak)] - rm / e,
+        strain_at_break: lu.map(|lu| (lu - l0) / l0),
+        reduction_of_area: du.map(|du| 1.0 - (du / d0).powi(2)),
+    };
+    Ok(Specimen {
+        file: file.to_string(),
+        diameter_m: d0,
+        gauge_length_m: l0,
+        strain,
+        stress,
+        properties,
+    })
+}
