@@ -32,6 +32,10 @@ pub struct BondParams {
     /// the term adds `K_v · (ΣV_i / V)` to the bulk modulus and nothing to shear, which lifts
     /// Poisson's ratio above the pairwise springs' limit.
     pub volumetric_modulus: f64,
+    /// Re-bonding (thesis §4.1.2, idea (b)): an unbonded pair pressed together past this
+    /// overlap, as a fraction of `r_i + r_j`, gets a new unstrained bond at its current
+    /// distance (None: never). The bond store grows without a fixed capacity.
+    pub rebond_overlap: Option<f64>,
 }
 
 /// Yield and hardening of the bond's normal spring, in strains of the rest length so that
@@ -111,6 +115,7 @@ impl Default for BondParams {
             shear_strength: None,
             plasticity: None,
             volumetric_modulus: 0.0,
+            rebond_overlap: None,
         }
     }
 }

@@ -82,6 +82,8 @@ pub struct StepInfo {
     pub bonds_broken: usize,
     /// Whether the contact list was rebuilt at the start of this step.
     pub rebuilt: bool,
+    /// Bonds made in this step by re-bonding.
+    pub bonds_made: usize,
 }
 
 /// A bonded-sphere DEM simulation: the state (particles, bonds, contacts, clock) and its
@@ -513,6 +515,9 @@ impl Simulation {
         };
         let (broken, (potential, in_walls), pp) = pass;
         info.bonds_broken = broken;
+        if let Some(overlap) = self.params.bond.rebond_overlap {
+            info.bonds_made = self.rebond(overlap);
+        }
         if broken > 0 {
             // Newly unbonded pairs must become contact candidates.
             self.neighbours.dirty = true;
@@ -549,6 +554,26 @@ impl Simulation {
             return Err(Diverged { step, reason });
         }
         Ok(info)
+    }
+
+    /// Give every contact candidate pressed together past `overlap` × (r_i + r_j) a new,
+    /// unstrained bond (in the contact list's order, so the same pairs in the same order for
+    /// any thread count); returns how many were made.
+    fn rebond(&mut self, overlap: f64) -> usize {
+        let x = &self.particles.position;
+        let r = &self.particles.radius;
+        let pressed: Vec<(usize, usize)> = self
+            .contacts
+            .pairs
+            .iter()
+            .map(|p| p.map(|v| v as usize))
+            .filter(|&[i, j]| (x[i] - x[j]).length() < (1.0 - overlap) * (r[i] + r[j]))
+            .map(|[i, j]| (i, j))
+            .collect();
+        if !pressed.is_empty() {
+            self.add_bonds(&pressed);
+        }
+        pressed.len()
     }
 
     /// Advance a torque-free free flight analytically over `duration` seconds instead of

@@ -317,6 +317,10 @@ pub struct BondConfig {
     /// Poisson's ratio.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub volumetric_ratio: f64,
+    /// Re-bonding: an unbonded pair pressed together past this overlap, as a fraction of
+    /// r_i + r_j, gets a new unstrained bond (absent: never).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rebond_overlap: Option<f64>,
 }
 
 impl BondConfig {
@@ -701,6 +705,9 @@ impl ExperimentFile {
             b.volumetric_ratio,
             limits::VOLUMETRIC_RATIO,
         )?;
+        if let Some(o) = b.rebond_overlap {
+            within("bond.rebond_overlap", o, 1e-6, 0.5)?;
+        }
         let c = &self.contact;
         if let Some(m) = c.modulus_pa {
             range("contact.modulus_pa", m, limits::MODULUS)?;

@@ -205,6 +205,7 @@ fn interaction_laws(cfg: &ExperimentFile) -> (BondParams, ContactParams) {
         shear_strength: None,
         plasticity: b.plasticity(),
         volumetric_modulus: b.volumetric_ratio * b.micro_modulus_pa,
+        rebond_overlap: b.rebond_overlap,
     };
     let c = &cfg.contact;
     let modulus = c.modulus_pa.unwrap_or(b.micro_modulus_pa);

@@ -319,3 +319,88 @@ fn bonds_added_during_a_run_act_like_bonds_made_at_the_start() {
         );
     }
 }
+
+/// Re-bonding (thesis §4.1.2, idea (b)), where the thesis's own run crashed once its fixed
+/// neighbour lists filled up (§5.3.5): a bonded block squeezed and stretched again and again
+/// breaks its bonds in tension and makes new ones in compression, until its store holds
+/// several times the bonds it started with; nothing has a fixed capacity, the run stays
+/// finite, and 1 and 2 threads agree bit for bit.
+#[test]
+fn a_squeezed_and_stretched_block_rebonds_to_several_times_its_bonds() {
+    let cycle = |threads: usize| {
+        let p = pack(&PackSpec {
+            particles: 250,
+            mean_radius: 1e-3,
+            seed: 3,
+            aspect: [1.0, 1.0, 1.5],
+            ..PackSpec::default()
+        })
+        .unwrap();
+        let particles = Particles::from_spheres(&p.positions, &p.radii, STEEL);
+        let bond = BondParams {
+            max_strain: 0.005,
+            damping_ratio: 0.3,
+            rebond_overlap: Some(5e-4),
+            ..BondParams::default()
+        };
+        let bonds = Bonds::within_search_radius(&particles, &bond, 1.05);
+        let initial = bonds.len();
+        let params = SimParams {
+            bond,
+            contact: Some(ContactParams::default()),
+            local_damping: 0.3,
+            ..SimParams::default()
+        };
+        let mut sim = Simulation::new(particles, bonds, vec![], params).with_pool(pool(threads));
+        let zs: Vec<f64> = sim.particles.position.iter().map(|x| x.z).collect();
+        let (lo, hi) = (
+            zs.iter().cloned().fold(f64::MAX, f64::min),
+            zs.iter().cloned().fold(f64::MIN, f64::max),
+        );
+        for (i, &z) in zs.iter().enumerate() {
+            if z < lo + 2e-3 {
+                sim.set_group(i, 1);
+            } else if z > hi - 2e-3 {
+                sim.set_group(i, 2);
+            }
+        }
+        sim.recompute_time_step();
+        let (mut made, mut broken) = (0, 0);
+        // Each half cycle moves the top clamp by 12 % of the height at 5 m/s.
+        let speed = 5.0;
+        let steps = (0.12 * (hi - lo) / (speed * sim.dt())).ceil() as u64;
+        for round in 0..32 {
+            let sign = if round % 2 == 0 { -1.0 } else { 1.0 };
+            sim.set_group_velocity(2, DVec3::new(0.0, 0.0, sign * speed));
+            for _ in 0..steps {
+                let info = sim.step().expect("re-bonding keeps the run finite");
+                made += info.bonds_made;
+                broken += info.bonds_broken;
+            }
+        }
+        (sim, initial, made, broken)
+    };
+    let (one, initial, made, broken) = cycle(1);
+    let (two, ..) = cycle(2);
+    eprintln!(
+        "re-bonding: {initial} bonds at the start, {made} made, {broken} broken, {} in the store",
+        one.bonds.len()
+    );
+    assert!(
+        one.bonds.len() >= 3 * initial,
+        "{} bonds in the store, started with {initial}",
+        one.bonds.len()
+    );
+    assert_eq!(one.bonds.len(), initial + made);
+    assert!(
+        broken > initial,
+        "bonds must break and be remade ({broken} broke)"
+    );
+    assert_eq!(one.bonds.broken_step, two.bonds.broken_step);
+    for (a, b) in one.particles.position.iter().zip(&two.particles.position) {
+        assert_eq!(
+            a.to_array().map(f64::to_bits),
+            b.to_array().map(f64::to_bits)
+        );
+    }
+}
