@@ -2,7 +2,7 @@
 //! against the bond law's closed form, and a simple cubic lattice bar whose macroscopic curve
 //! is the bond law scaled by the lattice.
 
-use crate::util::{rel, STEEL};
+use crate::util::{bonded, rel, STEEL};
 use demcal::dem::{BondParams, BondPlasticity, Bonds, Particles, SimParams, Simulation};
 use demcal::specimen::lattice::{lattice_positions, LatticeKind};
 use glam::DVec3;
@@ -190,16 +190,14 @@ fn a_plastic_sc_lattice_bar_follows_the_bond_law_scaled_by_the_lattice() {
     let r = 1e-3;
     let (nx, ny, nz) = (3usize, 3usize, 12usize);
     let pos = lattice_positions(LatticeKind::Sc, [nx, ny, nz], r);
-    let particles = Particles::from_spheres(&pos, &vec![r; pos.len()], STEEL);
-    let bond = plastic_bond(law);
-    let bonds = Bonds::within_search_radius(&particles, &bond, 1.05);
-    let params = SimParams {
-        bond,
-        contact: None,
-        local_damping: 0.7,
-        ..SimParams::default()
-    };
-    let mut sim = Simulation::new(particles, bonds, vec![], params);
+    let mut sim = bonded(
+        &pos,
+        &vec![r; pos.len()],
+        plastic_bond(law),
+        1.05,
+        None,
+        0.7,
+    );
     let layer = |z: f64| ((z - r) / (2.0 * r)).round() as usize;
     for i in 0..sim.particles.len() {
         match layer(sim.particles.position[i].z) {

@@ -3,8 +3,8 @@
 //! analytic pressure of a uniform dilatation), and it lifts Poisson's ratio of a random bar
 //! past the pairwise springs' limit.
 
-use crate::util::{bonded, rel, STEEL};
-use demcal::dem::{BondParams, Bonds, Particles, SimParams, Simulation};
+use crate::util::{bonded, rel};
+use demcal::dem::BondParams;
 use demcal::experiment::tensile::{run_tensile, Loading, TensileSpec};
 use demcal::specimen::packing::{pack, PackSpec};
 use demcal::util::Rng;
@@ -39,15 +39,7 @@ fn packed(particles: usize, seed: u64, aspect: [f64; 3]) -> (Vec<DVec3>, Vec<f64
 #[test]
 fn the_volumetric_term_conserves_energy_undamped() {
     let (pos, rad) = packed(600, 11, [1.0, 1.0, 1.0]);
-    let particles = Particles::from_spheres(&pos, &rad, STEEL);
-    let bond = undamped(1e9);
-    let bonds = Bonds::within_search_radius(&particles, &bond, 1.2);
-    let params = SimParams {
-        bond,
-        contact: None,
-        ..SimParams::default()
-    };
-    let mut sim = Simulation::new(particles, bonds, vec![], params);
+    let mut sim = bonded(&pos, &rad, undamped(1e9), 1.2, None, 0.0);
     let mut rng = Rng::new(5);
     for v in sim.particles.velocity.iter_mut() {
         *v = DVec3::new(rng.normal(), rng.normal(), rng.normal()) * 1e-3;
@@ -73,15 +65,7 @@ fn a_uniformly_dilated_block_gives_the_analytic_pressure() {
     let strain = 1e-4;
     let modulus = 2e9;
     let virial = |volumetric: f64| {
-        let particles = Particles::from_spheres(&pos, &rad, STEEL);
-        let bond = undamped(volumetric);
-        let bonds = Bonds::within_search_radius(&particles, &bond, 1.2);
-        let params = SimParams {
-            bond,
-            contact: None,
-            ..SimParams::default()
-        };
-        let mut sim = Simulation::new(particles, bonds, vec![], params);
+        let mut sim = bonded(&pos, &rad, undamped(volumetric), 1.2, None, 0.0);
         for x in sim.particles.position.iter_mut() {
             *x *= 1.0 + strain;
         }
