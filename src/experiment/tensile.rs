@@ -395,16 +395,24 @@ pub fn extract(
             .fold(0.0, f64::max)
     });
     // The moment of fracture: the sample just before the first sudden fall of force at or
-    // after the peak, sudden meaning faster than an elastic unloading at the clamps' pace
-    // (Δσ < −E Δε_clamp; a neck or damage softens far slower); failing that, before the
-    // largest fall.
+    // after the peak that the force never recovers half of, sudden meaning faster than an
+    // elastic unloading at the clamps' pace (Δσ < −E Δε_clamp; a neck or damage softens far
+    // slower; a ductile bar's bonds breaking one by one make short dips that it climbs back
+    // out of); failing that, before the largest fall.
     let fall = |k: usize| curve[k].stress_pa - curve[k + 1].stress_pa;
     let after_peak = peak..curve.len().saturating_sub(1);
+    // Highest stress after each sample.
+    let mut later_max = vec![f64::NEG_INFINITY; curve.len() + 1];
+    for k in (0..curve.len()).rev() {
+        later_max[k] = later_max[k + 1].max(curve[k].stress_pa);
+    }
     let at_fracture = fracture_position_m.and_then(|_| {
         after_peak
             .clone()
             .find(|&k| {
-                e.is_finite() && fall(k) > e * (curve[k + 1].clamp_strain - curve[k].clamp_strain)
+                e.is_finite()
+                    && fall(k) > e * (curve[k + 1].clamp_strain - curve[k].clamp_strain)
+                    && later_max[k + 1] < curve[k].stress_pa - 0.5 * fall(k)
             })
             .or_else(|| after_peak.max_by(|&a, &b| fall(a).total_cmp(&fall(b)).then(b.cmp(&a))))
             .map(|k| &curve[k])
@@ -603,6 +611,10 @@ mod tests {
                 }
             })
             .collect();
+        // A bond breaking after the peak: a sudden dip that the force climbs back out of.
+        let dip = &mut curve[1800];
+        dip.stress_pa *= 0.9;
+        dip.forces_n[0] *= 0.9;
         let mut broken = curve.last().unwrap().clone();
         broken.strain += 1e-4;
         broken.clamp_strain += 1e-4;
@@ -632,7 +644,7 @@ mod tests {
             close(p.uniform_elongation, 0.12 - 750e6 / 2e11, 1e-6),
             "{p:?}"
         );
-        // A: the strain at fracture less the elastic part of the stress there.
+        // A: the strain at fracture (not at the dip) less the elastic part of the stress.
         let at_break = 750e6 - 150e6 * 0.13 / 0.13;
         assert!(
             close(p.strain_at_break.unwrap(), 0.25 - at_break / 2e11, 1e-6),
