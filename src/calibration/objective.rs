@@ -230,14 +230,8 @@ fn curve_stress_at(curve: &Curve, e: f64) -> f64 {
     let (Some(x), Some(y)) = (col("strain"), col("stress_pa")) else {
         return f64::NAN;
     };
-    for w in curve.rows.windows(2) {
-        let (e0, e1) = (w[0][x], w[1][x]);
-        if e0 <= e && e <= e1 && e1 > e0 {
-            let t = (e - e0) / (e1 - e0);
-            return w[0][y] + t * (w[1][y] - w[0][y]);
-        }
-    }
-    0.0
+    crate::experiment::properties::at_first_crossing(curve.rows.iter().map(|r| (r[x], r[y])), e)
+        .unwrap_or(0.0)
 }
 
 /// One residual per band strain of the measured specimens: the simulated stress there

@@ -2,7 +2,9 @@
 //! beside the target (copied unchanged with their provenance), their ISO 6892-1
 //! properties, and the scatter band between them that a simulated curve is compared with.
 
-use crate::experiment::properties::{peak_index, rp02, window_slope, yield_point};
+use crate::experiment::properties::{
+    at_first_crossing, peak_index, rp02, window_slope, yield_point,
+};
 use crate::run::check::FieldError;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -209,18 +211,15 @@ impl Specimen {
     /// curve up to fracture, taking the first crossing of `e` (0 past fracture).
     pub fn stress_at(&self, e: f64) -> f64 {
         let end = peak_or_fracture(self);
-        for k in 1..=end {
-            let (e0, e1) = (self.strain[k - 1], self.strain[k]);
-            if e0 <= e && e <= e1 && e1 > e0 {
-                let t = (e - e0) / (e1 - e0);
-                return self.stress[k - 1] + t * (self.stress[k] - self.stress[k - 1]);
-            }
-        }
-        if e < self.strain[0] {
+        let rows = self.strain[..=end]
+            .iter()
+            .copied()
+            .zip(self.stress.iter().copied());
+        at_first_crossing(rows, e).unwrap_or(if e < self.strain[0] {
             self.stress[0]
         } else {
             0.0
-        }
+        })
     }
 }
 
@@ -295,13 +294,18 @@ fn read_specimen(path: &Path, file: &str, c: &SpecimenColumns) -> Result<Specime
     if rm <= 0.0 {
         return Err(format!("{file}: the load never rises above 0"));
     }
-    let rising = &(0..=peak).collect::<Vec<usize>>()[..];
+    let rising: Vec<(f64, f64)> = strain
+        .iter()
+        .copied()
+        .zip(stress.iter().copied())
+        .take(peak + 1)
+        .collect();
     let e = window_slope(
-        rising,
-        |&k| stress[k],
+        &rising,
+        |p| p.1,
         (MODULUS_WINDOW.0 * rm, MODULUS_WINDOW.1 * rm),
-        |&k| strain[k],
-        |&k| stress[k],
+        |p| p.0,
+        |p| p.1,
     );
     if !(e.is_finite() && e > 0.0) {
         return Err(format!(

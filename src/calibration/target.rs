@@ -565,7 +565,7 @@ impl Target {
             return Ok(());
         };
         curves.load(dir)?;
-        let curves = t.specimens.clone().expect("just loaded");
+        let curves = t.specimens.take().expect("just loaded");
         type Pick = fn(&super::specimens::SpecimenProperties) -> Option<f64>;
         let fill: [(&mut Option<Quantity>, Pick); 7] = [
             (&mut t.youngs_modulus_pa, |p| Some(p.youngs_modulus_pa)),
@@ -583,6 +583,7 @@ impl Target {
                 }
             }
         }
+        t.specimens = Some(curves);
         Ok(())
     }
 

@@ -19,6 +19,21 @@ pub fn linear_fit(x: &[f64], y: &[f64]) -> Option<(f64, f64)> {
     Some((slope, my - slope * mx))
 }
 
+/// `y` at the first crossing of `x = at` by the polyline through `points` (x, y), linear
+/// between its two points; None when the polyline never reaches `at`.
+pub fn at_first_crossing(points: impl IntoIterator<Item = (f64, f64)>, at: f64) -> Option<f64> {
+    let mut points = points.into_iter();
+    let mut last = points.next()?;
+    for p in points {
+        if last.0 <= at && at <= p.0 && p.0 > last.0 {
+            let t = (at - last.0) / (p.0 - last.0);
+            return Some(last.1 + t * (p.1 - last.1));
+        }
+        last = p;
+    }
+    None
+}
+
 /// Index of the largest of `values` (the last of equal ones; 0 when empty): the peak of a
 /// recorded curve.
 pub fn peak_index(values: &[f64]) -> usize {

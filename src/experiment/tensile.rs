@@ -514,6 +514,22 @@ mod tests {
             .is_nan());
     }
 
+    /// A sample at extensometer and clamp strain `strain` and stress `stress` on a 10 mm²
+    /// section, with lateral strain `−ν strain`.
+    fn sample(k: usize, strain: f64, stress: f64, nu: f64, neck: f64) -> TensileSample {
+        TensileSample {
+            time_s: k as f64,
+            clamp_displacement_m: 0.0,
+            clamp_strain: strain,
+            strain,
+            lateral_strain: -nu * strain,
+            forces_n: vec![stress * 1e-5],
+            stress_pa: stress,
+            broken_bonds: 0,
+            neck_area_ratio: neck,
+        }
+    }
+
     /// An elastic–brittle curve: stress E·ε up to Rm at ε = 1e-3, then, after fracture,
     /// the force falls to a tenth in one sample while the extensometer either opens (the
     /// crack lies between its marks) or springs back (the crack lies outside them).
@@ -522,17 +538,7 @@ mod tests {
         let mut curve: Vec<TensileSample> = (0..=10)
             .map(|k| {
                 let strain = 1e-4 * k as f64;
-                TensileSample {
-                    time_s: k as f64,
-                    clamp_displacement_m: 0.0,
-                    clamp_strain: strain,
-                    strain,
-                    lateral_strain: -0.2 * strain,
-                    forces_n: vec![e * strain * 1e-5],
-                    stress_pa: e * strain,
-                    broken_bonds: 0,
-                    neck_area_ratio: 1.0,
-                }
+                sample(k, strain, e * strain, 0.2, 1.0)
             })
             .collect();
         let mut broken = curve[10].clone();
@@ -593,22 +599,12 @@ mod tests {
         let mut curve: Vec<TensileSample> = (0..=2500)
             .map(|k| {
                 let strain = 1e-4 * k as f64;
-                let stress = stress_at(strain);
-                TensileSample {
-                    time_s: k as f64,
-                    clamp_displacement_m: 0.0,
-                    clamp_strain: strain,
-                    strain,
-                    lateral_strain: -0.3 * strain,
-                    forces_n: vec![stress * 1e-5],
-                    stress_pa: stress,
-                    broken_bonds: 0,
-                    neck_area_ratio: if strain > 0.12 {
-                        1.0 - 0.5 * (strain - 0.12) / 0.13
-                    } else {
-                        1.0 - strain
-                    },
-                }
+                let neck = if strain > 0.12 {
+                    1.0 - 0.5 * (strain - 0.12) / 0.13
+                } else {
+                    1.0 - strain
+                };
+                sample(k, strain, stress_at(strain), 0.3, neck)
             })
             .collect();
         // A bond breaking after the peak: a sudden dip that the force climbs back out of.
