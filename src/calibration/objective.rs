@@ -320,25 +320,17 @@ impl Objective {
             if let (Experiment::Drop(d), Some(rebound)) = (&mut cfg.experiment, &target.rebound) {
                 match rebound.form() {
                     Rebound::Curve(points) => {
-                        let fastest = points
+                        // One drop per point, from the height that gives its impact speed:
+                        // successive bounces of one drop span only a few per cent in speed.
+                        d.heights_mm = points
                             .iter()
-                            .map(|p| p.impact_speed_m_per_s)
-                            .fold(0.0, f64::max);
-                        let slowest = points
-                            .iter()
-                            .map(|p| p.impact_speed_m_per_s)
-                            .fold(f64::INFINITY, f64::min);
-                        let e_low = points.iter().map(|p| p.restitution).fold(1.0, f64::min);
-                        d.height_mm = fastest * fastest / (2.0 * DROP_GRAVITY) * 1e3;
-                        // Enough bounces to arrive slower than the slowest point.
-                        let needed = if slowest < fastest && e_low < 1.0 {
-                            ((slowest / fastest).ln() / e_low.ln()).ceil() as usize + 1
-                        } else {
-                            1
-                        };
-                        d.bounces = d.bounces.max(needed).min(20);
+                            .map(|p| drop_height_mm(p.impact_speed_m_per_s))
+                            .collect();
+                        d.height_mm = 0.0;
+                        d.bounces = 1;
                     }
                     Rebound::Apexes(h0, apexes) => {
+                        d.heights_mm.clear();
                         d.height_mm = h0 * 1e3;
                         d.bounces = apexes.len();
                     }
@@ -538,6 +530,12 @@ impl Objective {
         }
         Ok(())
     }
+}
+
+/// The drop height of the lowest point, mm, at which a body falling from rest meets the
+/// floor at `speed` m/s.
+fn drop_height_mm(speed: f64) -> f64 {
+    speed * speed / (2.0 * DROP_GRAVITY) * 1e3
 }
 
 /// `v` moved strictly inside the bounds of `p`, by a thousandth of the range measured on the

@@ -1,7 +1,7 @@
 //! Target materials (`targets/*.json`): what the calibrated model must reproduce, with the
 //! source of every number. Validated on load; every error names the file and the field.
 
-use crate::run::check::{positive, FieldError};
+use crate::run::check::{positive, within, FieldError};
 use crate::run::{ConfigError, ExperimentKind, Property};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -416,6 +416,10 @@ pub struct ReboundTarget {
     pub weight: f64,
 }
 
+/// The fastest impact a rebound curve may ask for, m/s: a fall from the drop test's
+/// highest drop (1 km).
+const MAX_DROP_SPEED: f64 = 140.0;
+
 fn rebound_tolerance() -> f64 {
     0.02
 }
@@ -707,11 +711,31 @@ impl Target {
                     if points.is_empty() {
                         return Err(FieldError::new("rebound.curve", "has no points"));
                     }
+                    if points.len() > crate::run::file::MAX_HEIGHTS {
+                        return Err(FieldError::new(
+                            "rebound.curve",
+                            format!(
+                                "has {} points; at most {} (one drop each)",
+                                points.len(),
+                                crate::run::file::MAX_HEIGHTS
+                            ),
+                        ));
+                    }
                     for (i, p) in points.iter().enumerate() {
-                        positive(
-                            &format!("rebound.curve[{i}].impact_speed_m_per_s"),
-                            p.impact_speed_m_per_s,
-                        )?;
+                        let field = format!("rebound.curve[{i}].impact_speed_m_per_s");
+                        let v = p.impact_speed_m_per_s;
+                        positive(&field, v)?;
+                        // Each point is a drop from v²/2g; the drop test stops at 1 km.
+                        within(&field, v, 0.0, MAX_DROP_SPEED)?;
+                        if i > 0 && v <= points[i - 1].impact_speed_m_per_s {
+                            return Err(FieldError::new(
+                                field,
+                                format!(
+                                    "impact speeds must increase, without repeats: {} then {v}",
+                                    points[i - 1].impact_speed_m_per_s
+                                ),
+                            ));
+                        }
                         restitution(&format!("rebound.curve[{i}].restitution"), p.restitution)?;
                     }
                 }

@@ -79,6 +79,44 @@ pub struct DropResult {
     pub steps: u64,
     /// Simulated time covered analytically, s.
     pub skipped_s: f64,
+    /// Time step used, s.
+    pub time_step_s: f64,
+}
+
+impl DropResult {
+    /// Drops from several heights as one result: their bounces in the order of the drops,
+    /// the first drop's height and curve, steps and skipped time summed.
+    pub fn joined(drops: Vec<DropResult>) -> DropResult {
+        let mut drops = drops.into_iter();
+        let mut all = drops.next().expect("at least one drop");
+        for d in drops {
+            all.apex_heights_m.extend(d.apex_heights_m);
+            all.restitution.extend(d.restitution);
+            all.impact_speeds_m_per_s.extend(d.impact_speeds_m_per_s);
+            all.rebound_speeds_m_per_s.extend(d.rebound_speeds_m_per_s);
+            all.ringing_energy_share.extend(d.ringing_energy_share);
+            all.steps += d.steps;
+            all.skipped_s += d.skipped_s;
+        }
+        all
+    }
+}
+
+/// Steps over the half period of a lone sphere's floor contact.
+const CONTACT_STEPS: f64 = 100.0;
+
+/// The stability bound leaves a lone sphere's floor contact about four steps; its
+/// restitution then depends on where in a step the contact begins. ω_max bounds that
+/// contact's frequency: shorten the step of a one-sphere simulation so that the contact's
+/// half period takes `CONTACT_STEPS`. (A bonded body's contact lasts thousands of steps
+/// already.)
+pub(crate) fn resolve_lone_contact(sim: &mut Simulation) {
+    if sim.particles.len() == 1 {
+        let resolved = std::f64::consts::PI / sim.time_step().omega_max / CONTACT_STEPS;
+        if resolved < sim.dt() {
+            sim.set_time_step(resolved);
+        }
+    }
 }
 
 /// Steps between internal-energy checks, and how many checks make "recent".
@@ -139,6 +177,7 @@ pub fn run_drop(
     height: f64,
     spec: &DropSpec,
 ) -> Result<DropResult, Diverged> {
+    resolve_lone_contact(sim);
     let gap0 = lowest_gap(sim);
     let lift = DVec3::new(0.0, 0.0, height - gap0);
     sim.drift_rigidly(lift, DVec3::ZERO, 0.0);
@@ -157,6 +196,7 @@ pub fn run_drop(
         curve: vec![(sim.time(), height)],
         steps: 0,
         skipped_s: 0.0,
+        time_step_s: sim.dt(),
     };
     sim.track_energy(true);
     let mut in_contact = false;

@@ -8,7 +8,7 @@
 //! The impact lies in the x–z plane: the body moves along +x and −z; the floor is z = 0
 //! (wall 0 of the simulation). Spin is positive in the sense of rolling along +x (+y).
 
-use super::drop::lowest_gap;
+use super::drop::{lowest_gap, resolve_lone_contact};
 use crate::dem::{Diverged, Simulation};
 use glam::DVec3;
 use serde::Serialize;
@@ -62,9 +62,6 @@ pub struct ObliqueResult {
     pub time_step_s: f64,
 }
 
-/// Steps over the half period of a lone sphere's floor contact.
-const CONTACT_STEPS: f64 = 100.0;
-
 /// Why an oblique impact gave no result.
 #[derive(Debug, thiserror::Error)]
 pub enum ObliqueError {
@@ -87,16 +84,7 @@ pub fn run_oblique(
     sim: &mut Simulation,
     spec: &ObliqueSpec,
 ) -> Result<ObliqueResult, ObliqueError> {
-    // The stability bound leaves a lone sphere's floor contact about four steps; its
-    // restitution then depends on where in a step the contact begins. ω_max bounds that
-    // contact's frequency: resolve its half period with CONTACT_STEPS steps. (A bonded
-    // body's contact lasts thousands of steps already.)
-    if sim.particles.len() == 1 {
-        let resolved = std::f64::consts::PI / sim.time_step().omega_max / CONTACT_STEPS;
-        if resolved < sim.dt() {
-            sim.set_time_step(resolved);
-        }
-    }
+    resolve_lone_contact(sim);
     let gap = spec.start_gap * sim.particles.mean_radius();
     let (sin, cos) = spec.angle_deg.to_radians().sin_cos();
     let v_in = DVec3::new(spec.speed * sin, 0.0, -spec.speed * cos);

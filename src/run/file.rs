@@ -515,8 +515,14 @@ pub struct ShearConfig {
 #[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct DropConfig {
-    /// Drop height of the lowest point, mm.
+    /// Drop height of the lowest point, mm (one drop; with `heights_mm`, leave it out).
+    #[serde(default)]
     pub height_mm: f64,
+    /// Drop heights of the lowest point, mm, for restitution against impact speed: one fresh
+    /// body per height, the drops side by side on the worker's threads, their bounces
+    /// reported in the order of the heights.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub heights_mm: Vec<f64>,
     /// Bounces to record.
     #[serde(default = "bounces")]
     pub bounces: usize,
@@ -551,6 +557,15 @@ fn oblique_max_steps() -> u64 {
 
 /// The most angles an oblique impact file may list.
 pub const MAX_ANGLES: usize = 1000;
+
+/// The most drop heights a drop test file may list.
+pub const MAX_HEIGHTS: usize = 1000;
+
+/// The highest drop, mm (1 km: beyond it air, not the contact, decides the impact).
+pub const MAX_HEIGHT_MM: f64 = 1e6;
+
+/// The most bounces a drop test may record.
+pub const MAX_BOUNCES: usize = 1000;
 
 /// The most replicas a file may ask for.
 pub const MAX_REPLICAS: usize = 1000;
@@ -789,8 +804,32 @@ impl ExperimentFile {
                 )?;
             }
             Experiment::Drop(d) => {
-                positive("drop.height_mm", d.height_mm)?;
-                at_least("drop.bounces", d.bounces as u64, 1)?;
+                if d.heights_mm.is_empty() {
+                    positive("drop.height_mm", d.height_mm)?;
+                    within("drop.height_mm", d.height_mm, 0.0, MAX_HEIGHT_MM)?;
+                } else {
+                    if d.height_mm != 0.0 {
+                        return Err(FieldError::new(
+                            "drop.height_mm",
+                            "give height_mm (one drop) or heights_mm (several), not both",
+                        ));
+                    }
+                    let field = "drop.heights_mm";
+                    if d.heights_mm.len() > MAX_HEIGHTS {
+                        return Err(FieldError::new(
+                            field,
+                            format!(
+                                "give 1 to {MAX_HEIGHTS} heights, got {}",
+                                d.heights_mm.len()
+                            ),
+                        ));
+                    }
+                    for &h in &d.heights_mm {
+                        positive(field, h)?;
+                        within(field, h, 0.0, MAX_HEIGHT_MM)?;
+                    }
+                }
+                within("drop.bounces", d.bounces as f64, 1.0, MAX_BOUNCES as f64)?;
             }
             Experiment::Oblique(o) => {
                 // Beyond the speed of sound in steel an impact is no longer a rebound.

@@ -12,7 +12,7 @@ pub use measured::{Measured, Property};
 use crate::dem::{
     BondParams, Bonds, ContactLaw, ContactParams, Particles, SimParams, Simulation, Wall,
 };
-use crate::experiment::drop::{run_drop, DropSpec};
+use crate::experiment::drop::{run_drop, DropResult, DropSpec};
 use crate::experiment::oblique::{run_oblique, ObliqueResult, ObliqueSpec};
 use crate::experiment::shear::{run_shear, ShearSpec};
 use crate::experiment::tensile::{run_tensile, sensor_heights, Loading, TensileSpec};
@@ -285,7 +285,7 @@ fn run_replica(
             });
     // Experiments step one at a time; running them inside the pool keeps each step from
     // waking the pool's threads anew.
-    // The oblique impact may refine the step of its bodies (a lone sphere's contact).
+    // The impact tests may refine the step of a lone sphere (its floor contact).
     let mut time_step = sim.dt();
     let (measured, steps, curve) = match &cfg.experiment {
         Experiment::Drop(d) => {
@@ -293,12 +293,23 @@ fn run_replica(
                 gravity: DROP_GRAVITY,
                 bounces: d.bounces,
                 skip_flight: d.skip_flight,
-                frames,
                 ..DropSpec::default()
             };
-            let r = pool
-                .install(|| run_drop(&mut sim, d.height_mm * 1e-3, &spec))
-                .map_err(|e| e.to_string())?;
+            let r = if d.heights_mm.is_empty() {
+                let spec = DropSpec { frames, ..spec };
+                pool.install(|| run_drop(&mut sim, d.height_mm * 1e-3, &spec))
+            } else {
+                // One fresh body per height, side by side; ParaView frames would mix them.
+                pool.install(|| {
+                    d.heights_mm
+                        .par_iter()
+                        .map(|&h| run_drop(&mut make_sim(), h * 1e-3, &spec))
+                        .collect::<Result<Vec<_>, _>>()
+                })
+                .map(DropResult::joined)
+            }
+            .map_err(|e| e.to_string())?;
+            time_step = r.time_step_s;
             let curve = Curve {
                 columns: vec!["time_s".into(), "height_m".into()],
                 rows: r.curve.iter().map(|(t, h)| vec![*t, *h]).collect(),

@@ -212,6 +212,20 @@ fn oblique_target(points: &str, speed: &str) -> String {
     )
 }
 
+/// A target with a rebound curve of `[speed, restitution]` pairs (a JSON list).
+fn rebound_curve_target(pairs: &str) -> String {
+    let pairs: Vec<[f64; 2]> = serde_json::from_str(pairs).unwrap();
+    let points: Vec<String> = pairs
+        .iter()
+        .map(|[v, e]| format!(r#"{{"impact_speed_m_per_s":{v},"restitution":{e}}}"#))
+        .collect();
+    format!(
+        r#"{{"material":"m","source":"s","density_kg_per_m3":2500,
+            "rebound":{{"source":"s","curve":[{}]}}}}"#,
+        points.join(",")
+    )
+}
+
 #[test]
 fn bad_targets_and_studies_are_one_line_errors_and_create_no_study() {
     let dir = tempfile::tempdir().unwrap();
@@ -264,6 +278,33 @@ fn bad_targets_and_studies_are_one_line_errors_and_create_no_study() {
             "still.json",
             &oblique_target("[[30, 0.7]]", "0"),
             "oblique.speed_m_per_s",
+        ),
+        // Rebound curves (one drop per point): unsorted or repeated speeds, a speed of 0,
+        // no points, a speed beyond a fall of 1 km.
+        (
+            "slower.json",
+            &rebound_curve_target("[[1.0, 0.9], [0.5, 0.9]]"),
+            "rebound.curve[1].impact_speed_m_per_s",
+        ),
+        (
+            "same-speed.json",
+            &rebound_curve_target("[[1.0, 0.9], [1.0, 0.8]]"),
+            "rebound.curve[1].impact_speed_m_per_s",
+        ),
+        (
+            "resting.json",
+            &rebound_curve_target("[[0.0, 0.9]]"),
+            "rebound.curve[0].impact_speed_m_per_s",
+        ),
+        (
+            "no-points.json",
+            &rebound_curve_target("[]"),
+            "rebound.curve",
+        ),
+        (
+            "meteor.json",
+            &rebound_curve_target("[[1e4, 0.5]]"),
+            "rebound.curve[0].impact_speed_m_per_s",
         ),
     ];
     // Measured specimens: a missing file, a column not in the file, a comparison strain
@@ -630,13 +671,18 @@ bounces = 3
 }
 
 #[test]
-fn a_synthetic_rebound_curve_is_fitted_by_the_viscoelastic_floor() {
+fn a_synthetic_rebound_curve_over_ten_times_in_speed_is_fitted_by_the_viscoelastic_floor() {
     const TRUE_TIME: f64 = 1e-6;
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let placeholder = Target::parse(
         r#"{"material":"synthetic","source":"simulated","density_kg_per_m3":7850,
-            "rebound":{"source":"simulated","curve":[{"impact_speed_m_per_s":0.63,"restitution":0.9}]}}"#,
+            "rebound":{"source":"simulated","curve":[
+                {"impact_speed_m_per_s":0.3,"restitution":0.9},
+                {"impact_speed_m_per_s":0.6,"restitution":0.9},
+                {"impact_speed_m_per_s":1.2,"restitution":0.9},
+                {"impact_speed_m_per_s":2.0,"restitution":0.9},
+                {"impact_speed_m_per_s":3.0,"restitution":0.9}]}}"#,
         Path::new("synthetic.json"),
     )
     .unwrap();
@@ -652,6 +698,17 @@ fn a_synthetic_rebound_curve_is_fitted_by_the_viscoelastic_floor() {
     let obj = Objective::prepare(study, placeholder, &study_path, &pool).unwrap();
     let t = obj.run(&[TRUE_TIME], &pool).unwrap();
     let drop = t.metrics.drop.as_ref().unwrap();
+    // One drop per point: the curve spans 10× in impact speed, and the viscoelastic floor
+    // loses more at speed (1 − e grows as v^(1/5)).
+    let speeds = &drop.impact_speeds_m_per_s;
+    assert_eq!(speeds.len(), 5, "{speeds:?}");
+    assert!(speeds[4] / speeds[0] >= 9.99, "{speeds:?}");
+    assert!(
+        drop.restitution.windows(2).all(|w| w[1] < w[0]),
+        "e(v) falls: {:?}",
+        drop.restitution
+    );
+    println!("v {speeds:?}\ne {:?}", drop.restitution);
     let e: Vec<serde_json::Value> = drop.restitution.iter().map(|x| (*x).into()).collect();
     let v: Vec<serde_json::Value> = drop
         .impact_speeds_m_per_s

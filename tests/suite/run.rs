@@ -275,6 +275,21 @@ fn bad_experiment_files_name_the_file_and_field() {
             ),
             "specimen.shape",
         ),
+        // Drops: a height of 0 in a list, one height and a list, a fall of over 1 km, more
+        // bounces than the limit.
+        (
+            single_sphere_drop("heights_mm = [10.0, 0.0]"),
+            "drop.heights_mm",
+        ),
+        (
+            single_sphere_drop("height_mm = 5.0\nheights_mm = [10.0]"),
+            "drop.height_mm",
+        ),
+        (single_sphere_drop("height_mm = 2e6"), "drop.height_mm"),
+        (
+            single_sphere_drop("height_mm = 5.0\nbounces = 100000"),
+            "drop.bounces",
+        ),
         // One particle makes a sphere, nothing else; a stiffness ratio out of range.
         (
             TENSILE.replace("particles = 1500\nmean_radius_mm = 0.3", "particles = 1"),
@@ -499,6 +514,29 @@ fn an_oblique_impact_file_measures_each_angle_and_slides_as_theory_says_at_large
     }
 }
 
+/// One Hertzian sphere dropped on the floor, with these `[drop]` settings.
+fn single_sphere_drop(drop: &str) -> String {
+    format!(
+        r#"
+experiment = "drop"
+[specimen]
+particles = 1
+shape = "sphere"
+dims = {{ radius_mm = 1.5 }}
+[bond]
+search_radius = 1.2
+micro_modulus_pa = 2.1e11
+max_strain = 0.01
+[contact]
+law = "hertz"
+modulus_pa = 7e10
+viscoelastic_time_s = 1e-7
+[drop]
+{drop}
+"#
+    )
+}
+
 /// One sphere (`particles = 1`) of radius 2.5 mm at 3.9 m/s, friction 0.1, at `angles`.
 fn single_sphere_oblique(angles: &str, extra_contact: &str) -> String {
     format!(
@@ -551,4 +589,39 @@ fn one_sphere_specimens_impact_as_rigid_body_theory_says_and_take_their_stiffnes
         (soft_10 - stiff_10).abs() > 0.02,
         "e_t at 10°: {soft_10} and {stiff_10}"
     );
+}
+
+#[test]
+fn drops_from_several_heights_give_the_viscoelastic_fifth_root_law_on_any_thread_count() {
+    // Heights 1, 10, 100 mm: impact speeds √10 apart, over 10× in all. A lone viscoelastic
+    // Hertz sphere loses 1 − e ∝ v^{1/5} (Brilliantov et al. 1996), so each step in speed
+    // raises the loss by 10^{1/10}; each drop is one fresh sphere, so the order of the
+    // drops on the threads changes nothing.
+    let text = single_sphere_drop("heights_mm = [1.0, 10.0, 100.0]\nbounces = 1");
+    let (_d, _run, one) = run_experiment_with(&text, &["--threads", "1"]);
+    let (_d2, _run2, two) = run_experiment_with(&text, &["--threads", "2"]);
+    assert_eq!(one["replicas"], two["replicas"], "1 and 2 threads differ");
+    let drop = &one;
+    let series = |key: &str| -> Vec<f64> {
+        drop[key]
+            .as_array()
+            .unwrap_or_else(|| panic!("{key} in {drop}"))
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect()
+    };
+    let (v, e) = (series("impact_speeds_m_per_s"), series("restitution"));
+    println!("v {v:?}, e {e:?}");
+    for (vi, h) in v.iter().zip([1e-3f64, 1e-2, 1e-1]) {
+        let expect = (2.0 * 9.81 * h).sqrt();
+        assert!((vi - expect).abs() < 1e-3 * expect, "{vi} vs {expect}");
+    }
+    for w in e.windows(2) {
+        let ratio = (1.0 - w[1]) / (1.0 - w[0]);
+        assert!(
+            (ratio / 10f64.powf(0.1) - 1.0).abs() < 0.02,
+            "loss ratio {ratio}, expected 10^(1/10) = {}",
+            10f64.powf(0.1)
+        );
+    }
 }
