@@ -127,6 +127,11 @@ fn trial_value(t: &TrialRow) -> Value {
         "error": t.error,
         "youngs_modulus_pa": metrics["tensile"]["youngs_modulus_pa"],
         "tensile_strength_pa": metrics["tensile"]["tensile_strength_pa"],
+        "largest_residual": t
+            .residuals_json
+            .as_deref()
+            .and_then(super::orchestrator::StoredResiduals::parse)
+            .map(|r| r.values.iter().fold(0.0f64, |m, v| m.max(v.abs()))),
         "restitution": metrics["drop"]["restitution"].as_array().map(|a| {
             a.iter().filter_map(Value::as_f64).map(|e| format!("{e:.4}")).collect::<Vec<_>>().join(" ")
         }),
@@ -175,6 +180,7 @@ pub fn trials(db: &Path, study: &str, best: bool, format: Format) -> Result<Stri
             "youngs_modulus_pa",
             "restitution",
             "cost",
+            "largest_residual",
             "seconds",
             "error",
         ]);

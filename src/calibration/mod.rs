@@ -460,6 +460,16 @@ fn drive(
                 10 * o.max_trials as u64,
             )
             .map(|(best, reason)| (best, reason, None)),
+            Method::DesignLm => optimise::design_then_lm(
+                &evaluator,
+                u0.clone(),
+                o.design_size(space.len()),
+                o.starts.unwrap_or(1),
+                o.stop_at,
+                o.stagnation,
+                o.max_trials as u64,
+            )
+            .map(|r| (r.best, r.reason, r.jacobian)),
         })
         .join()
         .unwrap_or_else(|_| Err("the optimiser panicked".into()))

@@ -219,6 +219,8 @@ pub struct LevenbergMarquardt {
     pub stop_at: f64,
     /// Stop when an accepted step lowers the cost by less than this fraction.
     pub stagnation: f64,
+    /// Iterations run before this solver started (its trials are numbered after them).
+    pub first_iteration: u64,
     residuals: DVector<f64>,
     stop: Option<StopReason>,
 }
@@ -230,6 +232,7 @@ impl LevenbergMarquardt {
             lambda: 1e-3,
             stop_at,
             stagnation,
+            first_iteration: 0,
             residuals: DVector::zeros(0),
             stop: None,
         }
@@ -252,8 +255,9 @@ impl<E: Evaluate> Solver<TrialProblem<'_, E>, LmState> for LevenbergMarquardt {
     ) -> Result<(LmState, Option<KV>), Error> {
         let ev = problem.problem.as_ref().expect("problem").ev;
         let u = state.get_param().expect("start").clone();
+        let at = self.first_iteration;
         let start = ev
-            .evaluate(&[(u.as_slice().to_vec(), TrialRole::Start)], 0)
+            .evaluate(&[(u.as_slice().to_vec(), TrialRole::Start)], at)
             .map_err(to_argmin)?;
         let r = match &start[0].residuals {
             Ok(r) => DVector::from_vec(r.clone()),
@@ -267,8 +271,11 @@ impl<E: Evaluate> Solver<TrialProblem<'_, E>, LmState> for LevenbergMarquardt {
         self.residuals = r.clone();
         let mut state = state.cost(cost).residuals(r.clone());
         if cost.sqrt() > self.stop_at {
-            let j = jacobian(ev, u.as_slice(), r.as_slice(), 0).map_err(to_argmin)?;
-            state = state.jacobian(j);
+            match jacobian(ev, u.as_slice(), r.as_slice(), at) {
+                Ok(j) => state = state.jacobian(j),
+                Err(Halt::Budget) => self.stop = Some(StopReason::BudgetExhausted),
+                Err(h) => return Err(to_argmin(h)),
+            }
         } else {
             self.stop = Some(StopReason::TargetMetAtStart);
         }
@@ -281,7 +288,7 @@ impl<E: Evaluate> Solver<TrialProblem<'_, E>, LmState> for LevenbergMarquardt {
         mut state: LmState,
     ) -> Result<(LmState, Option<KV>), Error> {
         let ev = problem.problem.as_ref().expect("problem").ev;
-        let iteration = state.get_iter() + 1;
+        let iteration = self.first_iteration + state.get_iter() + 1;
         let u = state.get_param().expect("param").clone();
         let j = state.take_jacobian().expect("jacobian");
         let r = self.residuals.clone();
@@ -397,7 +404,23 @@ pub fn levenberg_marquardt<E: Evaluate>(
     stagnation: f64,
     max_iters: u64,
 ) -> Result<Outcome, String> {
-    let solver = LevenbergMarquardt::new(stop_at, stagnation);
+    levenberg_marquardt_after(ev, u0, stop_at, stagnation, max_iters, 0).map(|(o, _)| o)
+}
+
+/// Levenberg–Marquardt from `u0`, its trials numbered from iteration `first_iteration`;
+/// also returns the last iteration it ran.
+fn levenberg_marquardt_after<E: Evaluate>(
+    ev: &E,
+    u0: Vec<f64>,
+    stop_at: f64,
+    stagnation: f64,
+    max_iters: u64,
+    first_iteration: u64,
+) -> Result<(Outcome, u64), String> {
+    let solver = LevenbergMarquardt {
+        first_iteration,
+        ..LevenbergMarquardt::new(stop_at, stagnation)
+    };
     let res = Executor::new(TrialProblem::new(ev), solver)
         .configure(|s| s.param(DVector::from_vec(u0)).max_iters(max_iters))
         .timer(false)
@@ -409,18 +432,142 @@ pub fn levenberg_marquardt<E: Evaluate>(
             });
             let best = r.state.get_param().expect("param").as_slice().to_vec();
             let jac = r.state.take_jacobian();
-            Ok(Outcome {
-                best,
-                cost: r.state.get_cost(),
-                jacobian: jac,
-                reason,
-            })
+            let last = first_iteration + r.state.get_iter();
+            Ok((
+                Outcome {
+                    best,
+                    cost: r.state.get_cost(),
+                    jacobian: jac,
+                    reason,
+                },
+                last,
+            ))
         }
         Err(e) => match e.downcast_ref::<Halt>() {
             Some(Halt::Budget) => Err("trial budget spent before the start point was done".into()),
             _ => Err(e.to_string()),
         },
     }
+}
+
+/// Seed of the space-filling design: fixed, so that a resumed study asks for the same
+/// points and finds them in the store.
+const DESIGN_SEED: u64 = 0x5EED_DE51_6E00_0001;
+
+/// A Latin hypercube of `n` points in `p` dimensions, in the unit cube's interior: each
+/// coordinate takes each of the `n` strata once, at a jittered place inside the middle 80 %
+/// of its stratum (so that no point sits on a bound, where the unbounded map is flat). Of
+/// `CANDIDATES` random hypercubes, the one whose closest two points are farthest apart.
+pub fn latin_hypercube(n: usize, p: usize, seed: u64) -> Vec<Vec<f64>> {
+    const CANDIDATES: usize = 32;
+    let mut rng = crate::util::Rng::new(seed);
+    let mut best: (f64, Vec<Vec<f64>>) = (f64::NEG_INFINITY, Vec::new());
+    for _ in 0..CANDIDATES {
+        let mut points = vec![vec![0.0; p]; n];
+        for k in 0..p {
+            let mut strata: Vec<usize> = (0..n).collect();
+            // Fisher–Yates.
+            for i in (1..n).rev() {
+                let j = (rng.next_u64() % (i as u64 + 1)) as usize;
+                strata.swap(i, j);
+            }
+            for (point, stratum) in points.iter_mut().zip(strata) {
+                point[k] = (stratum as f64 + 0.1 + 0.8 * rng.uniform()) / n as f64;
+            }
+        }
+        let closest = (0..n)
+            .flat_map(|i| (i + 1..n).map(move |j| (i, j)))
+            .map(|(i, j)| {
+                points[i]
+                    .iter()
+                    .zip(&points[j])
+                    .map(|(a, b)| (a - b) * (a - b))
+                    .sum::<f64>()
+            })
+            .fold(f64::INFINITY, f64::min);
+        if closest > best.0 {
+            best = (closest, points);
+        }
+    }
+    best.1
+}
+
+/// The space-filling first stage, then Levenberg–Marquardt from its best points: the start
+/// point and `design` Latin-hypercube points over the bounds (`u = logit(s)`) run as one
+/// batch; a failed point is an infinitely bad one. LM starts from the best; when it stops
+/// short of `stop_at` (a local minimum, stagnation) and trials are left, it starts again
+/// from the next best point not yet started from, up to `starts` runs in all. The best of
+/// all runs is returned.
+#[allow(clippy::too_many_arguments)]
+pub fn design_then_lm<E: Evaluate>(
+    ev: &E,
+    u0: Vec<f64>,
+    design: usize,
+    starts: usize,
+    stop_at: f64,
+    stagnation: f64,
+    max_iters: u64,
+) -> Result<Outcome, String> {
+    let p = u0.len();
+    let mut points = vec![(u0, TrialRole::Start)];
+    for (k, s) in latin_hypercube(design, p, DESIGN_SEED)
+        .into_iter()
+        .enumerate()
+    {
+        let u = s.iter().map(|s| (s / (1.0 - s)).ln()).collect();
+        points.push((u, TrialRole::Design(k + 1)));
+    }
+    let out = match ev.evaluate(&points, 0) {
+        Ok(out) => out,
+        Err(Halt::Budget) => return Err("the trial budget is smaller than the design".into()),
+        Err(h) => return Err(h.to_string()),
+    };
+    let mut ranked: Vec<(f64, Vec<f64>)> = out
+        .iter()
+        .zip(points)
+        .filter(|(e, _)| e.cost().is_finite())
+        .map(|(e, (u, _))| (e.cost(), u))
+        .collect();
+    if ranked.is_empty() {
+        return Err(format!(
+            "every one of the {} first-stage points failed; narrow the bounds",
+            out.len()
+        ));
+    }
+    ranked.sort_by(|a, b| a.0.total_cmp(&b.0));
+    if ranked[0].0.sqrt() <= stop_at {
+        return Ok(Outcome {
+            best: ranked[0].1.clone(),
+            cost: ranked[0].0,
+            jacobian: None,
+            reason: StopReason::TargetMetAtStart,
+        });
+    }
+    let mut best: Option<Outcome> = None;
+    let mut iteration = 0;
+    for (_, start) in ranked.into_iter().take(starts.max(1)) {
+        let (run, last) =
+            levenberg_marquardt_after(ev, start, stop_at, stagnation, max_iters, iteration)?;
+        iteration = last + 1;
+        let done = matches!(
+            run.reason,
+            StopReason::TargetMet { .. } | StopReason::BudgetExhausted
+        );
+        let better = best.as_ref().is_none_or(|b| run.cost < b.cost);
+        let reason = run.reason.clone();
+        if better {
+            best = Some(run);
+        } else if let Some(b) = best.as_mut() {
+            // The best run's result stands; how the search ended is the last run's.
+            if reason == StopReason::BudgetExhausted {
+                b.reason = reason;
+            }
+        }
+        if done || iteration >= max_iters {
+            break;
+        }
+    }
+    Ok(best.expect("at least one run"))
 }
 
 /// Run Nelder–Mead from the simplex `u0`, `u0 + h_k e_k` (its vertices run in parallel
@@ -544,6 +691,154 @@ mod tests {
         let (_, reason) = nelder_mead(&short, vec![0.0, 0.0], 3.0, 1e-6, 1000).unwrap();
         assert_eq!(reason, StopReason::BudgetExhausted, "{reason}");
         assert_eq!(reason.to_string(), "trial budget spent");
+    }
+
+    /// Residuals of a bumpy valley over `x, y ∈ (−5, 5)` (`x = 10 sigmoid(u₀) − 5`): the
+    /// global minimum, cost 0, at (3, 1); local minima near every integer `x` with cost about
+    /// `(x − 3)²`; and every point with `x < −4.5` fails.
+    struct Bumpy {
+        budget: usize,
+        asked: Mutex<Vec<(Vec<f64>, TrialRole, u64)>>,
+    }
+
+    fn to_box(u: &[f64]) -> (f64, f64) {
+        let s = |u: f64| 1.0 / (1.0 + (-u).exp());
+        (10.0 * s(u[0]) - 5.0, 10.0 * s(u[1]) - 5.0)
+    }
+
+    impl Evaluate for Bumpy {
+        fn evaluate(
+            &self,
+            points: &[(Vec<f64>, TrialRole)],
+            iteration: u64,
+        ) -> Result<Vec<Evaluated>, Halt> {
+            let mut asked = self.asked.lock().unwrap();
+            let fresh = points
+                .iter()
+                .filter(|(u, _)| !asked.iter().any(|(v, _, _)| v == u))
+                .count();
+            if asked.len() + fresh > self.budget {
+                return Err(Halt::Budget);
+            }
+            let mut out = Vec::new();
+            for (u, role) in points {
+                if !asked.iter().any(|(v, _, _)| v == u) {
+                    asked.push((u.clone(), *role, iteration));
+                }
+                let (x, y) = to_box(u);
+                out.push(Evaluated {
+                    residuals: if x < -4.5 {
+                        Err("diverged".into())
+                    } else {
+                        Ok(vec![
+                            x - 3.0,
+                            3.0 * (std::f64::consts::PI * (x - 3.0)).sin(),
+                            y - 1.0,
+                        ])
+                    },
+                });
+            }
+            Ok(out)
+        }
+
+        fn fd_step(&self, _k: usize, u: f64) -> f64 {
+            if u > 0.0 {
+                -0.03
+            } else {
+                0.03
+            }
+        }
+    }
+
+    #[test]
+    fn the_design_stage_finds_the_valley_that_levenberg_marquardt_alone_misses() {
+        // Start at x = −4 (s = 0.1), y = 0 (s = 0.5), in the basin of the local minimum
+        // near x = −4, whose cost is about 49.
+        let u0 = vec![(0.1f64 / 0.9).ln(), 0.0];
+        let bumpy = |budget| Bumpy {
+            budget,
+            asked: Mutex::new(Vec::new()),
+        };
+        let alone = bumpy(60);
+        let lm = levenberg_marquardt(&alone, u0.clone(), 1e-2, 1e-6, 60).unwrap();
+        assert!(lm.cost > 30.0, "LM alone left the basin: cost {}", lm.cost);
+
+        let ev = bumpy(60);
+        let out = design_then_lm(&ev, u0.clone(), 8, 1, 1e-2, 1e-6, 60).unwrap();
+        let (x, y) = to_box(&out.best);
+        assert!(
+            (x - 3.0).abs() < 2e-3 && (y - 1.0).abs() < 2e-3,
+            "({x}, {y}), {}",
+            out.reason
+        );
+        assert!(
+            matches!(out.reason, StopReason::TargetMet { .. }),
+            "{}",
+            out.reason
+        );
+        let asked = ev.asked.lock().unwrap();
+        // The start and the 8 design points come first, as iteration 0; some of them fail
+        // (x < −4.5) and the search goes on.
+        assert_eq!(asked[0].1, TrialRole::Start);
+        assert!((1..=8).all(|k| asked[k].1 == TrialRole::Design(k) && asked[k].2 == 0));
+        assert!(asked.len() <= 60);
+        assert!(
+            asked.windows(2).all(|w| w[0].2 <= w[1].2),
+            "iterations never go back"
+        );
+        // Every design point lies inside the bounds, one per stratum of each coordinate.
+        let design = latin_hypercube(8, 2, DESIGN_SEED);
+        let failed = design.iter().filter(|s| 10.0 * s[0] - 5.0 < -4.5).count();
+        assert_eq!(failed, 1, "{design:?}");
+        for k in 0..2 {
+            let mut strata: Vec<usize> = design.iter().map(|p| (p[k] * 8.0) as usize).collect();
+            strata.sort();
+            assert_eq!(strata, (0..8).collect::<Vec<_>>());
+        }
+        // A budget smaller than the design says so.
+        let small = design_then_lm(&bumpy(5), u0.clone(), 8, 1, 1e-2, 1e-6, 60);
+        assert!(small.unwrap_err().contains("smaller than the design"));
+        // With 2 design points the best lies in the local basin near x = 2: one run ends
+        // there; three runs also try the other points in turn and end no worse.
+        let one = bumpy(200);
+        let single = design_then_lm(&one, u0.clone(), 2, 1, 1e-9, 1e-6, 200).unwrap();
+        let more = bumpy(200);
+        let triple = design_then_lm(&more, u0.clone(), 2, 3, 1e-9, 1e-6, 200).unwrap();
+        let runs = |ev: &Bumpy| {
+            let asked = ev.asked.lock().unwrap();
+            asked
+                .iter()
+                .filter(|a| a.1 == TrialRole::Jacobian(1))
+                .count()
+        };
+        assert!((to_box(&single.best).0 - 2.0).abs() < 0.05, "{single:?}");
+        assert!(
+            runs(&more) > runs(&one),
+            "{} vs {}",
+            runs(&more),
+            runs(&one)
+        );
+        assert!(
+            triple.cost <= single.cost,
+            "{} vs {}",
+            triple.cost,
+            single.cost
+        );
+        println!(
+            "one start: x = {:.3}, cost {:.3}; three: x = {:.3}, cost {:.3}",
+            to_box(&single.best).0,
+            single.cost,
+            to_box(&triple.best).0,
+            triple.cost
+        );
+        // A budget that ends inside Levenberg–Marquardt ends it with that reason.
+        let short = design_then_lm(&bumpy(14), u0.clone(), 8, 1, 1e-2, 1e-6, 60).unwrap();
+        assert_eq!(
+            short.reason,
+            StopReason::BudgetExhausted,
+            "{}",
+            short.reason
+        );
     }
 
     #[test]

@@ -25,6 +25,9 @@ pub enum Method {
     GaussNewton,
     /// Nelder–Mead simplex (derivative-free).
     NelderMead,
+    /// A space-filling first stage (a Latin hypercube over the bounds, run in parallel),
+    /// then Levenberg–Marquardt from its best points in turn.
+    DesignLm,
 }
 
 impl Method {
@@ -33,6 +36,7 @@ impl Method {
         match self {
             Method::GaussNewton => "gauss-newton",
             Method::NelderMead => "nelder-mead",
+            Method::DesignLm => "design-lm",
         }
     }
 }
@@ -58,6 +62,14 @@ pub struct OptimiserConfig {
     /// Stop when an accepted step lowers the cost by less than this fraction.
     #[serde(default = "stagnation")]
     pub stagnation: f64,
+    /// Points of the space-filling first stage of `design-lm` (the start point comes on
+    /// top); default: 2 per parameter, and at least 4.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub design_points: Option<usize>,
+    /// Levenberg–Marquardt runs of `design-lm`, from the best first-stage points in turn,
+    /// while one stops short of `stop_at` (a local minimum, stagnation); default 1.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub starts: Option<usize>,
     /// Worker tasks (trials run at once); not part of the study's identity.
     #[serde(default, skip_serializing)]
     pub workers: Option<usize>,
@@ -79,6 +91,15 @@ fn stagnation() -> f64 {
     1e-3
 }
 
+impl OptimiserConfig {
+    /// Points of the space-filling first stage for `parameters` varied parameters.
+    pub fn design_size(&self, parameters: usize) -> usize {
+        self.design_points
+            .unwrap_or((2 * parameters).max(4))
+            .min(self.max_trials.saturating_sub(1).max(1))
+    }
+}
+
 impl Default for OptimiserConfig {
     fn default() -> Self {
         Self {
@@ -87,6 +108,8 @@ impl Default for OptimiserConfig {
             stop_at: stop_at(),
             step: fd_step(),
             stagnation: stagnation(),
+            design_points: None,
+            starts: None,
             workers: None,
         }
     }
@@ -117,6 +140,11 @@ pub struct Parameter {
     /// rebound out of the stiffness column of the Jacobian.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub experiments: Option<Vec<ExperimentKind>>,
+    /// This parameter's finite-difference step, instead of the optimiser's `step` (same
+    /// meaning). A search radius changes the bond network in steps: its difference must
+    /// span enough bond changes to see the trend, not the last bond.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub step: Option<f64>,
 }
 
 impl Parameter {
@@ -132,6 +160,7 @@ impl Parameter {
             scale: Some(scale),
             when: None,
             experiments: None,
+            step: None,
         }
     }
 
@@ -159,6 +188,8 @@ struct ParameterFile {
     when: Option<When>,
     #[serde(default)]
     experiments: Option<Vec<String>>,
+    #[serde(default)]
+    step: Option<f64>,
 }
 
 /// `when = "rebound"` or `when = ["rebound", "oblique"]`: vary when the target has any.
@@ -297,6 +328,28 @@ impl Study {
         }
         if o.step >= 0.5 {
             return Err(err(path, "optimiser.step", "must be below 0.5"));
+        }
+        if let Some(n) = o.design_points {
+            if n < 1 || n + 1 > o.max_trials {
+                return Err(err(
+                    path,
+                    "optimiser.design_points",
+                    format!(
+                        "must be at least 1 and leave room in max_trials ({}) for the start \
+                         point, got {n}",
+                        o.max_trials
+                    ),
+                ));
+            }
+        }
+        if let Some(n) = o.starts {
+            if n < 1 || n > o.max_trials {
+                return Err(err(
+                    path,
+                    "optimiser.starts",
+                    format!("must be in [1, max_trials = {}], got {n}", o.max_trials),
+                ));
+            }
         }
         if o.workers == Some(0) {
             return Err(err(path, "optimiser.workers", "must be at least 1"));
@@ -450,6 +503,11 @@ impl Study {
                     continue;
                 }
             }
+            if let Some(step) = p.step {
+                if !(step > 0.0 && step < 0.5) {
+                    return Err(at("step", format!("must be in (0, 0.5), got {step}")));
+                }
+            }
             parameters.push(Parameter {
                 name,
                 min: p.min,
@@ -458,6 +516,7 @@ impl Study {
                 scale: Some(scale),
                 when: None,
                 experiments,
+                step: p.step,
             });
         }
         if parameters.is_empty() {
@@ -627,6 +686,23 @@ clamp_length_mm = 1.5
                 "[experiments.shear]\nexperiment = \"shear\"",
                 "[experiments.shear]\nexperiment = \"drop\"",
                 "experiments.shear",
+            ),
+            // A parameter's own difference step out of (0, 0.5); a first stage of no
+            // points, or one that leaves no trial for the start point.
+            (
+                "experiments = [\"shear\"]",
+                "experiments = [\"shear\"]\nstep = 0.7",
+                "parameter[0].step",
+            ),
+            (
+                "[[parameter]]",
+                "[optimiser]\nmethod = \"design-lm\"\ndesign_points = 0\n\n[[parameter]]",
+                "optimiser.design_points",
+            ),
+            (
+                "[[parameter]]",
+                "[optimiser]\nmax_trials = 10\ndesign_points = 10\n\n[[parameter]]",
+                "optimiser.design_points",
             ),
         ];
         for (from, to, field) in cases {

@@ -124,6 +124,8 @@ pub enum TrialRole {
     SimplexVertex(usize),
     /// A point proposed by a simplex iteration.
     Simplex,
+    /// Point `k` (from 1) of the space-filling first stage.
+    Design(usize),
 }
 
 impl std::fmt::Display for TrialRole {
@@ -134,6 +136,7 @@ impl std::fmt::Display for TrialRole {
             TrialRole::Jacobian(k) => write!(f, "jacobian:{k}"),
             TrialRole::SimplexVertex(k) => write!(f, "simplex:{k}"),
             TrialRole::Simplex => f.write_str("simplex"),
+            TrialRole::Design(k) => write!(f, "design:{k}"),
         }
     }
 }
@@ -152,6 +155,7 @@ impl std::str::FromStr for TrialRole {
             None if s == "simplex" => Ok(TrialRole::Simplex),
             Some(("jacobian", k)) => number(k).map(TrialRole::Jacobian),
             Some(("simplex", k)) => number(k).map(TrialRole::SimplexVertex),
+            Some(("design", k)) => number(k).map(TrialRole::Design),
             _ => Err(format!("unknown trial role '{s}'")),
         }
     }

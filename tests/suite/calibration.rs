@@ -203,6 +203,11 @@ fn nelder_mead_recovers_known_parameters_from_a_synthetic_target() {
     recovers("nelder-mead", 90);
 }
 
+#[test]
+fn the_design_stage_then_levenberg_marquardt_recovers_known_parameters() {
+    recovers("design-lm", 40);
+}
+
 /// A target with one tangential-restitution curve (`points` as JSON) at `speed` m/s.
 fn oblique_target(points: &str, speed: &str) -> String {
     format!(
@@ -630,6 +635,21 @@ fn the_default_study_fits_the_glass_target_within_its_tolerances() {
             q.simulated
         );
     }
+    // The history's largest |residual| of the best trial is the report's.
+    let out = demcal_in(
+        &["history", "glass", "--best", "--format", "json"],
+        dir.path(),
+    );
+    let best: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let largest = report
+        .quantities
+        .iter()
+        .fold(0.0f64, |m, q| m.max(q.residual.abs()));
+    assert_eq!(
+        best[0]["largest_residual"].as_f64(),
+        Some(largest),
+        "{best}"
+    );
 }
 
 /// A small bonded sphere dropped on a Hertzian floor with viscoelastic damping.
