@@ -334,6 +334,15 @@ impl Objective {
                         d.height_mm = h0 * 1e3;
                         d.bounces = apexes.len();
                     }
+                    Rebound::HeightCurve(h0, samples) => {
+                        d.heights_mm.clear();
+                        d.height_mm = h0 * 1e3;
+                        // As many bounces as fit: the drop runs a little past the last
+                        // sample, so that every sample lies inside the simulated curve.
+                        d.bounces = crate::run::file::MAX_BOUNCES;
+                        let last = samples[samples.len() - 1][0];
+                        d.until_s = Some(1.02 * last + 1e-3);
+                    }
                     Rebound::Constant(_) => {}
                 }
             }
@@ -424,6 +433,12 @@ impl Objective {
             Rebound::Apexes(h0, apexes) => {
                 (apexes[apexes.len() - 1] / h0).powf(0.5 / apexes.len() as f64)
             }
+            // The first rebound's apex: the highest sample after the first touch.
+            Rebound::HeightCurve(h0, samples) => {
+                let touch = samples.iter().position(|s| s[1] <= 1e-3 * h0)?;
+                let apex = samples[touch..].iter().map(|s| s[1]).fold(0.0, f64::max);
+                (apex / h0).sqrt()
+            }
         })
     }
 
@@ -477,7 +492,8 @@ impl Objective {
                             Experiment::Drop(d) => d.bounces,
                             _ => 1,
                         };
-                        rebound_residuals(rebound, &m, wanted, &mut residuals)?;
+                        let curve = eval.replicas.first().map(|r| &r.curve);
+                        rebound_residuals(rebound, &m, wanted, curve, &mut residuals)?;
                     }
                     metrics.drop = Some(m);
                 }
@@ -630,15 +646,18 @@ fn drop_metrics(eval: &Evaluation) -> DropMetrics {
     }
 }
 
-/// The rebound residuals of a drop test that recorded `wanted` bounces, in the target's form.
+/// The rebound residuals of a drop test that recorded `wanted` bounces and the height
+/// `curve` (time s, height m), in the target's form.
 fn rebound_residuals(
     rb: &ReboundTarget,
     m: &DropMetrics,
     wanted: usize,
+    curve: Option<&crate::run::Curve>,
     out: &mut Vec<Residual>,
 ) -> Result<(), String> {
     let (e, v, apex) = (&m.restitution, &m.impact_speeds_m_per_s, &m.apex_heights_m);
-    if e.len() < wanted {
+    let is_curve = matches!(rb.form(), Rebound::HeightCurve(..));
+    if !is_curve && e.len() < wanted {
         return Err(format!(
             "drop: {} of {wanted} bounces recorded (the body came to rest?)",
             e.len()
@@ -669,6 +688,9 @@ fn rebound_residuals(
                 });
             }
         }
+        Rebound::HeightCurve(h0, samples) => {
+            height_curve_residuals(rb, h0, samples, curve, out)?;
+        }
         Rebound::Apexes(_, target) => {
             for (i, (hs, ht)) in apex.iter().zip(target).enumerate() {
                 out.push(Residual {
@@ -679,6 +701,39 @@ fn rebound_residuals(
                 });
             }
         }
+    }
+    Ok(())
+}
+
+/// Residuals of a height curve: the simulated height of the lowest point (`curve`: time s,
+/// height m), interpolated at each sample's time since the release, against the sample,
+/// in units of the tolerance times the drop height `h0`.
+fn height_curve_residuals(
+    rb: &ReboundTarget,
+    h0: f64,
+    samples: &[[f64; 2]],
+    curve: Option<&crate::run::Curve>,
+    out: &mut Vec<Residual>,
+) -> Result<(), String> {
+    let rows = curve.map_or(&[][..], |c| &c.rows[..]);
+    let Some(t0) = rows.first().map(|r| r[0]) else {
+        return Err("drop: no height curve recorded".into());
+    };
+    let sim: Vec<(f64, f64)> = rows.iter().map(|r| (r[0] - t0, r[1])).collect();
+    let end = sim[sim.len() - 1].0;
+    for &[t, h] in samples {
+        if t > end {
+            return Err(format!(
+                "drop: the height curve ends at {end:.4} s, before the sample at {t} s"
+            ));
+        }
+        let hs = interpolate(&sim, t);
+        out.push(Residual {
+            name: format!("rebound.height@{t:.4}s"),
+            value: rb.weight * (hs - h) / (rb.tolerance * h0),
+            target: h,
+            simulated: hs,
+        });
     }
     Ok(())
 }

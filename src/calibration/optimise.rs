@@ -753,7 +753,7 @@ mod tests {
     #[test]
     fn the_design_stage_finds_the_valley_that_levenberg_marquardt_alone_misses() {
         // Start at x = −4 (s = 0.1), y = 0 (s = 0.5), in the basin of the local minimum
-        // near x = −4, whose cost is about 49.
+        // near x = −4, whose cost is about 48.
         let u0 = vec![(0.1f64 / 0.9).ln(), 0.0];
         let bumpy = |budget| Bumpy {
             budget,
@@ -762,6 +762,7 @@ mod tests {
         let alone = bumpy(60);
         let lm = levenberg_marquardt(&alone, u0.clone(), 1e-2, 1e-6, 60).unwrap();
         assert!(lm.cost > 30.0, "LM alone left the basin: cost {}", lm.cost);
+        println!("LM alone: cost {}", lm.cost);
 
         let ev = bumpy(60);
         let out = design_then_lm(&ev, u0.clone(), 8, 1, 1e-2, 1e-6, 60).unwrap();

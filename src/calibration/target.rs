@@ -398,17 +398,23 @@ pub struct ReboundTarget {
     /// A speed-independent restitution; every simulated bounce is compared with it.
     #[serde(default)]
     pub restitution: Option<f64>,
-    /// Restitution against impact speed; the drop height is chosen to reach the fastest
-    /// point, the bounces cover the slower ones.
+    /// Restitution against impact speed (speeds increasing): one drop per point, from the
+    /// height that gives its speed.
     #[serde(default)]
     pub curve: Option<Vec<ReboundPoint>>,
-    /// Drop height of the lowest point, m (with `apex_heights_m`).
+    /// Drop height of the lowest point, m (with `apex_heights_m` or `height_curve`).
     #[serde(default)]
     pub drop_height_m: Option<f64>,
     /// Apex height of the lowest point after each bounce, m.
     #[serde(default)]
     pub apex_heights_m: Option<Vec<f64>>,
-    /// Tolerance: absolute on restitution, relative on apex heights.
+    /// The height of the lowest point over time in one drop from `drop_height_m`:
+    /// `[time since release s, height m]` samples, times increasing (the thesis's damping
+    /// test, §5.3.1, records this curve).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub height_curve: Option<Vec<[f64; 2]>>,
+    /// Tolerance: absolute on restitution, relative on apex heights, relative to the drop
+    /// height on a height curve.
     #[serde(default = "rebound_tolerance")]
     pub tolerance: f64,
     /// Weight of every rebound residual.
@@ -419,6 +425,15 @@ pub struct ReboundTarget {
 /// The fastest impact a rebound curve may ask for, m/s: a fall from the drop test's
 /// highest drop (1 km).
 const MAX_DROP_SPEED: f64 = 140.0;
+
+/// The highest drop of a height curve, m (the drop test's limit).
+const MAX_DROP_HEIGHT_M: f64 = 1e3;
+
+/// The most samples a height curve may have.
+const MAX_HEIGHT_SAMPLES: usize = 100_000;
+
+/// The longest a height curve may last, s.
+const MAX_DROP_TIME_S: f64 = 100.0;
 
 fn rebound_tolerance() -> f64 {
     0.02
@@ -433,6 +448,8 @@ pub enum Rebound<'a> {
     Curve(&'a [ReboundPoint]),
     /// Drop height and apex heights, m.
     Apexes(f64, &'a [f64]),
+    /// Drop height, m, and (time s, height m) samples of the lowest point.
+    HeightCurve(f64, &'a [[f64; 2]]),
 }
 
 impl ReboundTarget {
@@ -442,6 +459,8 @@ impl ReboundTarget {
             Rebound::Constant(e)
         } else if let Some(c) = &self.curve {
             Rebound::Curve(c)
+        } else if let Some(h) = &self.height_curve {
+            Rebound::HeightCurve(self.drop_height_m.unwrap_or(0.0), h)
         } else {
             Rebound::Apexes(
                 self.drop_height_m.unwrap_or(0.0),
@@ -693,6 +712,7 @@ impl Target {
                 r.restitution.is_some(),
                 r.curve.is_some(),
                 r.apex_heights_m.is_some(),
+                r.height_curve.is_some(),
             ]
             .iter()
             .filter(|x| **x)
@@ -700,7 +720,7 @@ impl Target {
             if forms != 1 {
                 return Err(FieldError::new(
                     "rebound",
-                    "give exactly one of restitution, curve, apex_heights_m",
+                    "give exactly one of restitution, curve, apex_heights_m, height_curve",
                 ));
             }
             tolerance("rebound.tolerance", r.tolerance)?;
@@ -739,6 +759,41 @@ impl Target {
                         restitution(&format!("rebound.curve[{i}].restitution"), p.restitution)?;
                     }
                 }
+                Rebound::HeightCurve(h0, samples) => {
+                    let Some(h0) = r.drop_height_m.map(|_| h0) else {
+                        return Err(FieldError::new(
+                            "rebound.drop_height_m",
+                            "missing: a height curve needs the drop height",
+                        ));
+                    };
+                    positive("rebound.drop_height_m", h0)?;
+                    within("rebound.drop_height_m", h0, 0.0, MAX_DROP_HEIGHT_M)?;
+                    if samples.is_empty() || samples.len() > MAX_HEIGHT_SAMPLES {
+                        return Err(FieldError::new(
+                            "rebound.height_curve",
+                            format!(
+                                "give 1 to {MAX_HEIGHT_SAMPLES} samples, got {}",
+                                samples.len()
+                            ),
+                        ));
+                    }
+                    for (i, [t, h]) in samples.iter().copied().enumerate() {
+                        let field = format!("rebound.height_curve[{i}]");
+                        within(&field, t, 0.0, MAX_DROP_TIME_S)?;
+                        if i > 0 && t <= samples[i - 1][0] {
+                            return Err(FieldError::new(
+                                field,
+                                format!(
+                                    "times must increase, without repeats: {} then {t}",
+                                    samples[i - 1][0]
+                                ),
+                            ));
+                        }
+                        // The lowest point never rises above its release, nor sinks more
+                        // than a tenth of the drop into the floor.
+                        within(&field, h, -0.1 * h0, h0)?;
+                    }
+                }
                 Rebound::Apexes(h0, apexes) => {
                     let Some(h0) = r.drop_height_m.map(|_| h0) else {
                         return Err(FieldError::new(
@@ -763,10 +818,10 @@ impl Target {
                     }
                 }
             }
-            if r.drop_height_m.is_some() && r.apex_heights_m.is_none() {
+            if r.drop_height_m.is_some() && r.apex_heights_m.is_none() && r.height_curve.is_none() {
                 return Err(FieldError::new(
                     "rebound.drop_height_m",
-                    "only goes with apex_heights_m",
+                    "only goes with apex_heights_m or height_curve",
                 ));
             }
         }

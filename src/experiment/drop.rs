@@ -38,6 +38,8 @@ pub struct DropSpec {
     pub sample_every: u64,
     /// Hard limit on integrated steps.
     pub max_steps: u64,
+    /// Stop once this much time has passed since the release, s (also before `bounces`).
+    pub until_s: Option<f64>,
     /// ParaView frames (integrated steps only), if wanted.
     pub frames: Option<super::vtk::Frames>,
 }
@@ -53,6 +55,7 @@ impl Default for DropSpec {
             landing_gap: 0.05,
             sample_every: 100,
             max_steps: 50_000_000,
+            until_s: None,
             frames: None,
         }
     }
@@ -118,6 +121,9 @@ pub(crate) fn resolve_lone_contact(sim: &mut Simulation) {
         }
     }
 }
+
+/// Samples of the height on each skipped flight's parabola.
+const FLIGHT_SAMPLES: usize = 64;
 
 /// Steps between internal-energy checks, and how many checks make "recent".
 const CHECK_EVERY: u64 = 50;
@@ -217,7 +223,12 @@ pub fn run_drop(
     // The body starts at rest, so its internal motion is quiet.
     let mut recent_internal: std::collections::VecDeque<f64> =
         std::iter::repeat_n(0.0, RECENT).collect();
-    while result.apex_heights_m.len() < spec.bounces && result.steps < spec.max_steps {
+    let released = sim.time();
+    let until = spec.until_s.map_or(f64::INFINITY, |t| released + t);
+    while result.apex_heights_m.len() < spec.bounces
+        && result.steps < spec.max_steps
+        && sim.time() < until
+    {
         let (com, v) = sim.centre_of_mass();
         let gap = lowest_gap(sim);
         let quiet = recent_internal.iter().cloned().fold(0.0, f64::max)
@@ -240,10 +251,22 @@ pub fn run_drop(
             );
             if bounced && v.z > 0.0 {
                 let apex = com.z + v.z * v.z / (2.0 * g) - offset;
-                result.curve.push((sim.time() + v.z / g, apex));
                 record_bounce(&mut result, apex, impact_speed.take(), rebound);
                 bounced = false;
             }
+            // The height over the skipped flight, on its parabola (with the apex).
+            let apex_at = v.z / g;
+            let mut times: Vec<f64> = (1..FLIGHT_SAMPLES)
+                .map(|k| t * k as f64 / FLIGHT_SAMPLES as f64)
+                .chain((apex_at > 0.0 && apex_at < t).then_some(apex_at))
+                .collect();
+            times.sort_by(f64::total_cmp);
+            let now = sim.time();
+            result.curve.extend(
+                times
+                    .into_iter()
+                    .map(|s| (now + s, com.z + v.z * s - 0.5 * g * s * s - offset)),
+            );
             sim.drift_rigidly(
                 DVec3::new(v.x * t, v.y * t, v.z * t - 0.5 * g * t * t),
                 DVec3::new(0.0, 0.0, -g * t),

@@ -529,6 +529,9 @@ pub struct DropConfig {
     /// Advance free flight analytically.
     #[serde(default = "yes")]
     pub skip_flight: bool,
+    /// Stop once this much time has passed since the release, s, even before `bounces`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub until_s: Option<f64>,
 }
 
 fn bounces() -> usize {
@@ -563,6 +566,9 @@ pub const MAX_HEIGHTS: usize = 1000;
 
 /// The highest drop, mm (1 km: beyond it air, not the contact, decides the impact).
 pub const MAX_HEIGHT_MM: f64 = 1e6;
+
+/// The longest a drop test may run, s of simulated time.
+pub const MAX_DROP_DURATION_S: f64 = 1e3;
 
 /// The most bounces a drop test may record.
 pub const MAX_BOUNCES: usize = 1000;
@@ -830,6 +836,10 @@ impl ExperimentFile {
                     }
                 }
                 within("drop.bounces", d.bounces as f64, 1.0, MAX_BOUNCES as f64)?;
+                if let Some(t) = d.until_s {
+                    positive("drop.until_s", t)?;
+                    within("drop.until_s", t, 0.0, MAX_DROP_DURATION_S)?;
+                }
             }
             Experiment::Oblique(o) => {
                 // Beyond the speed of sound in steel an impact is no longer a rebound.

@@ -293,6 +293,7 @@ fn run_replica(
                 gravity: DROP_GRAVITY,
                 bounces: d.bounces,
                 skip_flight: d.skip_flight,
+                until_s: d.until_s,
                 ..DropSpec::default()
             };
             let r = if d.heights_mm.is_empty() {

@@ -231,6 +231,14 @@ fn rebound_curve_target(pairs: &str) -> String {
     )
 }
 
+/// A target whose rebound data are `fields` (JSON members).
+fn height_curve_target(fields: &str) -> String {
+    format!(
+        r#"{{"material":"m","source":"s","density_kg_per_m3":2500,
+            "rebound":{{"source":"s",{fields}}}}}"#
+    )
+}
+
 #[test]
 fn bad_targets_and_studies_are_one_line_errors_and_create_no_study() {
     let dir = tempfile::tempdir().unwrap();
@@ -310,6 +318,24 @@ fn bad_targets_and_studies_are_one_line_errors_and_create_no_study() {
             "meteor.json",
             &rebound_curve_target("[[1e4, 0.5]]"),
             "rebound.curve[0].impact_speed_m_per_s",
+        ),
+        // Height curves: times that go back, a height above the release, no drop height.
+        (
+            "backwards.json",
+            &height_curve_target(
+                r#""drop_height_m":0.02,"height_curve":[[0.01,0.01],[0.005,0.01]]"#,
+            ),
+            "rebound.height_curve[1]",
+        ),
+        (
+            "rising.json",
+            &height_curve_target(r#""drop_height_m":0.02,"height_curve":[[0.01,0.03]]"#),
+            "rebound.height_curve[0]",
+        ),
+        (
+            "no-release.json",
+            &height_curve_target(r#""height_curve":[[0.01,0.01]]"#),
+            "rebound.drop_height_m",
         ),
     ];
     // Measured specimens: a missing file, a column not in the file, a comparison strain
@@ -1161,6 +1187,12 @@ fn the_alumina_on_glass_target_is_met_at_every_fitted_angle() {
         .unwrap();
     assert_eq!(damping["status"], "not-identified", "{damping}");
     assert!(damping["ci95"].is_null());
+    // The target's own study runs only the impacts, within 30 trials.
+    assert!(
+        report["trials"].as_u64().unwrap() <= 30,
+        "{}",
+        report["trials"]
+    );
 }
 
 /// The shipped steel target reads its three specimens and gets, by its ISO 6892-1 rules,
@@ -1217,4 +1249,345 @@ fn the_steel_target_reads_its_specimens_and_their_iso_properties() {
             "ε {e}: {mean} ± {half}"
         );
     }
+}
+
+/// The five parameters of `calibration/five-parameters.toml` at which its synthetic target
+/// is made: micro-modulus, search radius, break strain, contact damping ratio, friction.
+const FIVE_TRUTH: [(&str, f64); 5] = [
+    ("bond.micro_modulus_pa", 1.6e11),
+    ("bond.search_radius", 1.3),
+    ("bond.max_strain", 3e-3),
+    ("contact.damping_ratio", 0.1),
+    ("contact.friction", 0.2),
+];
+
+/// The five-parameter study's target made by the simulator at `FIVE_TRUTH`, each simulated
+/// value multiplied by `1 + noise × z` with `z` a fixed list of standard normal deviates,
+/// written into `dir`; and the study file's path. With noise, every tolerance is the noise
+/// (relative): the report reads tolerances as standard deviations.
+fn five_parameter_target(dir: &Path, noise: f64) -> (PathBuf, PathBuf) {
+    let study_path = Path::new(env!("CARGO_MANIFEST_DIR")).join("calibration/five-parameters.toml");
+    let speeds = [0.3, 1.0, 3.0];
+    let angles = [20.0, 30.0, 45.0, 60.0, 75.0];
+    let points = |value: f64| -> String {
+        let p: Vec<String> = angles.iter().map(|a| format!("[{a}, {value}]")).collect();
+        format!("[{}]", p.join(","))
+    };
+    let rebound = |e: &[f64]| -> String {
+        let p: Vec<String> = speeds
+            .iter()
+            .zip(e)
+            .map(|(v, e)| format!(r#"{{"impact_speed_m_per_s":{v},"restitution":{e}}}"#))
+            .collect();
+        p.join(",")
+    };
+    // (relative tolerance, restitution's absolute one (e ≈ 0.75), oblique curves' own,
+    // whether those are relative)
+    let (relative, absolute, tangential, angle, oblique_relative) = if noise > 0.0 {
+        (noise, noise * 0.75, noise, noise, true)
+    } else {
+        (0.01, 0.01, 0.01, 0.5, false)
+    };
+    let text = |e: f64, nu: f64, rm: f64, rest: &[f64], tr: &str, ra: &str| {
+        format!(
+            r#"{{"material":"synthetic","source":"demcal at the parameters of FIVE_TRUTH",
+            "density_kg_per_m3":7850,
+            "tensile":{{"youngs_modulus_pa":{{"value":{e:e},"tolerance":{relative}}},
+                        "poisson_ratio":{{"value":{nu},"tolerance":{}}},
+                        "tensile_strength_pa":{{"value":{rm:e},"tolerance":{relative}}}}},
+            "rebound":{{"source":"simulated","tolerance":{absolute},"curve":[{}]}},
+            "oblique":{{"source":"simulated","speed_m_per_s":3.9,
+                "tangential_restitution":{{"points":{tr},"tolerance":{tangential},
+                    "relative":{oblique_relative}}},
+                "rebound_angle_deg":{{"points":{ra},"tolerance":{angle},
+                    "relative":{oblique_relative}}}}}}}"#,
+            relative.max(0.02),
+            rebound(rest)
+        )
+    };
+    let placeholder = Target::parse(
+        &text(2e11, 0.15, 3e8, &[0.8; 3], &points(0.5), &points(30.0)),
+        Path::new("placeholder.json"),
+    )
+    .unwrap();
+    let study = Study::load(&study_path, &placeholder).unwrap();
+    assert_eq!(
+        study
+            .parameters
+            .iter()
+            .map(|p| p.name.key())
+            .collect::<Vec<_>>(),
+        FIVE_TRUTH.map(|t| t.0).to_vec()
+    );
+    let pool = std::sync::Arc::new(
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap(),
+    );
+    let obj = Objective::prepare(study, placeholder, &study_path, &pool).unwrap();
+    let t = obj.run(&FIVE_TRUTH.map(|t| t.1), &pool).unwrap();
+    let m = &t.metrics;
+    // Fixed deviates (Box–Muller of a fixed sequence), so that the noisy target is the same
+    // in every run.
+    let z = [
+        0.53, -1.21, 0.87, 0.12, -0.44, 1.63, -0.95, 0.31, -0.07, 1.04, -1.48, 0.66, 0.25, -0.58,
+        0.91, -0.19,
+    ];
+    let mut k = 0;
+    let mut noisy = |v: f64| {
+        k += 1;
+        v * (1.0 + noise * z[(k - 1) % z.len()])
+    };
+    let tensile = m.tensile.as_ref().unwrap();
+    let e = noisy(tensile.youngs_modulus_pa.unwrap());
+    let nu = noisy(tensile.poisson_ratio.unwrap());
+    let rm = noisy(tensile.tensile_strength_pa.unwrap());
+    let rest: Vec<f64> = m
+        .drop
+        .as_ref()
+        .unwrap()
+        .restitution
+        .iter()
+        .map(|e| noisy(*e))
+        .collect();
+    let oblique = m.oblique.as_ref().unwrap();
+    let mut curve = |values: &[f64]| -> String {
+        let p: Vec<String> = angles
+            .iter()
+            .zip(values)
+            .map(|(a, v)| format!("[{a}, {}]", noisy(*v)))
+            .collect();
+        format!("[{}]", p.join(","))
+    };
+    let tr = curve(&oblique.tangential_restitution);
+    let ra = curve(&oblique.rebound_angle_deg);
+    let path = dir.join("five.json");
+    std::fs::write(&path, text(e, nu, rm, &rest, &tr, &ra)).unwrap();
+    println!(
+        "target ({noise} noise): {}",
+        std::fs::read_to_string(&path).unwrap()
+    );
+    (path, study_path)
+}
+
+/// Calibrate the five-parameter study against its synthetic target with `method` (and
+/// `design_points`), in `dir`; the report.
+fn five_parameter_fit(
+    dir: &Path,
+    target: &Path,
+    study_path: &Path,
+    method: &str,
+    design_points: Option<usize>,
+) -> demcal::calibration::report::Report {
+    let text = std::fs::read_to_string(study_path).unwrap();
+    let mut text = text.replace("method = \"design-lm\"", &format!("method = \"{method}\""));
+    if method != "design-lm" {
+        text = text.replace("design_points = 10\n", "");
+    } else if let Some(n) = design_points {
+        text = text.replace("design_points = 10", &format!("design_points = {n}"));
+    }
+    let name = format!("{method}-{}", design_points.unwrap_or(0));
+    let study = dir.join(format!("{name}.toml"));
+    std::fs::write(&study, text).unwrap();
+    calibrate(target, Some(&study), Some(&name), &options(dir)).unwrap()
+}
+
+/// The trial at which every quantity of the study first lay within its tolerance, from the
+/// history (0: never).
+fn first_within_tolerance(dir: &Path, study: &str) -> usize {
+    let out = demcal_in(&["history", study, "--format", "json"], dir);
+    let rows: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout).unwrap();
+    rows.iter()
+        .find(|r| r["largest_residual"].as_f64().is_some_and(|x| x <= 1.0))
+        .and_then(|r| r["sequence"].as_u64())
+        .unwrap_or(0) as usize
+}
+
+/// Synthetic recovery of all five micro-parameters by the study's own optimiser (long: about
+/// 5 minutes on 2 cores; `cargo test --release -- --ignored five_parameters`).
+#[test]
+#[ignore]
+fn five_parameters_are_recovered_from_a_synthetic_target() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (target, study) = five_parameter_target(d, 0.0);
+    let report = five_parameter_fit(d, &target, &study, "design-lm", None);
+    println!("{}", report.table());
+    for (p, (name, truth)) in report.parameters.iter().zip(FIVE_TRUTH) {
+        let error = if name == "bond.search_radius" {
+            (p.value - truth) / (1.5 - 1.05)
+        } else {
+            (p.value - truth) / truth
+        };
+        println!(
+            "{name}: {} against {truth} ({:+.2} %)",
+            p.value,
+            100.0 * error
+        );
+    }
+    println!(
+        "{} trials; every quantity within tolerance first at trial {}",
+        report.trials,
+        first_within_tolerance(d, "design-lm-0")
+    );
+    assert!(report.trials <= 60);
+    assert!(report.within_tolerance, "{}", report.table());
+}
+
+/// The optimisers compared on the five-parameter problem: trials until every quantity is
+/// within its tolerance, and the parameters' errors at the end (long: about 20 minutes on
+/// 2 cores; `cargo test --release -- --ignored optimisers_compared --nocapture`).
+#[test]
+#[ignore]
+fn optimisers_compared_on_the_five_parameter_problem() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (target, study) = five_parameter_target(d, 0.0);
+    let mut table = String::from("| method | trials | first within tolerance | largest error |\n");
+    for (method, design) in [
+        ("gauss-newton", None),
+        ("nelder-mead", None),
+        ("design-lm", Some(5)),
+        ("design-lm", Some(10)),
+        ("design-lm", Some(20)),
+    ] {
+        let report = five_parameter_fit(d, &target, &study, method, design);
+        let name = format!("{method}-{}", design.unwrap_or(0));
+        let worst = report
+            .parameters
+            .iter()
+            .zip(FIVE_TRUTH)
+            .map(|(p, (key, truth))| {
+                let e = if key == "bond.search_radius" {
+                    (p.value - truth) / (1.5 - 1.05)
+                } else {
+                    (p.value - truth) / truth
+                };
+                (e.abs(), key)
+            })
+            .fold((0.0, ""), |a, b| if b.0 > a.0 { b } else { a });
+        table += &format!(
+            "| {name} | {} | {} | {:.1} % ({}) |\n",
+            report.trials,
+            first_within_tolerance(d, &name),
+            100.0 * worst.0,
+            worst.1
+        );
+        println!("{name}:\n{}", report.table());
+    }
+    println!("{table}");
+}
+
+/// The five-parameter target with 5 % noise on every value: the fit's 95 % intervals should
+/// hold the true values (long: about 2 minutes on 2 cores;
+/// `cargo test --release -- --ignored five_parameters_with_noise --nocapture`).
+#[test]
+#[ignore]
+fn five_parameters_with_noise_land_within_their_intervals() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (target, study) = five_parameter_target(d, 0.05);
+    let report = five_parameter_fit(d, &target, &study, "design-lm", None);
+    println!("{}", report.table());
+    let mut outside = Vec::new();
+    for (p, (name, truth)) in report.parameters.iter().zip(FIVE_TRUTH) {
+        let inside = p.ci95.is_some_and(|[lo, hi]| lo <= truth && truth <= hi);
+        println!(
+            "{name}: {} against {truth}, interval {:?}: inside {inside}",
+            p.value, p.ci95
+        );
+        if !inside {
+            outside.push(name);
+        }
+    }
+    assert!(outside.is_empty(), "outside their intervals: {outside:?}");
+}
+
+/// One sphere on a linear floor: its height over time in one drop, sampled by the simulator
+/// at a known damping ratio, gives that ratio back.
+#[test]
+fn a_height_over_time_curve_made_at_a_known_floor_damping_gives_it_back() {
+    const TRUE_DAMPING: f64 = 0.2;
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // 40 samples, 4 ms apart: the fall from 20 mm (64 ms) and two rebounds.
+    let times: Vec<f64> = (1..=40).map(|k| 0.004 * k as f64).collect();
+    let target_text = |heights: &[f64]| {
+        let samples: Vec<String> = times
+            .iter()
+            .zip(heights)
+            .map(|(t, h)| format!("[{t}, {h}]"))
+            .collect();
+        format!(
+            r#"{{"material":"synthetic","source":"simulated","density_kg_per_m3":7850,
+            "rebound":{{"source":"demcal at a floor damping ratio of 0.2","tolerance":0.002,
+                "drop_height_m":0.02,"height_curve":[{}]}}}}"#,
+            samples.join(",")
+        )
+    };
+    let study = r#"
+[optimiser]
+max_trials = 20
+stop_at = 0.05
+
+[[parameter]]
+name = "contact.damping_ratio"
+min = 0.0
+max = 0.9
+start = 0.05
+
+[experiments.drop]
+experiment = "drop"
+[experiments.drop.specimen]
+particles = 1
+shape = "sphere"
+dims = { radius_mm = 2.5 }
+[experiments.drop.bond]
+search_radius = 1.2
+micro_modulus_pa = 2.0e11
+max_strain = 0.01
+[experiments.drop.contact]
+modulus_pa = 2.0e11
+damping_ratio = 0.05
+[experiments.drop.drop]
+height_mm = 20.0
+"#;
+    let study_path = d.join("study.toml");
+    std::fs::write(&study_path, study).unwrap();
+    let placeholder = Target::parse(&target_text(&[0.01; 40]), Path::new("p.json")).unwrap();
+    let pool = std::sync::Arc::new(
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap(),
+    );
+    let s = Study::load(&study_path, &placeholder).unwrap();
+    let obj = Objective::prepare(s, placeholder, &study_path, &pool).unwrap();
+    let t = obj.run(&[TRUE_DAMPING], &pool).unwrap();
+    let heights: Vec<f64> = t
+        .residuals
+        .iter()
+        .filter(|r| r.name.starts_with("rebound.height@"))
+        .map(|r| r.simulated)
+        .collect();
+    assert_eq!(heights.len(), 40);
+    // The curve falls from 20 mm to the floor by 64 ms (free fall: √(2h/g)) and rises again.
+    let fall = (2.0 * 0.02 / 9.81f64).sqrt();
+    for (t, h) in times.iter().zip(&heights) {
+        if *t < fall - 1e-3 {
+            let free = 0.02 - 0.5 * 9.81 * t * t;
+            // Read between samples of the flight's parabola: within 1e-4 of the drop.
+            assert!((h - free).abs() < 2e-6, "at {t} s: {h} against {free}");
+        }
+    }
+    let apex = heights.iter().skip(17).fold(0.0f64, |m, h| m.max(*h));
+    assert!(apex > 0.002 && apex < 0.015, "first rebound's apex {apex}");
+    let target = d.join("curve.json");
+    std::fs::write(&target, target_text(&heights)).unwrap();
+    let report = calibrate(&target, Some(&study_path), Some("curve"), &options(d)).unwrap();
+    println!("{}", report.table());
+    let z = report.parameters[0].value;
+    assert!(((z - TRUE_DAMPING) / TRUE_DAMPING).abs() < 0.01, "ζ = {z}");
+    assert!(report.within_tolerance);
 }

@@ -290,6 +290,10 @@ fn bad_experiment_files_name_the_file_and_field() {
             single_sphere_drop("height_mm = 5.0\nbounces = 100000"),
             "drop.bounces",
         ),
+        (
+            single_sphere_drop("height_mm = 5.0\nuntil_s = 0.0"),
+            "drop.until_s",
+        ),
         // One particle makes a sphere, nothing else; a stiffness ratio out of range.
         (
             TENSILE.replace("particles = 1500\nmean_radius_mm = 0.3", "particles = 1"),
