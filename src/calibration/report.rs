@@ -113,6 +113,9 @@ pub struct Report {
     pub singular_values: Option<Vec<f64>>,
     /// Parameters the targets cannot identify.
     pub unidentified: Vec<String>,
+    /// Pairs of parameters whose estimates correlate by at least `STRONG_CORRELATION`: the
+    /// targets fix a combination of the two far better than either.
+    pub correlated: Vec<CorrelatedPair>,
     /// Target against simulated.
     pub quantities: Vec<QuantityResult>,
     /// Cost of every trial in order of request (`null` for failed ones).
@@ -334,6 +337,10 @@ pub async fn build(
                 .collect()
         })
         .unwrap_or_default();
+    let correlated = correlation.as_deref().map_or_else(Vec::new, |c| {
+        let names: Vec<String> = parameters.iter().map(|p| p.name.clone()).collect();
+        correlated_pairs(&names, c)
+    });
     Ok(Report {
         specimen_curves,
         sensor_disagreement: tensile_metrics.as_ref().and_then(|m| m.sensor_disagreement),
@@ -359,6 +366,7 @@ pub async fn build(
         cost: b.result.cost(),
         within_tolerance: quantities.iter().all(|q| q.residual.abs() <= 1.0),
         parameters,
+        correlated,
         correlation,
         singular_values,
         unidentified,
@@ -368,6 +376,39 @@ pub async fn build(
             .map(|s| s.result.residuals.is_ok().then(|| s.result.cost()))
             .collect(),
     })
+}
+
+/// Two parameters whose estimates correlate strongly.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct CorrelatedPair {
+    /// The first parameter (in study order).
+    pub first: String,
+    /// The second.
+    pub second: String,
+    /// Their correlation coefficient.
+    pub correlation: f64,
+}
+
+/// |ρ| from which two estimates are reported as traded against each other: at 0.95 the
+/// interval of one given the other is under a third of its own.
+pub const STRONG_CORRELATION: f64 = 0.95;
+
+/// The pairs of `names` whose entry in `correlation` is at least `STRONG_CORRELATION` in
+/// size, strongest first.
+pub fn correlated_pairs(names: &[String], correlation: &[Vec<f64>]) -> Vec<CorrelatedPair> {
+    let mut pairs: Vec<CorrelatedPair> = (0..names.len())
+        .flat_map(|a| (a + 1..names.len()).map(move |b| (a, b)))
+        .filter_map(|(a, b)| {
+            let r = *correlation.get(a)?.get(b)?;
+            (r.abs() >= STRONG_CORRELATION).then(|| CorrelatedPair {
+                first: names[a].clone(),
+                second: names[b].clone(),
+                correlation: r,
+            })
+        })
+        .collect();
+    pairs.sort_by(|x, y| y.correlation.abs().total_cmp(&x.correlation.abs()));
+    pairs
 }
 
 impl Report {
@@ -445,6 +486,14 @@ impl Report {
         };
         if self.parameters.iter().all(|p| p.identified) {
             let _ = writeln!(t, "every parameter is identified by the targets");
+        }
+        for pair in &self.correlated {
+            let _ = writeln!(
+                t,
+                "{} and {} correlate {:+.3}: the targets fix a combination of the two far \
+                 better than either",
+                pair.first, pair.second, pair.correlation
+            );
         }
         for (status, says) in [
             (
@@ -681,5 +730,29 @@ impl Report {
                 .map_err(io)?;
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn strongly_correlated_pairs_are_named_strongest_first() {
+        let names: Vec<String> = ["a", "b", "c"].map(String::from).to_vec();
+        let c = vec![
+            vec![1.0, -0.993, 0.909],
+            vec![-0.993, 1.0, 0.96],
+            vec![0.909, 0.96, 1.0],
+        ];
+        let pairs = correlated_pairs(&names, &c);
+        let named: Vec<(&str, &str, f64)> = pairs
+            .iter()
+            .map(|p| (p.first.as_str(), p.second.as_str(), p.correlation))
+            .collect();
+        assert_eq!(named, vec![("a", "b", -0.993), ("b", "c", 0.96)]);
+        // NaN (a parameter without a standard deviation) is never strong.
+        let nan = vec![vec![1.0, f64::NAN], vec![f64::NAN, 1.0]];
+        assert!(correlated_pairs(&names[..2], &nan).is_empty());
     }
 }

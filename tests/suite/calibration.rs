@@ -1433,6 +1433,18 @@ fn five_parameters_are_recovered_from_a_synthetic_target() {
     );
     assert!(report.trials <= 60);
     assert!(report.within_tolerance, "{}", report.table());
+    // E and Rm fix the micro-modulus only together with the search radius: the report
+    // names the pair.
+    assert!(
+        report
+            .correlated
+            .iter()
+            .any(|p| p.first == "bond.micro_modulus_pa"
+                && p.second == "bond.search_radius"
+                && p.correlation < -0.95),
+        "{:?}",
+        report.correlated
+    );
 }
 
 /// The optimisers compared on the five-parameter problem: trials until every quantity is
