@@ -818,12 +818,16 @@ struct Block {
     energy: [f64; BLOCK],
     /// Lanes whose bond breaks in this step.
     breaks: [bool; BLOCK],
-    /// Lanes whose (intact) bond yields in this step.
-    yields: [bool; BLOCK],
-    /// The virgin plastic state (zero plastic stretch, the initial yield strain), read for
-    /// blocks none of whose bonds has yielded.
-    virgin_stretch: [f64; BLOCK],
-    virgin_yield: [f64; BLOCK],
+    /// 1 for lanes whose (intact) bond yields in this step, else 0.
+    yield_flag: [f64; BLOCK],
+    /// The lanes' plastic stretch and yield strain for the vector loop, copied from the
+    /// bonds (or the virgin state), so that the loop reads them from the block like its
+    /// other lane arrays.
+    stretch_now: [f64; BLOCK],
+    yield_now: [f64; BLOCK],
+    /// The yield strain `stretch_now`/`yield_now` hold as a virgin block's state (NaN: they
+    /// hold a yielded block's copy).
+    virgin_of: f64,
 }
 
 impl Block {
@@ -849,9 +853,10 @@ impl Block {
             mz: z,
             energy: z,
             breaks: [false; BLOCK],
-            yields: [false; BLOCK],
-            virgin_stretch: z,
-            virgin_yield: z,
+            yield_flag: z,
+            stretch_now: z,
+            yield_now: z,
+            virgin_of: f64::NAN,
         })
     }
 
@@ -920,28 +925,24 @@ impl Block {
         } else {
             &mut [][..]
         };
-        // Most blocks of a specimen never yield: they read the virgin state from the
-        // block's constants, which costs no memory traffic.
-        let virgin = PLASTIC && !bonds.yielded[..n].iter().any(|&y| y);
-        let (stretch_read, yield_now): (&[f64], &[f64]) = if !PLASTIC {
-            (&[], &[])
-        } else if virgin {
-            let y0 = law.plasticity.map_or(0.0, |p| p.yield_strain);
-            if self.virgin_yield[0] != y0 {
-                self.virgin_yield = [y0; BLOCK];
+        // Most blocks of a specimen never yield: their state is the virgin one, which the
+        // block keeps from the last virgin block (no copy, no memory traffic).
+        if PLASTIC {
+            let virgin = !bonds.yielded[..n].iter().any(|&y| y);
+            if virgin {
+                let y0 = law.plasticity.map_or(0.0, |p| p.yield_strain);
+                if self.virgin_of != y0 {
+                    self.stretch_now = [0.0; BLOCK];
+                    self.yield_now = [y0; BLOCK];
+                    self.virgin_of = y0;
+                }
+            } else {
+                self.stretch_now[..n].copy_from_slice(&plastic_stretch[..n]);
+                self.yield_now[..n].copy_from_slice(&yield_strain[..n]);
+                self.virgin_of = f64::NAN;
             }
-            (&self.virgin_stretch[..n], &self.virgin_yield[..n])
-        } else {
-            (&plastic_stretch[..n], &yield_strain[..n])
-        };
-        // Both exactly `n` long, where the loop can see it (no bounds checks in the loop).
-        let (stretch_read, yield_now) = if PLASTIC {
-            (&stretch_read[..n], &yield_now[..n])
-        } else {
-            (stretch_read, yield_now)
-        };
+        }
         let mut newly_broken = 0u32;
-        let mut newly_yielded = 0u32;
         for t in 0..n {
             let d = (self.dx[t] * self.dx[t] + self.dy[t] * self.dy[t] + self.dz[t] * self.dz[t])
                 .sqrt();
@@ -951,7 +952,7 @@ impl Block {
             let stretch = d - l0;
             // Elastic part of the stretch: the plastic stretch has lengthened the rest length.
             let elastic = if PLASTIC {
-                stretch - stretch_read[t]
+                stretch - self.stretch_now[t]
             } else {
                 stretch
             };
@@ -1005,11 +1006,13 @@ impl Block {
             if PLASTIC {
                 // Past the normal yield force, or the shear spring past its slip force (see
                 // `shear_slip_force`): the lane goes to the return mapping below.
-                let slip = shear_slip_force(law, rm, yield_now[t]);
+                let y = self.yield_now[t];
+                let slip = shear_slip_force(law, rm, y);
                 let spring2 = k_s * k_s * (ux * ux + uy * uy + uz * uz);
-                let yields = acts & ((elastic.abs() > yield_now[t] * l0) | (spring2 > slip * slip));
-                self.yields[t] = yields;
-                newly_yielded += yields as u32;
+                let over = (elastic.abs() > y * l0) | (spring2 > slip * slip);
+                // A plain f64 per lane, not a count: a second counter beside the breaks'
+                // keeps the loop from vectorising.
+                self.yield_flag[t] = if acts & over { 1.0 } else { 0.0 };
             }
             let z = |x: f64| if acts { x } else { 0.0 };
             self.fx[t] = z(f_n * nx + fsx);
@@ -1040,11 +1043,16 @@ impl Block {
         // Only the lanes that yield take the return mapping (scalar, with the Voce law's
         // `exp`); the vector loop above only tests for it. The lane's geometry is recomputed
         // with the same operations, so it matches the loop's bit for bit.
-        if PLASTIC && newly_yielded > 0 {
+        let newly_yielded = if PLASTIC {
+            self.yield_flag[..n].iter().filter(|&&f| f > 0.0).count()
+        } else {
+            0
+        };
+        if newly_yielded > 0 {
             let plastic = law.plasticity.expect("a plastic kernel has a plastic law");
             let (accumulated, yield_now) = (&mut accumulated[..n], &mut yield_strain[..n]);
             let yielded = &mut bonds.yielded[..n];
-            for t in (0..n).filter(|&t| self.yields[t]) {
+            for t in (0..n).filter(|&t| self.yield_flag[t] > 0.0) {
                 yielded[t] = true;
                 let d =
                     (self.dx[t] * self.dx[t] + self.dy[t] * self.dy[t] + self.dz[t] * self.dz[t])
