@@ -1404,8 +1404,18 @@ fn first_within_tolerance(dir: &Path, study: &str) -> usize {
         .unwrap_or(0) as usize
 }
 
+/// The error of a recovered parameter: relative, or for the search radius a share of the
+/// study's range (1.05 to 1.5).
+fn five_parameter_error(key: &str, value: f64, truth: f64) -> f64 {
+    if key == "bond.search_radius" {
+        (value - truth) / (1.5 - 1.05)
+    } else {
+        (value - truth) / truth
+    }
+}
+
 /// Synthetic recovery of all five micro-parameters by the study's own optimiser (long: about
-/// 5 minutes on 2 cores; `cargo test --release -- --ignored five_parameters`).
+/// 80 s on 2 cores; `cargo test --release -- --ignored five_parameters_are --nocapture`).
 #[test]
 #[ignore]
 fn five_parameters_are_recovered_from_a_synthetic_target() {
@@ -1415,11 +1425,7 @@ fn five_parameters_are_recovered_from_a_synthetic_target() {
     let report = five_parameter_fit(d, &target, &study, "design-lm", None);
     println!("{}", report.table());
     for (p, (name, truth)) in report.parameters.iter().zip(FIVE_TRUTH) {
-        let error = if name == "bond.search_radius" {
-            (p.value - truth) / (1.5 - 1.05)
-        } else {
-            (p.value - truth) / truth
-        };
+        let error = five_parameter_error(name, p.value, truth);
         println!(
             "{name}: {} against {truth} ({:+.2} %)",
             p.value,
@@ -1448,7 +1454,7 @@ fn five_parameters_are_recovered_from_a_synthetic_target() {
 }
 
 /// The optimisers compared on the five-parameter problem: trials until every quantity is
-/// within its tolerance, and the parameters' errors at the end (long: about 20 minutes on
+/// within its tolerance, and the parameters' errors at the end (long: about 6 minutes on
 /// 2 cores; `cargo test --release -- --ignored optimisers_compared --nocapture`).
 #[test]
 #[ignore]
@@ -1470,14 +1476,7 @@ fn optimisers_compared_on_the_five_parameter_problem() {
             .parameters
             .iter()
             .zip(FIVE_TRUTH)
-            .map(|(p, (key, truth))| {
-                let e = if key == "bond.search_radius" {
-                    (p.value - truth) / (1.5 - 1.05)
-                } else {
-                    (p.value - truth) / truth
-                };
-                (e.abs(), key)
-            })
+            .map(|(p, (key, truth))| (five_parameter_error(key, p.value, truth).abs(), key))
             .fold((0.0, ""), |a, b| if b.0 > a.0 { b } else { a });
         table += &format!(
             "| {name} | {} | {} | {:.1} % ({}) |\n",
@@ -1492,7 +1491,7 @@ fn optimisers_compared_on_the_five_parameter_problem() {
 }
 
 /// The five-parameter target with 5 % noise on every value: the fit's 95 % intervals should
-/// hold the true values (long: about 2 minutes on 2 cores;
+/// hold the true values (long: about 80 s on 2 cores;
 /// `cargo test --release -- --ignored five_parameters_with_noise --nocapture`).
 #[test]
 #[ignore]
