@@ -701,11 +701,15 @@ impl Report {
             .collect();
         if !rebound.is_empty() {
             let apexes = rebound.iter().any(|q| q.name.starts_with("rebound.apex"));
-            // Restitution residuals are named by impact speed, apex residuals by bounce.
+            let heights = rebound
+                .iter()
+                .any(|q| q.name.starts_with("rebound.height@"));
+            // Restitution residuals are named by impact speed, height-curve residuals by
+            // time, apex residuals by bounce.
             let x_of = |i: usize, n: &str| -> f64 {
                 n.split('@')
                     .nth(1)
-                    .and_then(|s| s.trim_end_matches("m/s").parse().ok())
+                    .and_then(|s| s.trim_end_matches("m/s").trim_end_matches('s').parse().ok())
                     .unwrap_or((i + 1) as f64)
             };
             let pick = |f: fn(&QuantityResult) -> f64| -> Vec<(f64, f64)> {
@@ -717,6 +721,11 @@ impl Report {
             };
             let (x, y) = if apexes {
                 (Axis::count("bounce"), Axis::new("apex height", Unit::Metre))
+            } else if heights {
+                (
+                    Axis::new("time since release", Unit::Second),
+                    Axis::new("height of the lowest point", Unit::Metre),
+                )
             } else {
                 (
                     Axis::new("impact speed", Unit::MetrePerSecond),
