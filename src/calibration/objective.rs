@@ -656,8 +656,9 @@ fn rebound_residuals(
     out: &mut Vec<Residual>,
 ) -> Result<(), String> {
     let (e, v, apex) = (&m.restitution, &m.impact_speeds_m_per_s, &m.apex_heights_m);
-    let is_curve = matches!(rb.form(), Rebound::HeightCurve(..));
-    if !is_curve && e.len() < wanted {
+    // A height curve is read at its sample times, whatever the bounces.
+    let by_time = matches!(rb.form(), Rebound::HeightCurve(..));
+    if !by_time && e.len() < wanted {
         return Err(format!(
             "drop: {} of {wanted} bounces recorded (the body came to rest?)",
             e.len()

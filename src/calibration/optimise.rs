@@ -553,15 +553,10 @@ pub fn design_then_lm<E: Evaluate>(
             run.reason,
             StopReason::TargetMet { .. } | StopReason::BudgetExhausted
         );
-        let better = best.as_ref().is_none_or(|b| run.cost < b.cost);
-        let reason = run.reason.clone();
-        if better {
+        // The best run's result stands (a budget spent in a later run is said by the
+        // caller, which counts the trials).
+        if best.as_ref().is_none_or(|b| run.cost < b.cost) {
             best = Some(run);
-        } else if let Some(b) = best.as_mut() {
-            // The best run's result stands; how the search ended is the last run's.
-            if reason == StopReason::BudgetExhausted {
-                b.reason = reason;
-            }
         }
         if done || iteration >= max_iters {
             break;

@@ -398,12 +398,8 @@ impl Evaluate for Evaluator {
     }
 
     fn fd_step(&self, k: usize, u: f64) -> f64 {
-        self.orchestrator.space.fd_step(
-            k,
-            u,
-            self.orchestrator.space.parameters[k]
-                .step
-                .unwrap_or(self.orchestrator.step),
-        )
+        self.orchestrator
+            .space
+            .fd_step(k, u, self.orchestrator.step)
     }
 }

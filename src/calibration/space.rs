@@ -88,9 +88,11 @@ impl Space {
     }
 
     /// Finite-difference step in `u` for parameter `k` at `u` that changes `x` by `step`
-    /// relatively (log scale) or by `step` of the range (linear scale).
+    /// relatively (log scale) or by `step` of the range (linear scale); the parameter's own
+    /// `step`, where it has one, replaces `step`.
     pub fn fd_step(&self, k: usize, u: f64, step: f64) -> f64 {
         let p = &self.parameters[k];
+        let step = p.step.unwrap_or(step);
         let (lo, hi) = Self::range(p);
         let s = sigmoid(u);
         let ds = s * (1.0 - s);

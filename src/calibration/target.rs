@@ -426,8 +426,17 @@ pub struct ReboundTarget {
 /// highest drop (1 km).
 const MAX_DROP_SPEED: f64 = 140.0;
 
-/// The highest drop of a height curve, m (the drop test's limit).
-const MAX_DROP_HEIGHT_M: f64 = 1e3;
+/// The drop height that apex heights or a height curve need (`missing` says so when it is
+/// left out): given, positive and no higher than the drop test allows, m.
+fn drop_height(r: &ReboundTarget, missing: &str) -> Result<f64, FieldError> {
+    let field = "rebound.drop_height_m";
+    let Some(h0) = r.drop_height_m else {
+        return Err(FieldError::new(field, format!("missing: {missing}")));
+    };
+    positive(field, h0)?;
+    within(field, h0, 0.0, crate::run::file::MAX_HEIGHT_MM * 1e-3)?;
+    Ok(h0)
+}
 
 /// The most samples a height curve may have.
 const MAX_HEIGHT_SAMPLES: usize = 100_000;
@@ -759,15 +768,8 @@ impl Target {
                         restitution(&format!("rebound.curve[{i}].restitution"), p.restitution)?;
                     }
                 }
-                Rebound::HeightCurve(h0, samples) => {
-                    let Some(h0) = r.drop_height_m.map(|_| h0) else {
-                        return Err(FieldError::new(
-                            "rebound.drop_height_m",
-                            "missing: a height curve needs the drop height",
-                        ));
-                    };
-                    positive("rebound.drop_height_m", h0)?;
-                    within("rebound.drop_height_m", h0, 0.0, MAX_DROP_HEIGHT_M)?;
+                Rebound::HeightCurve(_, samples) => {
+                    let h0 = drop_height(r, "a height curve needs the drop height")?;
                     if samples.is_empty() || samples.len() > MAX_HEIGHT_SAMPLES {
                         return Err(FieldError::new(
                             "rebound.height_curve",
@@ -794,14 +796,8 @@ impl Target {
                         within(&field, h, -0.1 * h0, h0)?;
                     }
                 }
-                Rebound::Apexes(h0, apexes) => {
-                    let Some(h0) = r.drop_height_m.map(|_| h0) else {
-                        return Err(FieldError::new(
-                            "rebound.drop_height_m",
-                            "missing: apex heights need the drop height",
-                        ));
-                    };
-                    positive("rebound.drop_height_m", h0)?;
+                Rebound::Apexes(_, apexes) => {
+                    let h0 = drop_height(r, "apex heights need the drop height")?;
                     if apexes.is_empty() {
                         return Err(FieldError::new("rebound.apex_heights_m", "is empty"));
                     }

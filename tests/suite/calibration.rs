@@ -1393,6 +1393,16 @@ fn five_parameter_fit(
     calibrate(target, Some(&study), Some(&name), &options(dir)).unwrap()
 }
 
+/// The five-parameter study as shipped against its target with `noise`, in a temp dir
+/// (returned with the report, which is printed).
+fn five_parameter_study(noise: f64) -> (tempfile::TempDir, demcal::calibration::report::Report) {
+    let dir = tempfile::tempdir().unwrap();
+    let (target, study) = five_parameter_target(dir.path(), noise);
+    let report = five_parameter_fit(dir.path(), &target, &study, "design-lm", None);
+    println!("{}", report.table());
+    (dir, report)
+}
+
 /// The trial at which every quantity of the study first lay within its tolerance, from the
 /// history (0: never).
 fn first_within_tolerance(dir: &Path, study: &str) -> usize {
@@ -1419,11 +1429,8 @@ fn five_parameter_error(key: &str, value: f64, truth: f64) -> f64 {
 #[test]
 #[ignore]
 fn five_parameters_are_recovered_from_a_synthetic_target() {
-    let dir = tempfile::tempdir().unwrap();
+    let (dir, report) = five_parameter_study(0.0);
     let d = dir.path();
-    let (target, study) = five_parameter_target(d, 0.0);
-    let report = five_parameter_fit(d, &target, &study, "design-lm", None);
-    println!("{}", report.table());
     for (p, (name, truth)) in report.parameters.iter().zip(FIVE_TRUTH) {
         let error = five_parameter_error(name, p.value, truth);
         println!(
@@ -1496,11 +1503,7 @@ fn optimisers_compared_on_the_five_parameter_problem() {
 #[test]
 #[ignore]
 fn five_parameters_with_noise_land_within_their_intervals() {
-    let dir = tempfile::tempdir().unwrap();
-    let d = dir.path();
-    let (target, study) = five_parameter_target(d, 0.05);
-    let report = five_parameter_fit(d, &target, &study, "design-lm", None);
-    println!("{}", report.table());
+    let (_dir, report) = five_parameter_study(0.05);
     let mut outside = Vec::new();
     for (p, (name, truth)) in report.parameters.iter().zip(FIVE_TRUTH) {
         let inside = p.ci95.is_some_and(|[lo, hi]| lo <= truth && truth <= hi);

@@ -518,49 +518,45 @@ fn an_oblique_impact_file_measures_each_angle_and_slides_as_theory_says_at_large
     }
 }
 
-/// One Hertzian sphere dropped on the floor, with these `[drop]` settings.
-fn single_sphere_drop(drop: &str) -> String {
+/// A one-sphere (`particles = 1`) file of `experiment` with a sphere of `radius_mm`, these
+/// `[contact]` lines and these lines of the experiment's own table.
+fn one_sphere(experiment: &str, radius_mm: f64, contact: &str, settings: &str) -> String {
     format!(
         r#"
-experiment = "drop"
+experiment = "{experiment}"
 [specimen]
 particles = 1
 shape = "sphere"
-dims = {{ radius_mm = 1.5 }}
+dims = {{ radius_mm = {radius_mm} }}
 [bond]
 search_radius = 1.2
 micro_modulus_pa = 2.1e11
 max_strain = 0.01
 [contact]
-law = "hertz"
-modulus_pa = 7e10
-viscoelastic_time_s = 1e-7
-[drop]
-{drop}
+{contact}
+[{experiment}]
+{settings}
 "#
+    )
+}
+
+/// One Hertzian sphere dropped on the floor, with these `[drop]` settings.
+fn single_sphere_drop(drop: &str) -> String {
+    one_sphere(
+        "drop",
+        1.5,
+        "law = \"hertz\"\nmodulus_pa = 7e10\nviscoelastic_time_s = 1e-7",
+        drop,
     )
 }
 
 /// One sphere (`particles = 1`) of radius 2.5 mm at 3.9 m/s, friction 0.1, at `angles`.
 fn single_sphere_oblique(angles: &str, extra_contact: &str) -> String {
-    format!(
-        r#"
-experiment = "oblique"
-[specimen]
-particles = 1
-shape = "sphere"
-dims = {{ radius_mm = 2.5 }}
-[bond]
-search_radius = 1.2
-micro_modulus_pa = 2.1e11
-max_strain = 0.01
-[contact]
-friction = 0.1
-{extra_contact}
-[oblique]
-speed_m_per_s = 3.9
-angles_deg = {angles}
-"#
+    one_sphere(
+        "oblique",
+        2.5,
+        &format!("friction = 0.1\n{extra_contact}"),
+        &format!("speed_m_per_s = 3.9\nangles_deg = {angles}"),
     )
 }
 
