@@ -29,8 +29,9 @@ pub struct SpecimenCurves {
     /// Weight of every curve residual (0: reported, not fitted).
     #[serde(default = "one")]
     pub weight: f64,
-    /// The specimens as read (filled on load).
-    #[serde(skip)]
+    /// The specimens as read (filled on load). Stored with the target, so that a resumed
+    /// study, or a worker on another machine, has the measured curves without the files.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub specimens: Vec<Specimen>,
 }
 
@@ -61,7 +62,7 @@ fn one() -> f64 {
 }
 
 /// One measured specimen.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Specimen {
     /// The file, as the target names it.
     pub file: String,
@@ -79,7 +80,7 @@ pub struct Specimen {
 
 /// ISO 6892-1 properties of a measured curve (E by regression over 10–50 % of Rm on the
 /// rising branch, the window the tensile experiment uses).
-#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct SpecimenProperties {
     /// Young's modulus, Pa.
     pub youngs_modulus_pa: f64,

@@ -870,6 +870,29 @@ mod tests {
     }
 
     #[test]
+    fn a_stored_target_keeps_its_measured_specimens() {
+        // A resumed study and a worker on another machine read the target from the store,
+        // not from its files: the specimens' band must come back whole (it was NaN).
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("targets/steel.json");
+        let t = Target::load(&path).unwrap();
+        let stored: Target = serde_json::from_str(&serde_json::to_string(&t).unwrap()).unwrap();
+        let band = |t: &Target| {
+            t.tensile
+                .as_ref()
+                .unwrap()
+                .specimens
+                .as_ref()
+                .unwrap()
+                .band()
+        };
+        assert_eq!(band(&t).len(), band(&stored).len());
+        assert!(band(&t).iter().all(|(m, h)| m.is_finite() && h.is_finite()));
+        for ((m1, h1), (m2, h2)) in band(&t).iter().zip(band(&stored)) {
+            assert_eq!((m1.to_bits(), h1.to_bits()), (m2.to_bits(), h2.to_bits()));
+        }
+    }
+
+    #[test]
     fn bad_targets_name_the_field() {
         for (json, field) in [
             (
