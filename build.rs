@@ -1,4 +1,6 @@
 fn main() {
     // A new migration must trigger a rebuild: the SQL is embedded at compile time.
-    println!("cargo:rerun-if-changed=migrations");
+    for dir in ["migrations", "migrations/sqlite", "migrations/postgres"] {
+        println!("cargo:rerun-if-changed={dir}");
+    }
 }

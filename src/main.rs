@@ -76,6 +76,41 @@ enum Command {
     /// Print one trial in full; optionally export its curves as CSV.
     #[command(after_help = "Example:\n  demcal show 12 --curves out/")]
     Show(ShowArgs),
+    /// Run queued trials of the studies in a shared database (started beside a
+    /// `calibrate … --workers 0`, on this machine or others).
+    #[command(
+        after_help = "Examples:\n  demcal worker --db postgres://demcal@dbhost/studies --threads 4 --idle-exit 120\n  \
+        DEMCAL_DATABASE_URL=postgres://demcal@dbhost/studies demcal worker --max-trials 10"
+    )]
+    Worker(WorkerArgs),
+}
+
+/// Arguments of `demcal worker`.
+#[derive(clap::Args)]
+struct WorkerArgs {
+    /// Database: an SQLite file, or postgres://user@host/dbname (default: $DEMCAL_DATABASE_URL,
+    /// else demcal.sqlite).
+    #[arg(long)]
+    db: Option<String>,
+    /// Threads of this worker (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Exit after this many trials.
+    #[arg(long)]
+    max_trials: Option<u64>,
+    /// Exit after this many seconds without a trial to run (default: wait for ever).
+    #[arg(long)]
+    idle_exit: Option<f64>,
+    /// Lease on a running trial, s: a killed worker's trial is taken again this long after
+    /// its last renewal.
+    #[arg(long, default_value_t = 60.0)]
+    lease: f64,
+    /// Serve only this study (default: every running study in the database).
+    #[arg(long)]
+    study: Option<String>,
+    /// No line per trial.
+    #[arg(long)]
+    quiet: bool,
 }
 
 /// Arguments of `demcal pack`.
@@ -216,9 +251,10 @@ struct ResumeArgs {
 struct HistoryArgs {
     /// Study name (default: list the studies).
     study: Option<String>,
-    /// Database file.
-    #[arg(long, default_value = "demcal.sqlite")]
-    db: PathBuf,
+    /// Database: an SQLite file, or postgres://user@host/dbname (default: $DEMCAL_DATABASE_URL,
+    /// else demcal.sqlite).
+    #[arg(long)]
+    db: Option<String>,
     /// Only the best finished trial.
     #[arg(long)]
     best: bool,
@@ -232,9 +268,10 @@ struct HistoryArgs {
 struct ShowArgs {
     /// Trial id (the `id` column of `demcal history STUDY`).
     trial: i64,
-    /// Database file.
-    #[arg(long, default_value = "demcal.sqlite")]
-    db: PathBuf,
+    /// Database: an SQLite file, or postgres://user@host/dbname (default: $DEMCAL_DATABASE_URL,
+    /// else demcal.sqlite).
+    #[arg(long)]
+    db: Option<String>,
     /// Write the trial's curves as CSV files into this folder.
     #[arg(long)]
     curves: Option<PathBuf>,
@@ -243,9 +280,10 @@ struct ShowArgs {
 /// Options shared by `calibrate` and `resume`.
 #[derive(clap::Args, Debug)]
 struct StudyRunArgs {
-    /// Database file.
-    #[arg(long, default_value = "demcal.sqlite")]
-    db: PathBuf,
+    /// Database: an SQLite file, or postgres://user@host/dbname (default: $DEMCAL_DATABASE_URL,
+    /// else demcal.sqlite).
+    #[arg(long)]
+    db: Option<String>,
     /// Worker tasks: trials run at once (default: the study's, else 2).
     #[arg(long)]
     workers: Option<usize>,
@@ -265,14 +303,11 @@ struct StudyRunArgs {
 
 impl StudyRunArgs {
     fn options(&self, allow_changed_config: bool) -> Result<demcal::calibration::Options, Failure> {
-        if self.workers == Some(0) {
-            return Err(bad("--workers: must be at least 1"));
-        }
         if self.threads_per_worker == Some(0) {
             return Err(bad("--threads-per-worker: must be at least 1"));
         }
         Ok(demcal::calibration::Options {
-            db: self.db.clone(),
+            db: database(self.db.as_deref())?,
             workers: self.workers,
             threads_per_worker: self.threads_per_worker,
             out: self.out.clone(),
@@ -293,6 +328,7 @@ fn calibration_failure(e: demcal::calibration::CalibrateError) -> Failure {
     use demcal::calibration::CalibrateError;
     match e {
         CalibrateError::Input(c) => bad(c.to_string()),
+        CalibrateError::Database(m) => bad(m),
         CalibrateError::Failed(m) => Failure {
             code: 1,
             message: m,
@@ -410,7 +446,13 @@ fn run(cli: Cli) -> Result<(), Failure> {
         Command::Resume(a) => resume_command(a),
         Command::History(a) => history_command(a),
         Command::Show(a) => show_command(a),
+        Command::Worker(a) => worker_command(a),
     }
+}
+
+/// The database of `--db`, else of `DEMCAL_DATABASE_URL`, else `demcal.sqlite`.
+fn database(arg: Option<&str>) -> Result<demcal::store::Location, Failure> {
+    demcal::store::Location::from_arg_or_env(arg).map_err(bad)
 }
 
 /// A failed run or write (exit code 1).
@@ -621,9 +663,10 @@ fn resume_command(a: ResumeArgs) -> Result<(), Failure> {
 
 fn history_command(a: HistoryArgs) -> Result<(), Failure> {
     use demcal::calibration::history;
+    let db = database(a.db.as_deref())?;
     let text = match &a.study {
-        None => history::studies(&a.db, a.format),
-        Some(s) => history::trials(&a.db, s, a.best, a.format),
+        None => history::studies(&db, a.format),
+        Some(s) => history::trials(&db, s, a.best, a.format),
     }
     .map_err(bad)?;
     say!("{}", text.trim_end());
@@ -631,9 +674,97 @@ fn history_command(a: HistoryArgs) -> Result<(), Failure> {
 }
 
 fn show_command(a: ShowArgs) -> Result<(), Failure> {
-    let text =
-        demcal::calibration::history::show(&a.db, a.trial, a.curves.as_deref()).map_err(bad)?;
+    let text = demcal::calibration::history::show(
+        &database(a.db.as_deref())?,
+        a.trial,
+        a.curves.as_deref(),
+    )
+    .map_err(bad)?;
     say!("{text}");
+    Ok(())
+}
+
+fn worker_command(a: WorkerArgs) -> Result<(), Failure> {
+    use demcal::calibration::worker::{self, WorkerOptions, MAX_LEASE_S, MIN_LEASE_S};
+    let db = database(a.db.as_deref())?;
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let threads = a.threads.unwrap_or(cores);
+    if threads == 0 || threads > 4 * cores {
+        return Err(bad(format!(
+            "--threads: must be 1 to {} on {cores} core(s), got {threads}",
+            4 * cores
+        )));
+    }
+    if a.max_trials == Some(0) {
+        return Err(bad("--max-trials: must be at least 1"));
+    }
+    if let Some(s) = a.idle_exit {
+        if !(s.is_finite() && (0.0..=1e7).contains(&s)) {
+            return Err(bad(format!("--idle-exit: must be 0 to 1e7 s, got {s}")));
+        }
+    }
+    if !(a.lease.is_finite() && (MIN_LEASE_S..=MAX_LEASE_S).contains(&a.lease)) {
+        return Err(bad(format!(
+            "--lease: must be {MIN_LEASE_S} to {MAX_LEASE_S} s, got {}",
+            a.lease
+        )));
+    }
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()
+        .map_err(failed)?;
+    let name = demcal::store::this_process();
+    let served = rt.block_on(async {
+        let store = demcal::store::Store::open(&db).await.map_err(|e| {
+            if e.is_unusable() {
+                bad(e.to_string())
+            } else {
+                failed(e)
+            }
+        })?;
+        let study = match &a.study {
+            None => None,
+            Some(n) => Some(
+                store
+                    .study(n)
+                    .await
+                    .map_err(failed)?
+                    .ok_or_else(|| bad(format!("{db}: no study named '{n}'")))?
+                    .id,
+            ),
+        };
+        let report: Option<std::sync::Arc<dyn Fn(String) + Send + Sync>> = if a.quiet {
+            None
+        } else {
+            let who = name.clone();
+            Some(std::sync::Arc::new(move |line: String| {
+                say!("worker {who}: {line}")
+            }))
+        };
+        let options = WorkerOptions {
+            name: name.clone(),
+            threads,
+            max_trials: a.max_trials,
+            idle_exit_s: a.idle_exit,
+            lease_s: a.lease,
+            study,
+            report,
+        };
+        let (_keep, stop) = tokio::sync::watch::channel(false);
+        let served = worker::serve(store.clone(), options, None, stop)
+            .await
+            .map_err(failed);
+        store.close().await;
+        served
+    })?;
+    if !a.quiet {
+        say!(
+            "worker {name}: {} trial(s) stored, {} not stored (lease lost)",
+            served.stored,
+            served.discarded
+        );
+    }
     Ok(())
 }
 

@@ -6,6 +6,8 @@ mod breakage;
 mod calibration;
 #[path = "suite/cli.rs"]
 mod cli;
+#[path = "suite/cluster.rs"]
+mod cluster;
 #[path = "suite/contact.rs"]
 mod contact;
 #[path = "suite/drop.rs"]

@@ -1,7 +1,7 @@
 //! `demcal history` and `demcal show`: read-only queries of the store, safe while a study
 //! runs (WAL: readers do not block the writer).
 
-use crate::store::{Store, TrialRow, TrialStatus};
+use crate::store::{Location, Store, TrialRow, TrialStatus};
 use serde_json::{json, Value};
 use std::fmt::Write as _;
 use std::path::Path;
@@ -86,7 +86,7 @@ fn render(rows: &[Value], columns: &[&str], format: Format) -> String {
 }
 
 /// The list of studies.
-pub fn studies(db: &Path, format: Format) -> Result<String, String> {
+pub fn studies(db: &Location, format: Format) -> Result<String, String> {
     let rt = rt()?;
     rt.block_on(async {
         let store = Store::open_existing(db).await.map_err(|e| e.to_string())?;
@@ -124,6 +124,8 @@ fn trial_value(t: &TrialRow) -> Value {
         "cost": t.cost,
         "seconds": t.seconds,
         "worker": t.worker,
+        "claimed_by": t.claimed_by,
+        "attempts": t.attempts,
         "error": t.error,
         "youngs_modulus_pa": metrics["tensile"]["youngs_modulus_pa"],
         "tensile_strength_pa": metrics["tensile"]["tensile_strength_pa"],
@@ -145,7 +147,7 @@ fn trial_value(t: &TrialRow) -> Value {
 }
 
 /// The trials of a study (only the best with `best`).
-pub fn trials(db: &Path, study: &str, best: bool, format: Format) -> Result<String, String> {
+pub fn trials(db: &Location, study: &str, best: bool, format: Format) -> Result<String, String> {
     let rt = rt()?;
     rt.block_on(async {
         let store = Store::open_existing(db).await.map_err(|e| e.to_string())?;
@@ -153,7 +155,7 @@ pub fn trials(db: &Path, study: &str, best: bool, format: Format) -> Result<Stri
             .study(study)
             .await
             .map_err(|e| e.to_string())?
-            .ok_or_else(|| format!("{}: no study named '{study}'", db.display()))?;
+            .ok_or_else(|| format!("{}: no study named '{study}'", db))?;
         let mut rows = store.trials(s.id).await.map_err(|e| e.to_string())?;
         store.close().await;
         if best {
@@ -189,7 +191,7 @@ pub fn trials(db: &Path, study: &str, best: bool, format: Format) -> Result<Stri
 }
 
 /// One trial in full (JSON); with `curves_dir`, its curves are written there as CSV.
-pub fn show(db: &Path, id: i64, curves_dir: Option<&Path>) -> Result<String, String> {
+pub fn show(db: &Location, id: i64, curves_dir: Option<&Path>) -> Result<String, String> {
     let rt = rt()?;
     rt.block_on(async {
         let store = Store::open_existing(db).await.map_err(|e| e.to_string())?;
@@ -197,7 +199,7 @@ pub fn show(db: &Path, id: i64, curves_dir: Option<&Path>) -> Result<String, Str
             .trial(id)
             .await
             .map_err(|e| e.to_string())?
-            .ok_or_else(|| format!("{}: no trial {id}", db.display()))?;
+            .ok_or_else(|| format!("{}: no trial {id}", db))?;
         let curves = store.curves(id).await.map_err(|e| e.to_string())?;
         store.close().await;
         let parse = |s: &Option<String>| -> Value {
@@ -232,6 +234,8 @@ pub fn show(db: &Path, id: i64, curves_dir: Option<&Path>) -> Result<String, Str
             "residuals": parse(&t.residuals_json),
             "cost": t.cost,
             "worker": t.worker,
+            "claimed_by": t.claimed_by,
+            "attempts": t.attempts,
             "started_at": t.started_at,
             "finished_at": t.finished_at,
             "seconds": t.seconds,

@@ -13,9 +13,10 @@ pub mod space;
 pub mod specimens;
 pub mod study;
 pub mod target;
+pub mod worker;
 
 use crate::run::{ConfigError, RunError};
-use crate::store::{NewStudy, Store, StudyRow, StudyStatus};
+use crate::store::{Location, NewStudy, Store, StudyRow, StudyStatus};
 use objective::Objective;
 use orchestrator::{Evaluator, Orchestrator};
 use std::path::{Path, PathBuf};
@@ -30,6 +31,10 @@ pub enum CalibrateError {
     /// asked (exit code 2; nothing is written to the database).
     #[error(transparent)]
     Input(#[from] ConfigError),
+    /// The database cannot be used as given: unreachable, refused the login, of another
+    /// program, or migrated by a newer demcal (exit code 2; nothing is written to it).
+    #[error("{0}")]
+    Database(String),
     /// Something failed while running (exit code 1).
     #[error("{0}")]
     Failed(String),
@@ -37,16 +42,22 @@ pub enum CalibrateError {
 
 impl From<crate::store::StoreError> for CalibrateError {
     fn from(e: crate::store::StoreError) -> Self {
-        CalibrateError::Failed(e.to_string())
+        if e.is_unusable() {
+            CalibrateError::Database(e.to_string())
+        } else {
+            CalibrateError::Failed(e.to_string())
+        }
     }
 }
 
 /// How to run a study.
 #[derive(Clone)]
 pub struct Options {
-    /// Database file.
-    pub db: PathBuf,
-    /// Worker tasks (trials at once); default: the study's, else 2.
+    /// The database: an SQLite file, or a PostgreSQL URL shared with `demcal worker`
+    /// processes.
+    pub db: Location,
+    /// Worker tasks of this process (trials at once); default: the study's, else 2. Zero:
+    /// none, the trials are queued for `demcal worker` processes.
     pub workers: Option<usize>,
     /// Threads per worker; default: the cores shared among the workers.
     pub threads_per_worker: Option<usize>,
@@ -76,7 +87,7 @@ fn worker_layout(
 ) -> Result<(usize, usize), CalibrateError> {
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let limit = THREADS_PER_CORE * cores;
-    let workers = opts.workers.or(study.optimiser.workers).unwrap_or(2).max(1);
+    let workers = opts.workers.or(study.optimiser.workers).unwrap_or(2);
     if workers > limit {
         return Err(input(
             file,
@@ -84,7 +95,9 @@ fn worker_layout(
             format!("{workers} worker(s) on {cores} core(s): at most {limit}"),
         ));
     }
-    let threads = opts.threads_per_worker.unwrap_or((cores / workers).max(1));
+    let threads = opts
+        .threads_per_worker
+        .unwrap_or((cores / workers.max(1)).max(1));
     if workers * threads > limit {
         return Err(input(
             file,
@@ -183,7 +196,7 @@ pub fn calibrate(
     let hash = config_hash(&study_json, &target_json);
     let rt = runtime()?;
     // Look before writing anything: a changed config is refused without touching the file.
-    let existing = if opts.db.exists() {
+    let existing = if !opts.db.is_missing_file() {
         let store = rt.block_on(Store::open(&opts.db))?;
         let row = rt.block_on(store.study(&name))?;
         rt.block_on(store.close());
@@ -206,7 +219,7 @@ pub fn calibrate(
                 format!(
                     "study '{name}' in {} was made with another configuration or target; \
                      name a new study with --study, or pass --allow-changed-config",
-                    opts.db.display()
+                    opts.db
                 ),
             ));
         }
@@ -251,6 +264,8 @@ pub fn calibrate(
 /// and how often a running study renews its own.
 const CLAIM_LAPSES_S: f64 = 60.0;
 const CLAIM_RENEWED_S: u64 = 10;
+/// The lease of a queueing study's own workers on their trials, s.
+const LOCAL_LEASE_S: f64 = 60.0;
 
 /// Take the study for this process, or say which process runs it: two processes on one
 /// study would each compute every trial.
@@ -266,11 +281,7 @@ fn claim(
         Some(holder) => Err(CalibrateError::Failed(format!(
             "study '{}' in {} is being run by process {} (heard from {:.0} s ago); \
              wait for it to end, or stop it and run `demcal resume {}`",
-            row.name,
-            opts.db.display(),
-            holder.owner,
-            holder.seen_s_ago,
-            row.name
+            row.name, opts.db, holder.owner, holder.seen_s_ago, row.name
         ))),
     }
 }
@@ -278,13 +289,17 @@ fn claim(
 /// Continue a stored study from the database alone.
 pub fn resume(name: &str, opts: &Options) -> Result<report::Report, CalibrateError> {
     let rt = runtime()?;
-    if !opts.db.exists() {
-        return Err(input(&opts.db, "file", "no such database"));
+    if opts.db.is_missing_file() {
+        return Err(input(&opts.db.as_error_path(), "file", "no such database"));
     }
     let store = rt.block_on(Store::open(&opts.db))?;
-    let row: StudyRow = rt
-        .block_on(store.study(name))?
-        .ok_or_else(|| input(&opts.db, "study", format!("no study named '{name}'")))?;
+    let row: StudyRow = rt.block_on(store.study(name))?.ok_or_else(|| {
+        input(
+            &opts.db.as_error_path(),
+            "study",
+            format!("no study named '{name}'"),
+        )
+    })?;
     let target: Target = serde_json::from_str(&row.target_json)
         .map_err(|e| CalibrateError::Failed(format!("stored target of {name}: {e}")))?;
     let study: Study = serde_json::from_str(&row.config_json)
@@ -292,9 +307,10 @@ pub fn resume(name: &str, opts: &Options) -> Result<report::Report, CalibrateErr
     let hash = row.config_hash.clone();
     // Claimed before packing, so that a second process on the study is refused at once.
     let owner = claim(&rt, &store, &row, opts)?;
-    let prepared = worker_layout(opts, &study, &opts.db).and_then(|layout| {
+    let shown = opts.db.as_error_path();
+    let prepared = worker_layout(opts, &study, &shown).and_then(|layout| {
         check_outputs(opts)?;
-        Ok((layout, prepare_objective(study, target, &opts.db)?))
+        Ok((layout, prepare_objective(study, target, &shown)?))
     });
     let (layout, objective) = match prepared {
         Ok(p) => p,
@@ -394,6 +410,31 @@ fn drive(
         })
     };
     let objective = Arc::new(objective);
+    // A server database is shared with `demcal worker` processes, and a study without
+    // workers of its own needs them: either way its trials go through the queue, and this
+    // process's workers (if any) serve the queue like any other.
+    let queue = opts.db.is_server() || workers == 0;
+    let (stop_local, stopped) = tokio::sync::watch::channel(false);
+    let local: Vec<_> = (1..=if queue { workers } else { 0 })
+        .map(|w| {
+            let options = worker::WorkerOptions {
+                name: format!("{owner}/{w}"),
+                threads,
+                max_trials: None,
+                idle_exit_s: None,
+                lease_s: LOCAL_LEASE_S,
+                study: Some(study_id),
+                report: None,
+            };
+            let known = Some((study_id, hash.clone(), Arc::clone(&objective)));
+            rt.spawn(worker::serve(
+                store.clone(),
+                options,
+                known,
+                stopped.clone(),
+            ))
+        })
+        .collect();
     let orchestrator = Arc::new(
         Orchestrator::new(
             store.clone(),
@@ -402,6 +443,7 @@ fn drive(
             Arc::clone(&objective),
             workers,
             threads,
+            queue,
             opts.observer
                 .clone()
                 .unwrap_or_else(|| Arc::new(progress::Log)),
@@ -435,6 +477,17 @@ fn drive(
                         u.name, u.target, u.reason
                     )
                 })
+                .chain(queue.then(|| {
+                    format!(
+                        "trials are queued in {} for `demcal worker --db …` processes{}",
+                        opts.db,
+                        if workers > 0 {
+                            format!(" and this process's {workers} worker(s)")
+                        } else {
+                            String::new()
+                        }
+                    )
+                }))
                 .collect(),
         });
     let evaluator = Evaluator {
@@ -528,6 +581,12 @@ fn drive(
             .map_err(|e| failed(format!("{}: {e}", p.display())))?;
     }
     renewal.abort();
+    let _ = stop_local.send(true);
+    for w in local {
+        if let Ok(Err(e)) = rt.block_on(w) {
+            tracing::warn!("a local queue worker ended with: {e}");
+        }
+    }
     rt.block_on(store.release_study(study_id, owner))
         .map_err(|e| failed(e.to_string()))?;
     rt.block_on(store.close());
@@ -542,7 +601,7 @@ mod tests {
     fn a_study_that_fails_or_panics_reads_failed_with_the_reason_and_is_let_go() {
         let dir = tempfile::tempdir().unwrap();
         let opts = Options {
-            db: dir.path().join("t.sqlite"),
+            db: dir.path().join("t.sqlite").into(),
             workers: None,
             threads_per_worker: None,
             out: dir.path().to_path_buf(),

@@ -2,17 +2,24 @@
 //! own rayon pool, so that the CPU-bound simulations never block the async runtime. Every
 //! evaluation first looks for a finished trial with bit-identical parameters under the same
 //! study hash: a resumed study retraces its path from the database and then goes on.
+//!
+//! In queue mode (a server database, or no workers of its own) the orchestrator runs
+//! nothing itself: it queues each new trial as pending and waits until a worker
+//! (`demcal worker`, or one of this process's, see [`super::worker`]) has stored it.
 
 use super::objective::Objective;
 use super::optimise::{Evaluate, Evaluated, Halt};
 use super::progress::{Observer, TrialDone};
 use super::space::Space;
-use crate::store::{Finished, Store, TrialRole, TrialStatus};
+use crate::store::{Finished, Store, TrialRole, TrialRow, TrialStatus};
 use serde_json::json;
 use std::collections::HashMap;
 use std::panic::AssertUnwindSafe;
 use std::sync::{Arc, Mutex};
-use std::time::Instant;
+use std::time::{Duration, Instant};
+
+/// How often a queueing orchestrator looks whether its trials are done.
+const QUEUE_POLL: Duration = Duration::from_millis(100);
 
 /// One trial as the optimiser saw it, in order of first request.
 #[derive(Clone, Debug)]
@@ -41,6 +48,8 @@ pub struct Orchestrator {
     max_trials: usize,
     pools: Mutex<Vec<(usize, Arc<rayon::ThreadPool>)>>,
     free: tokio::sync::Semaphore,
+    /// Queue the trials for workers instead of running them on `pools`.
+    queue: bool,
     seen: Mutex<Vec<Seen>>,
     index: Mutex<HashMap<String, usize>>,
     observer: Arc<dyn Observer>,
@@ -89,7 +98,8 @@ impl StoredResiduals {
 }
 
 impl Orchestrator {
-    /// An orchestrator for study `study_id` with `workers` pools of `threads` threads.
+    /// An orchestrator for study `study_id` with `workers` pools of `threads` threads, or,
+    /// with `queue`, none: its trials are queued for workers.
     #[allow(clippy::too_many_arguments)]
     pub fn new(
         store: Store,
@@ -98,11 +108,12 @@ impl Orchestrator {
         objective: Arc<Objective>,
         workers: usize,
         threads: usize,
+        queue: bool,
         observer: Arc<dyn Observer>,
     ) -> Result<Self, String> {
         let space = Space::new(objective.study.parameters.clone());
         let mut pools = Vec::new();
-        for w in 0..workers {
+        for w in 0..if queue { 0 } else { workers } {
             let pool = rayon::ThreadPoolBuilder::new()
                 .num_threads(threads)
                 .thread_name(move |i| format!("worker-{}-{i}", w + 1))
@@ -110,6 +121,7 @@ impl Orchestrator {
                 .map_err(|e| e.to_string())?;
             pools.push((w + 1, Arc::new(pool)));
         }
+        let free = pools.len();
         Ok(Self {
             store,
             study_id,
@@ -119,7 +131,8 @@ impl Orchestrator {
             objective,
             space,
             pools: Mutex::new(pools),
-            free: tokio::sync::Semaphore::new(workers),
+            free: tokio::sync::Semaphore::new(free),
+            queue,
             seen: Mutex::new(Vec::new()),
             index: Mutex::new(HashMap::new()),
             observer,
@@ -192,18 +205,7 @@ impl Orchestrator {
                 .await
                 .map_err(|e| Halt::Fault(e.to_string()))?;
             if let Some(t) = stored.filter(|t| t.status.is_finished()) {
-                let residuals = if t.status == TrialStatus::Done {
-                    match t.residuals_json.as_deref().and_then(StoredResiduals::parse) {
-                        Some(r) => Ok(r.values),
-                        None => Err(format!("trial {} has unreadable residuals", t.id)),
-                    }
-                } else {
-                    Err(t
-                        .error
-                        .clone()
-                        .unwrap_or_else(|| "failed without a stored reason".into()))
-                };
-                let result = Evaluated { residuals };
+                let result = evaluated_of(&t);
                 self.observer.trial_done(&TrialDone {
                     sequence: t.sequence,
                     iteration,
@@ -212,6 +214,7 @@ impl Orchestrator {
                     cost: cost_of(&result),
                     seconds: 0.0,
                     worker: None,
+                    queued_by: None,
                 });
                 self.record(key, u, x, result, t.id, true);
                 continue;
@@ -224,7 +227,11 @@ impl Orchestrator {
             let me = Arc::clone(self);
             let pjson = params_json(&names, &x);
             tasks.spawn(async move {
-                let r = me.run_one(&x, &key, &pjson, iteration, role).await;
+                let r = if me.queue {
+                    me.queue_one(&x, &key, &pjson, iteration, role).await
+                } else {
+                    me.run_one(&x, &key, &pjson, iteration, role).await
+                };
                 (slot, key, r)
             });
         }
@@ -318,22 +325,7 @@ impl Orchestrator {
         };
         let result = match outcome {
             Ok(t) => {
-                // Through a Value, so that the stored keys are sorted as they always were.
-                let metrics = serde_json::to_value(&t.metrics)
-                    .expect("serialises")
-                    .to_string();
-                let res = serde_json::to_string(&StoredResiduals::of(&t)).expect("serialises");
-                let curves = t
-                    .curves
-                    .iter()
-                    .map(|(kind, c)| {
-                        (
-                            kind.name().to_string(),
-                            json!(c.columns).to_string(),
-                            json!(c.rows).to_string(),
-                        )
-                    })
-                    .collect();
+                let (metrics, res, curves) = stored_parts(&t);
                 self.store
                     .finish_trial(
                         id,
@@ -367,9 +359,96 @@ impl Orchestrator {
             cost: cost_of(&result),
             seconds,
             worker: Some(worker),
+            queued_by: None,
         });
         Ok((id, result))
     }
+}
+
+impl Orchestrator {
+    /// Queue a trial and wait until a worker has stored it (or it was stored already by
+    /// an earlier run of this study, queued or running).
+    async fn queue_one(
+        self: &Arc<Self>,
+        x: &[f64],
+        key: &str,
+        pjson: &str,
+        iteration: u64,
+        role: TrialRole,
+    ) -> Result<(i64, Evaluated), Halt> {
+        let fault = |e: crate::store::StoreError| Halt::Fault(e.to_string());
+        let (id, sequence, _) = self
+            .store
+            .enqueue_trial(
+                self.study_id,
+                &self.hash,
+                key,
+                pjson,
+                iteration as i64,
+                role,
+            )
+            .await
+            .map_err(fault)?;
+        let row = loop {
+            match self.store.trial(id).await.map_err(fault)? {
+                Some(t) if t.status.is_finished() => break t,
+                Some(_) => tokio::time::sleep(QUEUE_POLL).await,
+                None => return Err(Halt::Fault(format!("queued trial {id} disappeared"))),
+            }
+        };
+        let result = evaluated_of(&row);
+        self.observer.trial_done(&TrialDone {
+            sequence,
+            iteration,
+            role,
+            parameters: self.describe(x),
+            cost: cost_of(&result),
+            seconds: row.seconds.unwrap_or(0.0),
+            worker: None,
+            queued_by: row.claimed_by.clone(),
+        });
+        Ok((id, result))
+    }
+}
+
+/// The optimiser's view of a finished stored trial.
+fn evaluated_of(t: &TrialRow) -> Evaluated {
+    let residuals = if t.status == TrialStatus::Done {
+        match t.residuals_json.as_deref().and_then(StoredResiduals::parse) {
+            Some(r) => Ok(r.values),
+            None => Err(format!("trial {} has unreadable residuals", t.id)),
+        }
+    } else {
+        Err(t
+            .error
+            .clone()
+            .unwrap_or_else(|| "failed without a stored reason".into()))
+    };
+    Evaluated { residuals }
+}
+
+/// What a finished trial stores: metrics JSON, residuals JSON, and its curves (name,
+/// columns JSON, rows JSON). The same bytes whichever worker ran it.
+pub fn stored_parts(
+    t: &super::objective::TrialResult,
+) -> (String, String, Vec<(String, String, String)>) {
+    // Through a Value, so that the stored keys are sorted as they always were.
+    let metrics = serde_json::to_value(&t.metrics)
+        .expect("serialises")
+        .to_string();
+    let res = serde_json::to_string(&StoredResiduals::of(t)).expect("serialises");
+    let curves = t
+        .curves
+        .iter()
+        .map(|(kind, c)| {
+            (
+                kind.name().to_string(),
+                json!(c.columns).to_string(),
+                json!(c.rows).to_string(),
+            )
+        })
+        .collect();
+    (metrics, res, curves)
 }
 
 fn cost_of(e: &Evaluated) -> Result<f64, String> {

@@ -38,8 +38,11 @@ pub struct TrialDone {
     pub cost: Result<f64, String>,
     /// Wall time, s (0 for a stored trial).
     pub seconds: f64,
-    /// The worker that ran it (None: taken from the store).
+    /// The worker of this process that ran it (None: taken from the store, or run from the
+    /// queue).
     pub worker: Option<usize>,
+    /// The queue worker (`host:pid`) that ran it, when the study queued it.
+    pub queued_by: Option<String>,
 }
 
 impl TrialDone {
@@ -54,9 +57,13 @@ impl TrialDone {
             "trial {:>3} [iter {} {}]",
             self.sequence, self.iteration, self.role
         );
-        match self.worker {
-            None => format!("{head} stored: cost {cost}"),
-            Some(w) => format!(
+        match (self.worker, &self.queued_by) {
+            (None, Some(by)) => format!(
+                "{head} {} → cost {cost} ({:.1} s, queued, run by {by})",
+                self.parameters, self.seconds
+            ),
+            (None, None) => format!("{head} stored: cost {cost}"),
+            (Some(w), _) => format!(
                 "{head} {} → cost {cost} ({:.1} s, worker {w})",
                 self.parameters, self.seconds
             ),

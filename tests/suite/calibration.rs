@@ -9,7 +9,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 /// A small bar pulled to fracture: E identifies the micro-modulus, Rm the bond strain limit.
-fn study_text(method: &str, max_trials: usize, stop_at: f64) -> String {
+pub(crate) fn study_text(method: &str, max_trials: usize, stop_at: f64) -> String {
     format!(
         r#"
 [optimiser]
@@ -56,7 +56,7 @@ const TRUE_MODULUS: f64 = 1.5e11;
 const TRUE_STRAIN: f64 = 0.003;
 
 /// A target made by the simulator at the true parameters, written into `dir`.
-fn synthetic_target(dir: &Path) -> PathBuf {
+pub(crate) fn synthetic_target(dir: &Path) -> PathBuf {
     let placeholder = Target::parse(
         r#"{"material":"synthetic","source":"simulated","density_kg_per_m3":7850,
             "tensile":{"youngs_modulus_pa":{"value":1e11},"tensile_strength_pa":{"value":1e8}}}"#,
@@ -97,7 +97,7 @@ fn synthetic_target(dir: &Path) -> PathBuf {
 
 fn options(dir: &Path) -> Options {
     Options {
-        db: dir.join("demcal.sqlite"),
+        db: dir.join("demcal.sqlite").into(),
         workers: Some(2),
         threads_per_worker: Some(1),
         out: dir.join("runs"),
@@ -438,7 +438,7 @@ fn bad_targets_and_studies_are_one_line_errors_and_create_no_study() {
     assert!(!d.join("demcal.sqlite").exists());
 }
 
-fn best_json(dir: &Path, db: &str) -> serde_json::Value {
+pub(crate) fn best_json(dir: &Path, db: &str) -> serde_json::Value {
     let out = demcal_in(
         &[
             "history",
@@ -929,7 +929,7 @@ fn a_shear_modulus_target_is_met_through_the_shear_ratio() {
     )
     .unwrap();
     let opts = Options {
-        db: d.join("shear.sqlite"),
+        db: d.join("shear.sqlite").into(),
         workers: Some(1),
         threads_per_worker: Some(2),
         out: d.join("runs"),

@@ -78,3 +78,54 @@ pub fn bonded(
     };
     Simulation::new(particles, bonds, vec![], params)
 }
+
+/// A new, empty PostgreSQL database on the test server named by `DEMCAL_TEST_POSTGRES_URL`
+/// (a role that may create databases), as a URL; None when no server is named. With
+/// `DEMCAL_REQUIRE_POSTGRES=1` (CI) a missing server is a failure, not a skip.
+pub fn fresh_postgres_database(tag: &str) -> Option<String> {
+    let Ok(admin) = std::env::var("DEMCAL_TEST_POSTGRES_URL") else {
+        assert!(
+            std::env::var("DEMCAL_REQUIRE_POSTGRES").as_deref() != Ok("1"),
+            "DEMCAL_REQUIRE_POSTGRES=1 but DEMCAL_TEST_POSTGRES_URL is not set"
+        );
+        eprintln!("no DEMCAL_TEST_POSTGRES_URL: the PostgreSQL half of this test is skipped");
+        return None;
+    };
+    static NEXT: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let name = format!(
+        "demcal_{tag}_{}_{}",
+        std::process::id(),
+        NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+    );
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    rt.block_on(async {
+        let pool = sqlx::PgPool::connect(&admin)
+            .await
+            .expect("the test server answers");
+        sqlx::query(&format!("CREATE DATABASE {name}"))
+            .execute(&pool)
+            .await
+            .unwrap();
+        pool.close().await;
+    });
+    let mut url = url::Url::parse(&admin).unwrap();
+    url.set_path(&name);
+    Some(url.to_string())
+}
+
+/// Run SQL on a PostgreSQL database (tests that set up or inspect one directly).
+pub fn postgres_sql(url: &str, sql: &str) -> Vec<sqlx::postgres::PgRow> {
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    rt.block_on(async {
+        let pool = sqlx::PgPool::connect(url).await.unwrap();
+        let rows = sqlx::query(sql).fetch_all(&pool).await.unwrap();
+        pool.close().await;
+        rows
+    })
+}

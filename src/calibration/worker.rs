@@ -1,0 +1,344 @@
+//! Workers of the trial queue (`demcal worker`, and a queueing study's own): take a pending
+//! trial from the store, hold a lease on it that is renewed while it runs, run it, store
+//! the result. A worker killed mid-trial loses only that trial: its lease runs out and
+//! another worker takes the trial again. Results are the same bits whichever worker runs a
+//! trial (the engine is deterministic for any thread count), so the study does not depend
+//! on where its trials ran.
+//!
+//! A worker knows a study only from the store: its stored configuration and target, packed
+//! once per study and configuration hash, as `demcal resume` does.
+
+use super::objective::Objective;
+use super::orchestrator::stored_parts;
+use super::space::Space;
+use super::study::Study;
+use super::target::Target;
+use crate::store::{Finished, QueuedTrial, Store, StoreError, TRIAL_FORMAT};
+use std::collections::HashMap;
+use std::panic::AssertUnwindSafe;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// The shortest lease a worker takes, s: a renewal every third of it must get through a
+/// busy database.
+pub const MIN_LEASE_S: f64 = 1.0;
+/// The longest lease, s (a day): a killed worker's trial waits this long at most.
+pub const MAX_LEASE_S: f64 = 86_400.0;
+
+/// How a worker runs.
+#[derive(Clone)]
+pub struct WorkerOptions {
+    /// Its name in the store (`host:pid`, with a suffix for a process's several workers).
+    pub name: String,
+    /// Threads of its rayon pool.
+    pub threads: usize,
+    /// Stop after this many trials (None: no limit).
+    pub max_trials: Option<u64>,
+    /// Stop after this long without a trial to run, s (None: wait for ever).
+    pub idle_exit_s: Option<f64>,
+    /// Lease on a running trial, s; renewed every third of it.
+    pub lease_s: f64,
+    /// Serve only this study (None: every running study in the store).
+    pub study: Option<i64>,
+    /// Hears one line per trial.
+    pub report: Option<Arc<dyn Fn(String) + Send + Sync>>,
+}
+
+/// What a worker did.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct Served {
+    /// Trials run and stored.
+    pub stored: u64,
+    /// Trials run whose result was not stored: the lease had run out and another worker
+    /// held the trial.
+    pub discarded: u64,
+}
+
+/// How long an idle worker waits before it looks at the queue again.
+const IDLE_POLL: Duration = Duration::from_millis(200);
+
+/// Serve the queue until `stop` turns true, `max_trials` are done or the worker has been
+/// idle for `idle_exit_s`. `known` is an objective already packed for (study id, hash),
+/// which a study's own workers share instead of packing it again.
+pub async fn serve(
+    store: Store,
+    opts: WorkerOptions,
+    known: Option<(i64, String, Arc<Objective>)>,
+    mut stop: tokio::sync::watch::Receiver<bool>,
+) -> Result<Served, String> {
+    let pool = Arc::new(
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(opts.threads)
+            .thread_name(|i| format!("queue-worker-{i}"))
+            .build()
+            .map_err(|e| e.to_string())?,
+    );
+    let mut objectives: HashMap<(i64, String), Result<Arc<Objective>, String>> = HashMap::new();
+    if let Some((id, hash, objective)) = known {
+        objectives.insert((id, hash), Ok(objective));
+    }
+    let fault = |e: StoreError| e.to_string();
+    let mut served = Served::default();
+    let mut idle_since = Instant::now();
+    loop {
+        if *stop.borrow() || opts.max_trials.is_some_and(|k| served.stored >= k) {
+            return Ok(served);
+        }
+        let Some(trial) = store
+            .take_queued(&opts.name, opts.lease_s, opts.study)
+            .await
+            .map_err(fault)?
+        else {
+            if opts
+                .idle_exit_s
+                .is_some_and(|s| idle_since.elapsed().as_secs_f64() >= s)
+            {
+                return Ok(served);
+            }
+            tokio::select! {
+                _ = tokio::time::sleep(IDLE_POLL) => {}
+                _ = stop.changed() => {}
+            }
+            continue;
+        };
+        let start = Instant::now();
+        let renewal = renew_while_running(&store, &trial, &opts);
+        let objective = objective_for(&store, &trial, &pool, &mut objectives).await;
+        let outcome = match objective {
+            Ok(objective) => run(&objective, &trial, &pool).await,
+            Err(why) => Err(why),
+        };
+        renewal.abort();
+        let seconds = start.elapsed().as_secs_f64();
+        let (kept, line) = match &outcome {
+            Ok(t) => {
+                let (metrics, residuals, curves) = stored_parts(t);
+                let kept = store
+                    .finish_queued(
+                        trial.id,
+                        &opts.name,
+                        &Finished {
+                            metrics_json: &metrics,
+                            residuals_json: &residuals,
+                            cost: t.cost,
+                            seconds,
+                            curves,
+                        },
+                    )
+                    .await
+                    .map_err(fault)?;
+                (kept, format!("cost {:.4e}", t.cost))
+            }
+            Err(why) => {
+                let kept = store
+                    .fail_queued(trial.id, &opts.name, why, seconds)
+                    .await
+                    .map_err(fault)?;
+                (kept, format!("failed ({why})"))
+            }
+        };
+        if kept {
+            served.stored += 1;
+        } else {
+            served.discarded += 1;
+        }
+        if let Some(report) = &opts.report {
+            let attempt = if trial.attempts > 1 {
+                format!(", attempt {}", trial.attempts)
+            } else {
+                String::new()
+            };
+            let note = if kept {
+                ""
+            } else {
+                " — not stored: the lease ran out and another worker holds the trial"
+            };
+            report(format!(
+                "trial {} (study {}, #{}) → {line} ({seconds:.1} s{attempt}){note}",
+                trial.id, trial.study_id, trial.sequence
+            ));
+        }
+        idle_since = Instant::now();
+    }
+}
+
+/// Renew the lease every third of its length until aborted, or until a renewal finds the
+/// trial held by another worker (then the result will not be stored).
+fn renew_while_running(
+    store: &Store,
+    trial: &QueuedTrial,
+    opts: &WorkerOptions,
+) -> tokio::task::JoinHandle<()> {
+    let (store, id, name, lease) = (store.clone(), trial.id, opts.name.clone(), opts.lease_s);
+    tokio::spawn(async move {
+        let mut every = tokio::time::interval(Duration::from_secs_f64(lease / 3.0));
+        every.tick().await;
+        loop {
+            every.tick().await;
+            match store.renew_lease(id, &name, lease).await {
+                Ok(true) => {}
+                Ok(false) => return,
+                Err(e) => tracing::warn!("{e}"),
+            }
+        }
+    })
+}
+
+/// The packed objective of the trial's study, from the cache or packed now; an error is
+/// kept too, so that a study this worker cannot read fails each of its trials at once.
+async fn objective_for(
+    store: &Store,
+    trial: &QueuedTrial,
+    pool: &Arc<rayon::ThreadPool>,
+    cache: &mut HashMap<(i64, String), Result<Arc<Objective>, String>>,
+) -> Result<Arc<Objective>, String> {
+    if trial.format > TRIAL_FORMAT {
+        return Err(format!(
+            "trial format {} is newer than this demcal's ({TRIAL_FORMAT}); run a newer demcal \
+             worker",
+            trial.format
+        ));
+    }
+    let key = (trial.study_id, trial.config_hash.clone());
+    if let Some(known) = cache.get(&key) {
+        return known.clone();
+    }
+    let prepared = prepare(store, trial, pool).await;
+    cache.insert(key, prepared.clone());
+    prepared
+}
+
+async fn prepare(
+    store: &Store,
+    trial: &QueuedTrial,
+    pool: &Arc<rayon::ThreadPool>,
+) -> Result<Arc<Objective>, String> {
+    let row = store
+        .study_by_id(trial.study_id)
+        .await
+        .map_err(|e| e.to_string())?
+        .ok_or_else(|| format!("study {} is not in the store", trial.study_id))?;
+    if row.config_hash != trial.config_hash {
+        return Err(format!(
+            "queued under another configuration of study '{}' than it now has",
+            row.name
+        ));
+    }
+    let target: Target = serde_json::from_str(&row.target_json)
+        .map_err(|e| format!("stored target of study '{}' unreadable: {e}", row.name))?;
+    let study: Study = serde_json::from_str(&row.config_json)
+        .map_err(|e| format!("stored study '{}' unreadable: {e}", row.name))?;
+    let shown = PathBuf::from(format!("study '{}'", row.name));
+    let pool = Arc::clone(pool);
+    let (tx, rx) = tokio::sync::oneshot::channel();
+    pool.clone().spawn(move || {
+        let r = std::panic::catch_unwind(AssertUnwindSafe(|| {
+            Objective::prepare(study, target, &shown, &pool).map_err(|e| e.to_string())
+        }))
+        .unwrap_or_else(|_| Err("packing the study's specimens panicked".into()));
+        let _ = tx.send(r);
+    });
+    rx.await
+        .map_err(|e| e.to_string())?
+        .map(Arc::new)
+        .map_err(|e| format!("cannot prepare study '{}': {e}", row.name))
+}
+
+/// Run the trial on the worker's pool; a panic is a failed trial.
+async fn run(
+    objective: &Arc<Objective>,
+    trial: &QueuedTrial,
+    pool: &Arc<rayon::ThreadPool>,
+) -> Result<super::objective::TrialResult, String> {
+    let x = parameters(objective, trial)?;
+    let (tx, rx) = tokio::sync::oneshot::channel();
+    let (objective, p2) = (Arc::clone(objective), Arc::clone(pool));
+    pool.spawn(move || {
+        let r = std::panic::catch_unwind(AssertUnwindSafe(|| objective.run(&x, &p2)));
+        let _ = tx.send(r);
+    });
+    match rx.await.map_err(|e| e.to_string())? {
+        Ok(r) => r,
+        Err(panic) => Err(format!(
+            "the simulation panicked: {}",
+            panic
+                .downcast_ref::<String>()
+                .cloned()
+                .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
+                .unwrap_or_default()
+        )),
+    }
+}
+
+/// The trial's parameter vector in the study's order, checked against its key: the bits
+/// the orchestrator asked for, or an error.
+fn parameters(objective: &Objective, trial: &QueuedTrial) -> Result<Vec<f64>, String> {
+    let map: serde_json::Map<String, serde_json::Value> = serde_json::from_str(&trial.params_json)
+        .map_err(|e| format!("unreadable parameters: {e}"))?;
+    let x = objective
+        .names()
+        .iter()
+        .map(|n| {
+            map.get(n)
+                .and_then(serde_json::Value::as_f64)
+                .ok_or_else(|| format!("parameter {n} missing from the queued trial"))
+        })
+        .collect::<Result<Vec<f64>, String>>()?;
+    if Space::key(&x) != trial.params_key {
+        return Err("the queued parameters do not match their key".into());
+    }
+    Ok(x)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::store::{NewStudy, TrialRole, TrialStatus};
+
+    #[tokio::test]
+    async fn a_trial_of_a_newer_format_or_of_an_unreadable_study_fails_with_the_reason() {
+        let dir = tempfile::tempdir().unwrap();
+        for location in crate::store::tests::test_locations(dir.path()).await {
+            let store = Store::open(&location).await.unwrap();
+            // The example study's stored target `{}` is none this demcal reads.
+            let study = store.create_study(&NewStudy::EXAMPLE).await.unwrap();
+            let (unreadable, ..) = store
+                .enqueue_trial(study.id, "h", "ka", "{}", 0, TrialRole::Start)
+                .await
+                .unwrap();
+            let (newer, ..) = store
+                .enqueue_trial(study.id, "h", "kb", "{}", 0, TrialRole::Jacobian(1))
+                .await
+                .unwrap();
+            store.set_trial_format(newer, TRIAL_FORMAT + 1).await;
+            let options = WorkerOptions {
+                name: "test:1".into(),
+                threads: 1,
+                max_trials: None,
+                idle_exit_s: Some(0.0),
+                lease_s: 60.0,
+                study: None,
+                report: None,
+            };
+            let (_keep, stop) = tokio::sync::watch::channel(false);
+            let served = serve(store.clone(), options, None, stop).await.unwrap();
+            assert_eq!(
+                served,
+                Served {
+                    stored: 2,
+                    discarded: 0
+                }
+            );
+            for (id, reason) in [
+                (unreadable, "stored target of study 's' unreadable"),
+                (newer, "trial format 2 is newer"),
+            ] {
+                let t = store.trial(id).await.unwrap().unwrap();
+                assert_eq!(t.status, TrialStatus::Failed);
+                let why = t.error.unwrap();
+                assert!(why.contains(reason), "{why}");
+            }
+        }
+    }
+}
