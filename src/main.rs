@@ -351,9 +351,14 @@ impl progress::Observer for Lines {
 
 /// The study's first line, and a line for each note.
 fn study_line(s: &progress::StudyStart) -> String {
+    let workers = if s.workers == 0 {
+        "no workers of its own".to_string()
+    } else {
+        format!("{} worker(s) × {} thread(s)", s.workers, s.threads)
+    };
     let mut text = format!(
-        "study {}: {} on {} parameter(s), {} worker(s) × {} thread(s), at most {} trials",
-        s.name, s.method, s.parameters, s.workers, s.threads, s.max_trials
+        "study {}: {} on {} parameter(s), {workers}, at most {} trials",
+        s.name, s.method, s.parameters, s.max_trials
     );
     for note in &s.notes {
         text.push_str(&format!("\nnote: {note}"));
@@ -684,6 +689,10 @@ fn show_command(a: ShowArgs) -> Result<(), Failure> {
     Ok(())
 }
 
+/// Connections of a `demcal worker` to a server database: one for the queue, one for the
+/// lease renewals.
+const WORKER_CONNECTIONS: u32 = 2;
+
 fn worker_command(a: WorkerArgs) -> Result<(), Failure> {
     use demcal::calibration::worker::{self, WorkerOptions, MAX_LEASE_S, MIN_LEASE_S};
     let db = database(a.db.as_deref())?;
@@ -716,13 +725,15 @@ fn worker_command(a: WorkerArgs) -> Result<(), Failure> {
         .map_err(failed)?;
     let name = demcal::store::this_process();
     let served = rt.block_on(async {
-        let store = demcal::store::Store::open(&db).await.map_err(|e| {
-            if e.is_unusable() {
-                bad(e.to_string())
-            } else {
-                failed(e)
-            }
-        })?;
+        let store = demcal::store::Store::open_with(&db, WORKER_CONNECTIONS)
+            .await
+            .map_err(|e| {
+                if e.is_unusable() {
+                    bad(e.to_string())
+                } else {
+                    failed(e)
+                }
+            })?;
         let study = match &a.study {
             None => None,
             Some(n) => Some(

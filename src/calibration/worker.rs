@@ -55,6 +55,10 @@ pub struct Served {
     pub discarded: u64,
 }
 
+/// A study whose process renewed its claim within this many seconds is being run: an idle
+/// worker packs it ahead of its first trial (the claim is renewed every 10 s).
+const LIVE_STUDY_S: f64 = 60.0;
+
 /// How long an idle worker waits before it looks at the queue again.
 const IDLE_POLL: Duration = Duration::from_millis(200);
 
@@ -96,15 +100,45 @@ pub async fn serve(
             {
                 return Ok(served);
             }
+            // Idle: pack the running studies now, so that a batch finds every worker ready
+            // rather than waiting on the ones that pack at their first trial.
+            let running = store.live_studies(LIVE_STUDY_S).await.map_err(fault)?;
+            let mut packed = false;
+            for (study_id, hash) in running {
+                let wanted = opts.study.is_none_or(|only| only == study_id);
+                if wanted && !objectives.contains_key(&(study_id, hash.clone())) {
+                    let _ = objective_for(&store, study_id, &hash, &pool, &mut objectives).await;
+                    packed = true;
+                }
+            }
+            if packed {
+                continue;
+            }
             tokio::select! {
                 _ = tokio::time::sleep(IDLE_POLL) => {}
                 _ = stop.changed() => {}
             }
             continue;
         };
-        let start = Instant::now();
         let renewal = renew_while_running(&store, &trial, &opts);
-        let objective = objective_for(&store, &trial, &pool, &mut objectives).await;
+        let objective = if trial.format > TRIAL_FORMAT {
+            Err(format!(
+                "trial format {} is newer than this demcal's ({TRIAL_FORMAT}); run a newer \
+                 demcal worker",
+                trial.format
+            ))
+        } else {
+            objective_for(
+                &store,
+                trial.study_id,
+                &trial.config_hash,
+                &pool,
+                &mut objectives,
+            )
+            .await
+        };
+        // The trial's time, as in-process: without packing the study's specimens.
+        let start = Instant::now();
         let outcome = match objective {
             Ok(objective) => run(&objective, &trial, &pool).await,
             Err(why) => Err(why),
@@ -185,41 +219,37 @@ fn renew_while_running(
     })
 }
 
-/// The packed objective of the trial's study, from the cache or packed now; an error is
-/// kept too, so that a study this worker cannot read fails each of its trials at once.
+/// The packed objective of study `study_id` under configuration `hash`, from the cache or
+/// packed now; an error is kept too, so that a study this worker cannot read fails each of
+/// its trials at once.
 async fn objective_for(
     store: &Store,
-    trial: &QueuedTrial,
+    study_id: i64,
+    hash: &str,
     pool: &Arc<rayon::ThreadPool>,
     cache: &mut HashMap<(i64, String), Result<Arc<Objective>, String>>,
 ) -> Result<Arc<Objective>, String> {
-    if trial.format > TRIAL_FORMAT {
-        return Err(format!(
-            "trial format {} is newer than this demcal's ({TRIAL_FORMAT}); run a newer demcal \
-             worker",
-            trial.format
-        ));
-    }
-    let key = (trial.study_id, trial.config_hash.clone());
+    let key = (study_id, hash.to_string());
     if let Some(known) = cache.get(&key) {
         return known.clone();
     }
-    let prepared = prepare(store, trial, pool).await;
+    let prepared = prepare(store, study_id, hash, pool).await;
     cache.insert(key, prepared.clone());
     prepared
 }
 
 async fn prepare(
     store: &Store,
-    trial: &QueuedTrial,
+    study_id: i64,
+    hash: &str,
     pool: &Arc<rayon::ThreadPool>,
 ) -> Result<Arc<Objective>, String> {
     let row = store
-        .study_by_id(trial.study_id)
+        .study_by_id(study_id)
         .await
         .map_err(|e| e.to_string())?
-        .ok_or_else(|| format!("study {} is not in the store", trial.study_id))?;
-    if row.config_hash != trial.config_hash {
+        .ok_or_else(|| format!("study {study_id} is not in the store"))?;
+    if row.config_hash != hash {
         return Err(format!(
             "queued under another configuration of study '{}' than it now has",
             row.name

@@ -549,6 +549,13 @@ impl Store {
     /// Open (creating if needed) the database and apply the migrations: an SQLite file is
     /// created if missing; a server database must exist, empty or made by demcal.
     pub async fn open(location: &Location) -> Result<Self, StoreError> {
+        Self::open_with(location, 4).await
+    }
+
+    /// [`Store::open`] with at most `connections` connections to a server database (a
+    /// worker needs two: its queue and its lease renewals; a server's own limit, 100 by
+    /// default on PostgreSQL, bounds the sum over all processes).
+    pub async fn open_with(location: &Location, connections: u32) -> Result<Self, StoreError> {
         let shown = location.to_string();
         let pool = match location {
             Location::File(path) => {
@@ -566,7 +573,9 @@ impl Store {
                     .map_err(unusable(format!("opening {shown}")))?;
                 Pool::Sqlite(pool)
             }
-            Location::Postgres { url, .. } => Pool::Postgres(pg_pool(url, location, 4).await?),
+            Location::Postgres { url, .. } => {
+                Pool::Postgres(pg_pool(url, location, connections.max(1)).await?)
+            }
         };
         let store = Self {
             pool,
@@ -1105,6 +1114,21 @@ impl Store {
             q.fetch_optional(pool).await
         })
         .map_err(ctx("taking a queued trial"))
+    }
+
+    /// The running studies whose process renewed its claim within `alive_s` seconds (id,
+    /// configuration hash), oldest first: what a worker will soon be asked to run. A study
+    /// left `running` by a killed process is not among them.
+    pub async fn live_studies(&self, alive_s: f64) -> Result<Vec<(i64, String)>, StoreError> {
+        on_pool!(self, |pool, d| {
+            let sql = format!(
+                "SELECT id, config_hash FROM studies WHERE status = 'running' \
+                 AND owner IS NOT NULL AND owner_seen_s > {} - $1 ORDER BY id",
+                d.now_s
+            );
+            sqlx::query_as(&sql).bind(alive_s).fetch_all(pool).await
+        })
+        .map_err(ctx("listing running studies"))
     }
 
     /// Renew `worker`'s lease on trial `id` for `lease_s` seconds; false when it no longer

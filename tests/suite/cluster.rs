@@ -1,6 +1,7 @@
 //! Studies whose trials are run by `demcal worker` processes through the shared store: the
 //! same trials bit for bit as in-process, workers killed mid-trial losing only that trial,
-//! `history` answering while workers write, and unusable databases refused in one line. On
+//! an orchestrator killed and started again going on by replay, `history` answering while
+//! workers write, and unusable databases refused in one line. On
 //! SQLite always; on PostgreSQL when the test server is named (`DEMCAL_TEST_POSTGRES_URL`,
 //! set by CI).
 
@@ -193,12 +194,13 @@ fn pid_of(claimed_by: &str) -> Option<u32> {
 }
 
 #[test]
-fn workers_killed_mid_trial_lose_only_that_trial() {
+fn workers_killed_mid_trial_lose_only_that_trial_and_a_killed_orchestrator_goes_on() {
     let dir = setup();
     let d = dir.path();
     let (expected, best) = reference(d);
     for db in databases(d, "killed") {
-        let study = calibrate(d, &db, "0").spawn().unwrap();
+        let mut study = calibrate(d, &db, "0").spawn().unwrap();
+        let mut orchestrator_killed = false;
         // Short leases, so that a killed worker's trial is taken again within seconds.
         let mut workers: Vec<Child> = (0..2).map(|_| worker(d, &db, "1.5")).collect();
         let mut killed: Vec<i64> = Vec::new();
@@ -243,6 +245,13 @@ fn workers_killed_mid_trial_lose_only_that_trial() {
                 killed.push(id);
             }
             workers.push(worker(d, &db, "1.5"));
+            // Once, the orchestrator too: started again, it continues by replay.
+            if killed.len() == 3 && !orchestrator_killed {
+                study.kill().unwrap();
+                study.wait().unwrap();
+                study = calibrate(d, &db, "0").spawn().unwrap();
+                orchestrator_killed = true;
+            }
         }
         wait_for(
             study,
@@ -255,6 +264,7 @@ fn workers_killed_mid_trial_lose_only_that_trial() {
             let _ = w.wait();
         }
         assert_eq!(killed.len(), 5, "{db}: fewer than five kills mid-trial");
+        assert!(orchestrator_killed, "{db}");
         assert!(queries > 10, "{db}");
         // The final result is the uninterrupted one, trial for trial.
         assert_eq!(by_parameters(&rows), expected, "{db}");
