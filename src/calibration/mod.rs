@@ -338,14 +338,9 @@ fn recorded(
     let error = match outcome {
         Ok(Ok(report)) => return Ok(report),
         Ok(Err(e)) => e,
-        Err(panic) => CalibrateError::Failed(format!(
-            "internal error: {}",
-            panic
-                .downcast_ref::<String>()
-                .cloned()
-                .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
-                .unwrap_or_default()
-        )),
+        Err(panic) => {
+            CalibrateError::Failed(format!("internal error: {}", panic_text(panic.as_ref())))
+        }
     };
     // The study's own runtime and store went down with it: open them anew.
     let reason = error.to_string();
@@ -364,6 +359,15 @@ fn recorded(
         tracing::error!("could not mark the study failed: {e}");
     }
     Err(error)
+}
+
+/// The message a panic carried (empty if it was not text).
+fn panic_text(panic: &(dyn std::any::Any + Send)) -> String {
+    panic
+        .downcast_ref::<String>()
+        .cloned()
+        .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
+        .unwrap_or_default()
 }
 
 fn prepare_objective(

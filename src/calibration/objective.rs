@@ -453,6 +453,29 @@ impl Objective {
         p
     }
 
+    /// Run one trial at physical parameters `x` on `pool` from async code: the simulation
+    /// runs on the pool, not on the runtime, and a panic in it is a failed trial.
+    pub async fn run_on(
+        self: &Arc<Self>,
+        x: &[f64],
+        pool: &Arc<rayon::ThreadPool>,
+    ) -> Result<TrialResult, String> {
+        let (tx, rx) = tokio::sync::oneshot::channel();
+        let (objective, on, x) = (Arc::clone(self), Arc::clone(pool), x.to_vec());
+        pool.spawn(move || {
+            let r =
+                std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| objective.run(&x, &on)));
+            let _ = tx.send(r);
+        });
+        match rx.await.map_err(|e| e.to_string())? {
+            Ok(r) => r,
+            Err(panic) => Err(format!(
+                "the simulation panicked: {}",
+                super::panic_text(panic.as_ref())
+            )),
+        }
+    }
+
     /// Run one trial at physical parameters `x` on `pool`.
     pub fn run(&self, x: &[f64], pool: &Arc<rayon::ThreadPool>) -> Result<TrialResult, String> {
         let mut metrics = TrialMetrics::default();

@@ -14,7 +14,6 @@ use super::space::Space;
 use crate::store::{Finished, Store, TrialRole, TrialRow, TrialStatus};
 use serde_json::json;
 use std::collections::HashMap;
-use std::panic::AssertUnwindSafe;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -301,28 +300,9 @@ impl Orchestrator {
             .await
             .map_err(fault)?;
         let start = Instant::now();
-        let (tx, rx) = tokio::sync::oneshot::channel();
-        let objective = Arc::clone(&self.objective);
-        let xs = x.to_vec();
-        let p2 = Arc::clone(&pool);
-        pool.spawn(move || {
-            let r = std::panic::catch_unwind(AssertUnwindSafe(|| objective.run(&xs, &p2)));
-            let _ = tx.send(r);
-        });
-        let outcome = rx.await.map_err(|e| Halt::Fault(e.to_string()))?;
+        let outcome = self.objective.run_on(x, &pool).await;
         self.pools.lock().expect("lock").push((worker, pool));
         let seconds = start.elapsed().as_secs_f64();
-        let outcome = match outcome {
-            Ok(r) => r,
-            Err(panic) => Err(format!(
-                "the simulation panicked: {}",
-                panic
-                    .downcast_ref::<String>()
-                    .cloned()
-                    .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
-                    .unwrap_or_default()
-            )),
-        };
         let result = match outcome {
             Ok(t) => {
                 let (metrics, res, curves) = stored_parts(&t);

@@ -282,23 +282,7 @@ async fn run(
     pool: &Arc<rayon::ThreadPool>,
 ) -> Result<super::objective::TrialResult, String> {
     let x = parameters(objective, trial)?;
-    let (tx, rx) = tokio::sync::oneshot::channel();
-    let (objective, p2) = (Arc::clone(objective), Arc::clone(pool));
-    pool.spawn(move || {
-        let r = std::panic::catch_unwind(AssertUnwindSafe(|| objective.run(&x, &p2)));
-        let _ = tx.send(r);
-    });
-    match rx.await.map_err(|e| e.to_string())? {
-        Ok(r) => r,
-        Err(panic) => Err(format!(
-            "the simulation panicked: {}",
-            panic
-                .downcast_ref::<String>()
-                .cloned()
-                .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
-                .unwrap_or_default()
-        )),
-    }
+    objective.run_on(&x, pool).await
 }
 
 /// The trial's parameter vector in the study's order, checked against its key: the bits
