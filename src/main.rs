@@ -762,7 +762,19 @@ fn worker_command(a: WorkerArgs) -> Result<(), Failure> {
             study,
             report,
         };
-        let (_keep, stop) = tokio::sync::watch::channel(false);
+        // SIGTERM (preemption, scancel, the end of a batch job) or Ctrl-C: stop, and give a
+        // running trial back to the queue.
+        let (asked, stop) = tokio::sync::watch::channel(false);
+        tokio::spawn(async move {
+            use tokio::signal::unix::{signal, SignalKind};
+            if let Ok(mut term) = signal(SignalKind::terminate()) {
+                tokio::select! {
+                    _ = term.recv() => {}
+                    _ = tokio::signal::ctrl_c() => {}
+                }
+                let _ = asked.send(true);
+            }
+        });
         let served = worker::serve(store.clone(), options, None, stop)
             .await
             .map_err(failed);

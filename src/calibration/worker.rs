@@ -116,7 +116,7 @@ pub async fn serve(
             }
             tokio::select! {
                 _ = tokio::time::sleep(IDLE_POLL) => {}
-                _ = stop.changed() => {}
+                _ = stopped(&mut stop) => {}
             }
             continue;
         };
@@ -140,7 +140,22 @@ pub async fn serve(
         // The trial's time, as in-process: without packing the study's specimens.
         let start = Instant::now();
         let outcome = match objective {
-            Ok(objective) => run(&objective, &trial, &pool).await,
+            Ok(objective) => tokio::select! {
+                r = run(&objective, &trial, &pool) => r,
+                // Asked to stop mid-trial (SIGTERM: preemption, scancel): give the trial
+                // back to the queue now rather than leave it to its lease.
+                _ = stopped(&mut stop) => {
+                    renewal.abort();
+                    store
+                        .release_queued(trial.id, &opts.name)
+                        .await
+                        .map_err(fault)?;
+                    if let Some(report) = &opts.report {
+                        report(format!("trial {} given back to the queue", trial.id));
+                    }
+                    return Ok(served);
+                }
+            },
             Err(why) => Err(why),
         };
         renewal.abort();
@@ -194,6 +209,13 @@ pub async fn serve(
             ));
         }
         idle_since = Instant::now();
+    }
+}
+
+/// Returns once `stop` reads true; never, if its sender is gone without saying so.
+async fn stopped(stop: &mut tokio::sync::watch::Receiver<bool>) {
+    if stop.wait_for(|s| *s).await.is_err() {
+        std::future::pending::<()>().await;
     }
 }
 

@@ -1156,6 +1156,21 @@ impl Store {
         .map_err(ctx("renewing a trial's lease"))
     }
 
+    /// Give trial `id`, held by `worker`, back to the queue unfinished (the worker is asked
+    /// to stop); false when it no longer holds it.
+    pub async fn release_queued(&self, id: i64, worker: &str) -> Result<bool, StoreError> {
+        on_pool!(self, |pool, d| sqlx::query(
+            "UPDATE trials SET status = 'pending', claimed_by = NULL, lease_until_s = NULL, \
+             started_at = NULL WHERE id = $1 AND claimed_by = $2 AND status = 'running'"
+        )
+        .bind(id)
+        .bind(worker)
+        .execute(pool)
+        .await
+        .map(|r| r.rows_affected() == 1))
+        .map_err(ctx("giving a trial back to the queue"))
+    }
+
     /// Store a finished trial with its curves, in one transaction.
     pub async fn finish_trial(&self, id: i64, f: &Finished<'_>) -> Result<(), StoreError> {
         self.finish(id, f, None).await.map(|_| ())
@@ -1616,6 +1631,11 @@ pub(crate) mod tests {
         };
         assert!(!store.finish_queued(a, "w1", &late).await.unwrap());
         assert!(store.finish_queued(a, "w3", &late).await.unwrap());
+        // A worker asked to stop gives its trial back; the next one takes it.
+        assert!(store.release_queued(b, "w2").await.unwrap());
+        assert!(!store.release_queued(b, "w2").await.unwrap());
+        let again = store.take_queued("w2", 60.0, None).await.unwrap().unwrap();
+        assert_eq!((again.id, again.attempts), (b, 2));
         assert!(store.fail_queued(b, "w2", "diverged", 0.1).await.unwrap());
         let rows = store.trials(study.id).await.unwrap();
         assert_eq!(
@@ -1624,7 +1644,7 @@ pub(crate) mod tests {
                 .collect::<Vec<_>>(),
             [
                 (TrialStatus::Done, 2, Some("w3")),
-                (TrialStatus::Failed, 1, Some("w2"))
+                (TrialStatus::Failed, 2, Some("w2"))
             ]
         );
         // A study that has ended is not served, and a trial left running by an interrupted

@@ -1,6 +1,7 @@
 //! Studies whose trials are run by `demcal worker` processes through the shared store: the
 //! same trials bit for bit as in-process, workers killed mid-trial losing only that trial,
-//! an orchestrator killed and started again going on by replay, `history` answering while
+//! a worker stopped by SIGTERM giving its trial back at once, an orchestrator killed and
+//! started again going on by replay, `history` answering while
 //! workers write, and unusable databases refused in one line. On
 //! SQLite always; on PostgreSQL when the test server is named (`DEMCAL_TEST_POSTGRES_URL`,
 //! set by CI).
@@ -209,7 +210,9 @@ fn workers_killed_mid_trial_lose_only_that_trial_and_a_killed_orchestrator_goes_
         // A fixed pseudo-random sequence of delays (0–150 ms) after a trial is seen running.
         let mut seed = 0x2545_f491_4f6c_dd1du64;
         let start = Instant::now();
-        while killed.len() < 5 && start.elapsed() < Duration::from_secs(240) {
+        // One worker is stopped with SIGTERM instead (preemption): it gives its trial back.
+        let mut termed: Option<i64> = None;
+        while (killed.len() < 5 || termed.is_none()) && start.elapsed() < Duration::from_secs(240) {
             std::thread::sleep(Duration::from_millis(30));
             let Some(rows) = trials(d, &db) else { continue };
             queries += 1;
@@ -220,9 +223,10 @@ fn workers_killed_mid_trial_lose_only_that_trial_and_a_killed_orchestrator_goes_
                         .or_insert_with(|| r["seconds"].to_string());
                 }
             }
-            let running = rows
-                .iter()
-                .find(|r| r["status"] == "running" && !killed.contains(&r["id"].as_i64().unwrap()));
+            let running = rows.iter().find(|r| {
+                let id = r["id"].as_i64().unwrap();
+                r["status"] == "running" && !killed.contains(&id) && termed != Some(id)
+            });
             let Some(r) = running else { continue };
             let Some(pid) = r["claimed_by"].as_str().and_then(pid_of) else {
                 continue;
@@ -235,14 +239,34 @@ fn workers_killed_mid_trial_lose_only_that_trial_and_a_killed_orchestrator_goes_
             seed ^= seed << 17;
             std::thread::sleep(Duration::from_millis(seed % 150));
             let mut victim = workers.swap_remove(i);
-            victim.kill().unwrap(); // SIGKILL
-            victim.wait().unwrap();
             let id = r["id"].as_i64().unwrap();
-            // Count it only if the kill came before the trial was stored.
-            let after = trials(d, &db).unwrap();
-            let row = after.iter().find(|t| t["id"] == id).unwrap();
-            if row["status"] == "running" {
-                killed.push(id);
+            if killed.len() == 2 && termed.is_none() {
+                let term = Command::new("kill")
+                    .args(["-TERM", &pid.to_string()])
+                    .status()
+                    .unwrap();
+                assert!(term.success());
+                assert!(victim.wait().unwrap().success(), "{db}: SIGTERM exit");
+                // At once, not after a lease: the trial is queued again or taken by another.
+                let after = trials(d, &db).unwrap();
+                let row = after.iter().find(|t| t["id"] == id).unwrap();
+                let held_by_victim = row["claimed_by"].as_str().and_then(pid_of) == Some(pid);
+                if row["status"] != "done" || !held_by_victim {
+                    assert!(
+                        row["status"] == "pending" || !held_by_victim,
+                        "{db}: trial {id} still held after SIGTERM: {row}"
+                    );
+                    termed = Some(id);
+                }
+            } else {
+                victim.kill().unwrap(); // SIGKILL
+                victim.wait().unwrap();
+                // Count it only if the kill came before the trial was stored.
+                let after = trials(d, &db).unwrap();
+                let row = after.iter().find(|t| t["id"] == id).unwrap();
+                if row["status"] == "running" {
+                    killed.push(id);
+                }
             }
             workers.push(worker(d, &db, "1.5"));
             // Once, the orchestrator too: started again, it continues by replay.
@@ -264,6 +288,7 @@ fn workers_killed_mid_trial_lose_only_that_trial_and_a_killed_orchestrator_goes_
             let _ = w.wait();
         }
         assert_eq!(killed.len(), 5, "{db}: fewer than five kills mid-trial");
+        assert!(termed.is_some(), "{db}: no SIGTERM mid-trial");
         assert!(orchestrator_killed, "{db}");
         assert!(queries > 10, "{db}");
         // The final result is the uninterrupted one, trial for trial.
@@ -271,7 +296,11 @@ fn workers_killed_mid_trial_lose_only_that_trial_and_a_killed_orchestrator_goes_
         same_best(d, &db, &best);
         for r in &rows {
             let id = r["id"].as_i64().unwrap();
-            let want = if killed.contains(&id) { 2 } else { 1 };
+            let want = if killed.contains(&id) || termed == Some(id) {
+                2
+            } else {
+                1
+            };
             assert_eq!(r["attempts"], want, "{db}: trial {id}");
             // No finished trial was lost or run again.
             if let Some(seconds) = finished_before.get(&id) {
