@@ -169,7 +169,10 @@ fn three_worker_processes_give_the_in_process_trials_bit_for_bit() {
     let (expected, best) = reference(d);
     assert_eq!(expected.len(), 16);
     for db in databases(d, "three") {
-        let study = calibrate(d, &db, "0").spawn().unwrap();
+        // On PostgreSQL the study also runs a worker of its own (`--workers 1` queues there
+        // too); on SQLite `--workers 0` is what queues.
+        let own = if db.starts_with("postgres") { "1" } else { "0" };
+        let study = calibrate(d, &db, own).spawn().unwrap();
         let workers: Vec<Child> = (0..3).map(|_| worker(d, &db, "30")).collect();
         wait_for(study, "the queued study", Duration::from_secs(300));
         let rows = trials(d, &db).unwrap();
@@ -179,7 +182,7 @@ fn three_worker_processes_give_the_in_process_trials_bit_for_bit() {
         }
         assert_eq!(by_parameters(&rows), expected, "{db}");
         same_best(d, &db, &best);
-        // Every trial ran in a worker process (none in the study's), once.
+        // Every trial ran from the queue, once, in more than one worker.
         let ran_by: std::collections::BTreeSet<&str> = rows
             .iter()
             .map(|r| r["claimed_by"].as_str().expect("run from the queue"))
