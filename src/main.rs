@@ -99,11 +99,11 @@ struct WorkerArgs {
     #[arg(long)]
     max_trials: Option<u64>,
     /// Exit after this many seconds without a trial to run (default: wait for ever).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     idle_exit: Option<f64>,
     /// Lease on a running trial, s: a killed worker's trial is taken again this long after
     /// its last renewal.
-    #[arg(long, default_value_t = 60.0)]
+    #[arg(long, default_value_t = 60.0, allow_negative_numbers = true)]
     lease: f64,
     /// Serve only this study (default: every running study in the database).
     #[arg(long)]

@@ -203,6 +203,25 @@ fn bad_arguments_are_one_line_errors_with_exit_code_2() {
     );
     std::fs::write(&spec, b"garbage").unwrap();
     assert_bad(&["info", s], "not a demcal module");
+    // A worker's numbers are checked before it opens (or creates) a database.
+    let db = dir.path().join("w.sqlite");
+    let w = db.to_str().unwrap();
+    for (option, value) in [
+        ("--threads", "0"),
+        ("--threads", "100000"),
+        ("--lease", "nan"),
+        ("--lease", "0.1"),
+        ("--lease", "1e9"),
+        ("--idle-exit", "-1"),
+        ("--lease", "-5"),
+        ("--idle-exit", "inf"),
+        ("--max-trials", "0"),
+    ] {
+        assert_bad(&["worker", "--db", w, option, value], option);
+    }
+    assert_bad(&["worker", "--db", "postgres://u:pw@/d"], "--db");
+    assert_bad(&["worker", "--db", "mysql://u@h/d"], "--db");
+    assert!(!db.exists(), "a database was made for bad worker options");
 }
 
 #[test]
