@@ -59,6 +59,9 @@ pub struct Served {
 /// worker packs it ahead of its first trial (the claim is renewed every 10 s).
 const LIVE_STUDY_S: f64 = 60.0;
 
+/// How often an idle worker looks for live studies to pack.
+const STUDY_LOOK: Duration = Duration::from_secs(2);
+
 /// How long an idle worker waits before it looks at the queue again.
 const IDLE_POLL: Duration = Duration::from_millis(200);
 
@@ -85,6 +88,7 @@ pub async fn serve(
     let fault = |e: StoreError| e.to_string();
     let mut served = Served::default();
     let mut idle_since = Instant::now();
+    let mut looked_for_studies: Option<Instant> = None;
     loop {
         if *stop.borrow() || opts.max_trials.is_some_and(|k| served.stored >= k) {
             return Ok(served);
@@ -101,8 +105,15 @@ pub async fn serve(
                 return Ok(served);
             }
             // Idle: pack the running studies now, so that a batch finds every worker ready
-            // rather than waiting on the ones that pack at their first trial.
-            let running = store.live_studies(LIVE_STUDY_S).await.map_err(fault)?;
+            // rather than waiting on the ones that pack at their first trial. Looked for
+            // less often than the queue: studies start far more rarely than trials.
+            let due = looked_for_studies.is_none_or(|t| t.elapsed() >= STUDY_LOOK);
+            let running = if due {
+                looked_for_studies = Some(Instant::now());
+                store.live_studies(LIVE_STUDY_S).await.map_err(fault)?
+            } else {
+                Vec::new()
+            };
             let mut packed = false;
             for (study_id, hash) in running {
                 let wanted = opts.study.is_none_or(|only| only == study_id);

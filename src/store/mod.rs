@@ -556,6 +556,13 @@ impl Store {
     /// worker needs two: its queue and its lease renewals; a server's own limit, 100 by
     /// default on PostgreSQL, bounds the sum over all processes).
     pub async fn open_with(location: &Location, connections: u32) -> Result<Self, StoreError> {
+        let store = Self::connect(location, connections).await?;
+        store.prepare().await?;
+        Ok(store)
+    }
+
+    /// Connect, checking nothing and creating nothing but a missing SQLite file.
+    async fn connect(location: &Location, connections: u32) -> Result<Self, StoreError> {
         let shown = location.to_string();
         let pool = match location {
             Location::File(path) => {
@@ -577,25 +584,28 @@ impl Store {
                 Pool::Postgres(pg_pool(url, location, connections.max(1)).await?)
             }
         };
-        let store = Self {
+        Ok(Self {
             pool,
             location: location.clone(),
-        };
+        })
+    }
+
+    /// Refuse another program's database, put an SQLite file in WAL mode and apply the
+    /// pending migrations.
+    async fn prepare(&self) -> Result<(), StoreError> {
+        let shown = self.location.to_string();
         // Before WAL mode is set: switching it writes to the file.
-        store
-            .refuse_foreign()
+        self.refuse_foreign()
             .await
             .map_err(unusable(format!("migrating {shown}")))?;
-        if let Pool::Sqlite(pool) = &store.pool {
+        if let Pool::Sqlite(pool) = &self.pool {
             Self::use_wal(pool)
                 .await
                 .map_err(unusable(format!("setting WAL mode on {shown}")))?;
         }
-        store
-            .migrate()
+        self.migrate()
             .await
-            .map_err(unusable(format!("migrating {shown}")))?;
-        Ok(store)
+            .map_err(unusable(format!("migrating {shown}")))
     }
 
     /// Where this store lives.
@@ -719,33 +729,23 @@ impl Store {
             Location::File(path) if !path.exists() => Err(missing("no such database file")),
             Location::File(_) => Self::open(location).await,
             Location::Postgres { .. } => {
-                // Connect without migrating first: reading must not create tables.
-                let probe = Self::connect_only(location).await?;
-                probe
-                    .refuse_foreign()
-                    .await
-                    .map_err(unusable(format!("reading {location}")))?;
-                let has: i64 = on_pool!(probe, |pool, d| sqlx::query_scalar(d.has_migrations)
+                // Reading must not create tables: only a database demcal made is opened.
+                let store = Self::connect(location, 4).await?;
+                let has: i64 = on_pool!(store, |pool, d| sqlx::query_scalar(d.has_migrations)
                     .fetch_one(pool)
                     .await
                     .map_err(unusable(format!("reading {location}")))?);
-                probe.close().await;
                 if has == 0 {
+                    // Another program's tables are named as such; an empty database is not
+                    // demcal's either.
+                    let foreign = store.refuse_foreign().await;
+                    store.close().await;
+                    foreign.map_err(unusable(format!("reading {location}")))?;
                     return Err(missing("no demcal tables in this database"));
                 }
-                Self::open(location).await
+                store.prepare().await?;
+                Ok(store)
             }
-        }
-    }
-
-    /// Connect to a server database without migrating it.
-    async fn connect_only(location: &Location) -> Result<Self, StoreError> {
-        match location {
-            Location::Postgres { url, .. } => Ok(Self {
-                pool: Pool::Postgres(pg_pool(url, location, 1).await?),
-                location: location.clone(),
-            }),
-            Location::File(_) => Self::open(location).await,
         }
     }
 
@@ -1692,7 +1692,7 @@ pub(crate) mod tests {
             // Still one table: nothing was created.
             let probe = match &location {
                 Location::File(_) => None,
-                Location::Postgres { .. } => Some(Store::connect_only(&location).await.unwrap()),
+                Location::Postgres { .. } => Some(Store::connect(&location, 1).await.unwrap()),
             };
             if let Some(probe) = probe {
                 let n: i64 = on_pool!(probe, |pool, d| sqlx::query_scalar(d.count_tables)
