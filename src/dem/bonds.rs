@@ -1126,8 +1126,9 @@ impl Block {
 /// increment is a tiny fraction of it, and larger ones take the exact mapping.
 const SMALL_STEP: f64 = 1.0 / 16.0;
 
-/// `exp(−x)` for `0 ≤ x ≤ SMALL_STEP`: its Taylor series to `x⁹` (error `x¹⁰/10!` < 3e-19),
-/// in Horner form (a fraction of the cost of `exp`).
+/// `exp(−x)` for `0 ≤ x ≤ SMALL_STEP`: its Taylor series in Horner form, to `x⁹` (error
+/// `x¹⁰/10!` < 3e-19), or to `x⁵` below `x = 2⁻¹⁰` (error `x⁶/6!` < 2e-21), where a DEM
+/// step's increments lie: a fraction of the cost of `exp`.
 #[inline(always)]
 fn exp_minus_small(x: f64) -> f64 {
     const C: [f64; 10] = [
@@ -1143,11 +1144,12 @@ fn exp_minus_small(x: f64) -> f64 {
         1.0 / 362_880.0,
     ];
     let y = -x;
-    C[0] + y
-        * (C[1]
-            + y * (C[2]
-                + y * (C[3]
-                    + y * (C[4] + y * (C[5] + y * (C[6] + y * (C[7] + y * (C[8] + y * C[9]))))))))
+    let tail = if x < 1.0 / 1024.0 {
+        C[5]
+    } else {
+        C[5] + y * (C[6] + y * (C[7] + y * (C[8] + y * C[9])))
+    };
+    C[0] + y * (C[1] + y * (C[2] + y * (C[3] + y * (C[4] + y * tail))))
 }
 
 /// The hardening law of [`BondPlasticity`] in the form the kernel's return mapping evaluates.
