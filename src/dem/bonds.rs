@@ -7,7 +7,7 @@
 //! reads and writes them in place.
 
 use super::incidence::{Incidence, INDEX};
-use super::params::{BondParams, BondPlasticity};
+use super::params::{BondParams, BondPlasticity, Hardening};
 use super::particles::Particles;
 use glam::DVec3;
 use rayon::prelude::*;
@@ -1040,17 +1040,21 @@ impl Block {
                 }
             }
         }
-        // Only the lanes that yield take the return mapping (scalar; without `exp` where the
-        // step is small, see `Hardening::small_step`); the vector loop above only tests for it. The lane's geometry is recomputed
-        // with the same operations, so it matches the loop's bit for bit.
+        // Only the lanes that yield take the return mapping (scalar, without `exp` for a
+        // step's small increments: `Hardening`); the vector loop above only tests for it. The
+        // lane's geometry is recomputed with the same operations, so it matches the loop's
+        // bit for bit.
         let newly_yielded = if PLASTIC {
             self.yield_flag[..n].iter().filter(|&&f| f > 0.0).count()
         } else {
             0
         };
         if newly_yielded > 0 {
-            let plastic = law.plasticity.expect("a plastic kernel has a plastic law");
-            let hardening = Hardening::new(&plastic);
+            let hardening = Hardening::new(
+                law.plasticity
+                    .as_ref()
+                    .expect("a plastic kernel has a plastic law"),
+            );
             let (accumulated, yield_now) = (&mut accumulated[..n], &mut yield_strain[..n]);
             let yielded = &mut bonds.yielded[..n];
             for t in (0..n).filter(|&t| self.yield_flag[t] > 0.0) {
@@ -1071,12 +1075,8 @@ impl Block {
                 // Normal spring: back onto the yield surface; the force drops by k_n times
                 // the stretch that became plastic.
                 if trial.abs() > yield_now[t] * l0 {
-                    let (delta, y_new) = hardening.return_to_surface(
-                        &plastic,
-                        trial.abs() / l0,
-                        yield_now[t],
-                        accumulated[t],
-                    );
+                    let (delta, y_new) =
+                        hardening.return_to_surface(trial.abs() / l0, yield_now[t], accumulated[t]);
                     let step_back = delta * l0 * if trial < 0.0 { -1.0 } else { 1.0 };
                     let returned = trial - step_back;
                     plastic_stretch[t] += step_back;
@@ -1118,108 +1118,6 @@ impl Block {
             }
         }
         newly_broken
-    }
-}
-
-/// Largest plastic increment, in units of the Voce scale `α_q`, that the return mapping's
-/// series for `exp(−Δα/α_q)` takes (its error is below 1e-18 there); a DEM step's
-/// increment is a tiny fraction of it, and larger ones take the exact mapping.
-const SMALL_STEP: f64 = 1.0 / 16.0;
-
-/// `exp(−x)` for `0 ≤ x ≤ SMALL_STEP`: its Taylor series in Horner form, to `x⁹` (error
-/// `x¹⁰/10!` < 3e-19), or to `x⁵` below `x = 2⁻¹⁰` (error `x⁶/6!` < 2e-21), where a DEM
-/// step's increments lie: a fraction of the cost of `exp`.
-#[inline(always)]
-fn exp_minus_small(x: f64) -> f64 {
-    const C: [f64; 10] = [
-        1.0,
-        1.0,
-        1.0 / 2.0,
-        1.0 / 6.0,
-        1.0 / 24.0,
-        1.0 / 120.0,
-        1.0 / 720.0,
-        1.0 / 5_040.0,
-        1.0 / 40_320.0,
-        1.0 / 362_880.0,
-    ];
-    let y = -x;
-    let tail = if x < 1.0 / 1024.0 {
-        C[5]
-    } else {
-        C[5] + y * (C[6] + y * (C[7] + y * (C[8] + y * C[9])))
-    };
-    C[0] + y * (C[1] + y * (C[2] + y * (C[3] + y * (C[4] + y * tail))))
-}
-
-/// The hardening law of [`BondPlasticity`] in the form the kernel's return mapping evaluates.
-#[derive(Clone, Copy)]
-struct Hardening {
-    /// ε_y.
-    initial: f64,
-    /// `h = r/(1 − r)`.
-    slope: f64,
-    /// Voce height `q`.
-    height: f64,
-    /// `1/α_q` (0 without a Voce part).
-    inv_scale: f64,
-}
-
-impl Hardening {
-    #[inline(always)]
-    fn new(p: &BondPlasticity) -> Self {
-        Hardening {
-            initial: p.yield_strain,
-            slope: p.plastic_modulus(),
-            height: p.saturation_strain,
-            inv_scale: if p.saturation_strain > 0.0 {
-                1.0 / p.saturation_scale
-            } else {
-                0.0
-            },
-        }
-    }
-
-    /// Newton's method for the return mapping of a trial elastic strain `trial` above
-    /// `yield_now = e_y(alpha)`, in three steps from Δα = 0: returns
-    /// `(Δα, e_y(α + Δα), Δα/α_q)`. Without `exp`: the Voce part still to come,
-    /// `q e^{−α/α_q}`, is read off the stored yield strain as `q − (e_y − ε_y − hα)`, and
-    /// `e^{−Δα/α_q}` is a series, exact to round-off while `Δα/α_q ≤ SMALL_STEP` (the caller
-    /// checks the third value). The iterates rise to the root (the residual is convex and
-    /// falling); the error after k steps is of relative order `(Δα/α_q)^(2^k − 1)`, exact to
-    /// round-off at a DEM step's increment. Exact in one step for the linear law.
-    #[inline(always)]
-    fn small_step(&self, trial: f64, yield_now: f64, alpha: f64) -> (f64, f64, f64) {
-        let to_come = self.height - (yield_now - self.initial - self.slope * alpha);
-        // One Newton step from (Δα, e^{−Δα/α_q}, e_y(α + Δα)).
-        let newton = |(delta, decay, y_at): (f64, f64, f64)| {
-            let delta = delta
-                + (trial - delta - y_at) / (1.0 + self.slope + to_come * decay * self.inv_scale);
-            let decay = exp_minus_small(delta * self.inv_scale);
-            let y_at =
-                self.initial + self.slope * (alpha + delta) + (self.height - to_come * decay);
-            (delta, decay, y_at)
-        };
-        let (delta, _, y_at) = newton(newton(newton((0.0, 1.0, yield_now))));
-        (delta, y_at, delta * self.inv_scale)
-    }
-
-    /// [`Hardening::small_step`] where its series holds, else the exact mapping of
-    /// [`BondPlasticity::return_mapping`]: `(Δα, e_y(α + Δα))`.
-    fn return_to_surface(
-        &self,
-        plastic: &BondPlasticity,
-        trial: f64,
-        yield_now: f64,
-        alpha: f64,
-    ) -> (f64, f64) {
-        let (delta, y_new, scaled) = self.small_step(trial, yield_now, alpha);
-        if scaled <= SMALL_STEP {
-            (delta, y_new)
-        } else {
-            let delta = plastic.return_mapping(trial, alpha);
-            (delta, plastic.yield_strain_at(alpha + delta))
-        }
     }
 }
 
@@ -1551,69 +1449,6 @@ pub(crate) fn bond_load(bonds: &Bonds, p: usize, radius: f64) -> (DVec3, DVec3) 
 mod tests {
     use super::*;
     use crate::util::Rng;
-
-    /// The kernel's return mapping (no `exp`: a series and the stored yield strain)
-    /// agrees with the exact Newton mapping to round-off for a DEM step's increments, and
-    /// hands larger ones to it.
-    #[test]
-    fn the_vector_return_mapping_agrees_with_the_exact_one() {
-        let laws = [
-            BondPlasticity {
-                yield_strain: 1e-3,
-                tangent_ratio: 0.1,
-                saturation_strain: 0.0,
-                saturation_scale: 0.05,
-            },
-            BondPlasticity {
-                yield_strain: 1.4e-3,
-                tangent_ratio: 0.02,
-                saturation_strain: 1.5e-3,
-                saturation_scale: 2e-3,
-            },
-            BondPlasticity {
-                yield_strain: 1e-7,
-                tangent_ratio: 0.1,
-                saturation_strain: 1e-3,
-                saturation_scale: 0.01,
-            },
-        ];
-        for law in laws {
-            let hardening = Hardening::new(&law);
-            for alpha in [0.0, 1e-5, 1e-3, 0.01, 0.3] {
-                let y = law.yield_strain_at(alpha);
-                for excess in [1e-15, 1e-10, 1e-7, 1e-5, 1e-4] {
-                    let trial = y + excess;
-                    let exact = law.return_mapping(trial, alpha);
-                    let (delta, y_new, scaled) = hardening.small_step(trial, y, alpha);
-                    if scaled > SMALL_STEP {
-                        continue;
-                    }
-                    // Round-off of the yield strain and the Voce height bounds the agreement
-                    // from below.
-                    let floor = 8.0 * f64::EPSILON * (y + law.saturation_strain);
-                    assert!(
-                        (delta - exact).abs() <= 1e-12 * exact + floor,
-                        "{law:?} α {alpha} excess {excess}: Δα {delta:e}, exact {exact:e}"
-                    );
-                    let y_exact = law.yield_strain_at(alpha + exact);
-                    assert!(
-                        (y_new - y_exact).abs() <= floor,
-                        "{law:?} α {alpha}: e_y {y_new:e}, exact {y_exact:e}"
-                    );
-                }
-            }
-            // A step far beyond the series goes to the exact mapping.
-            if hardening.inv_scale > 0.0 {
-                let trial = law.yield_strain + 10.0 * law.saturation_scale;
-                let (_, _, scaled) = hardening.small_step(trial, law.yield_strain, 0.0);
-                assert!(scaled > SMALL_STEP);
-                let (delta, y_new) =
-                    hardening.return_to_surface(&law, trial, law.yield_strain, 0.0);
-                assert_eq!(delta, law.return_mapping(trial, 0.0));
-                assert_eq!(y_new, law.yield_strain_at(delta));
-            }
-        }
-    }
 
     /// Every SIMD build of the bond kernel gives bit-identical results, so runs on machines
     /// with and without AVX2 or AVX-512 agree (trial memoisation depends on it). The block
