@@ -462,6 +462,10 @@ fn damping(pair: [u32; 2], l0: f64, particles: &Particles, params: &BondParams) 
     2.0 * params.damping_ratio * (k * m).sqrt()
 }
 
+/// Yielding lanes of a block from which their return mapping runs side by side on all its
+/// lanes rather than lane by lane.
+const DENSE_RETURN_FROM: usize = 8;
+
 /// Constants of the bond law shared by every bond in one step.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct BondLaw {
@@ -480,6 +484,9 @@ pub(crate) struct BondLaw {
     pub dt: f64,
     /// Widest SIMD the CPU offers for the bond law.
     pub simd: Simd,
+    /// A block with at least this many yielding lanes takes their return mapping side by
+    /// side ([`DENSE_RETURN_FROM`]; a field so that tests can force either way).
+    pub dense_return_from: usize,
 }
 
 impl BondLaw {
@@ -497,6 +504,7 @@ impl BondLaw {
             volumetric_modulus: p.volumetric_modulus,
             dt,
             simd: Simd::detect(),
+            dense_return_from: DENSE_RETURN_FROM,
         }
     }
 }
@@ -832,6 +840,13 @@ struct Block {
     /// The yield strain `stretch_now`/`yield_now` hold as a virgin block's state (NaN: they
     /// hold a yielded block's copy).
     virgin_of: f64,
+    /// The dense return mapping's results for the lanes' accumulated plastic strain and
+    /// shear displacement, and its lanes left to the exact mapping (1, else 0).
+    alpha_now: [f64; BLOCK],
+    ux_now: [f64; BLOCK],
+    uy_now: [f64; BLOCK],
+    uz_now: [f64; BLOCK],
+    exact_flag: [f64; BLOCK],
 }
 
 impl Block {
@@ -861,6 +876,11 @@ impl Block {
             stretch_now: z,
             yield_now: z,
             virgin_of: f64::NAN,
+            alpha_now: z,
+            ux_now: z,
+            uy_now: z,
+            uz_now: z,
+            exact_flag: z,
         })
     }
 
@@ -923,7 +943,7 @@ impl Block {
         let [ux_s, uy_s, uz_s] = &mut bonds.shear;
         let (ux_s, uy_s, uz_s) = (&mut ux_s[..n], &mut uy_s[..n], &mut uz_s[..n]);
         let broken = &mut bonds.broken[..n];
-        let [plastic_stretch, accumulated, yield_strain] = &mut bonds.plastic;
+        let [plastic_stretch, _, yield_strain] = &mut bonds.plastic;
         let plastic_stretch = if PLASTIC {
             &mut plastic_stretch[..n]
         } else {
@@ -1044,10 +1064,11 @@ impl Block {
                 }
             }
         }
-        // Only the lanes that yield take the return mapping (scalar, without `exp` for a
-        // step's small increments: `Hardening`); the vector loop above only tests for it. The
-        // lane's geometry is recomputed with the same operations, so it matches the loop's
-        // bit for bit.
+        // Only the lanes that yield take the return mapping (without `exp` for a step's
+        // small increments: `Hardening`); the vector loop above only tests for it. The lane's
+        // geometry is recomputed with the same operations, so it matches the loop's bit for
+        // bit. Many yielding lanes take it side by side on the block's copies of their state
+        // (`return_dense`), a few one by one; both give the same bits.
         let newly_yielded = if PLASTIC {
             self.yield_flag[..n].iter().filter(|&&f| f > 0.0).count()
         } else {
@@ -1059,70 +1080,253 @@ impl Block {
                     .as_ref()
                     .expect("a plastic kernel has a plastic law"),
             );
-            let (accumulated, yield_now) = (&mut accumulated[..n], &mut yield_strain[..n]);
-            let yielded = &mut bonds.yielded[..n];
-            for t in (0..n).filter(|&t| self.yield_flag[t] > 0.0) {
-                yielded[t] = true;
-                let d =
-                    (self.dx[t] * self.dx[t] + self.dy[t] * self.dy[t] + self.dz[t] * self.dz[t])
-                        .sqrt();
-                let inv_d = 1.0 / d;
-                let (nx, ny, nz) = (self.dx[t] * inv_d, self.dy[t] * inv_d, self.dz[t] * inv_d);
-                let (l0, rm) = (l0s[t], self.rm[t]);
-                let k_t = law.micro_modulus_pi * rm * rm / l0;
-                let trial = d - l0 - plastic_stretch[t];
-                let k_n = if trial < 0.0 {
-                    k_t * law.compression_ratio
+            let dense = newly_yielded >= law.dense_return_from;
+            if dense {
+                self.return_dense::<ENERGY>(law, &hardening, bonds);
+            }
+            // One by one: every yielding lane, or the dense pass's lanes whose increment
+            // is too large for the series.
+            for t in 0..n {
+                let flag = if dense {
+                    self.exact_flag[t]
                 } else {
-                    k_t
+                    self.yield_flag[t]
                 };
-                // Normal spring: back onto the yield surface; the force drops by k_n times
-                // the stretch that became plastic.
-                if trial.abs() > yield_now[t] * l0 {
-                    let (delta, y_new) =
-                        hardening.return_to_surface(trial.abs() / l0, yield_now[t], accumulated[t]);
-                    let step_back = delta * l0 * if trial < 0.0 { -1.0 } else { 1.0 };
-                    let returned = trial - step_back;
-                    plastic_stretch[t] += step_back;
-                    accumulated[t] += delta;
-                    yield_now[t] = y_new;
-                    let change = k_n * step_back;
-                    self.fx[t] += change * nx;
-                    self.fy[t] += change * ny;
-                    self.fz[t] += change * nz;
-                    if ENERGY {
-                        self.energy[t] += 0.5 * k_n * (returned * returned - trial * trial);
-                    }
+                if flag > 0.0 {
+                    self.return_one::<ENERGY>(law, &hardening, bonds, t);
                 }
-                // Shear spring: slips back to its slip force.
-                let k_s = k_t * law.shear_ratio;
-                let (ux, uy, uz) = (ux_s[t], uy_s[t], uz_s[t]);
-                let spring2 = k_s * k_s * (ux * ux + uy * uy + uz * uz);
-                let slip = shear_slip_force(law, rm, yield_now[t]);
-                if spring2 > slip * slip {
-                    let keep = slip / spring2.sqrt();
-                    let (dfx, dfy, dfz) = (
-                        k_s * ux * (1.0 - keep),
-                        k_s * uy * (1.0 - keep),
-                        k_s * uz * (1.0 - keep),
-                    );
-                    self.fx[t] += dfx;
-                    self.fy[t] += dfy;
-                    self.fz[t] += dfz;
-                    self.mx[t] += ny * dfz - nz * dfy;
-                    self.my[t] += nz * dfx - nx * dfz;
-                    self.mz[t] += nx * dfy - ny * dfx;
-                    ux_s[t] = ux * keep;
-                    uy_s[t] = uy * keep;
-                    uz_s[t] = uz * keep;
-                    if ENERGY {
-                        self.energy[t] -= 0.5 * spring2 / k_s * (1.0 - keep * keep);
-                    }
-                }
+            }
+            for (y, &f) in bonds.yielded[..n].iter_mut().zip(&self.yield_flag[..n]) {
+                *y |= f > 0.0;
             }
         }
         newly_broken
     }
+}
+
+impl Block {
+    /// The return mapping of every yielding lane side by side: the loop writes only the
+    /// block's arrays (one base, so it vectorises without run-time alias checks), which are
+    /// copied back to `bonds` after it. Lanes whose increment is too large for the series
+    /// are left untouched and marked in `exact_flag` for [`Block::return_one`].
+    #[inline(always)]
+    fn return_dense<const ENERGY: bool>(
+        &mut self,
+        law: &BondLaw,
+        hardening: &Hardening,
+        bonds: &mut BondSlice,
+    ) {
+        let n = bonds.len().min(BLOCK);
+        let [stretch, accumulated, yield_strain] = &mut bonds.plastic;
+        let (stretch, accumulated, yield_strain) = (
+            &mut stretch[..n],
+            &mut accumulated[..n],
+            &mut yield_strain[..n],
+        );
+        let [ux_s, uy_s, uz_s] = &mut bonds.shear;
+        let (ux_s, uy_s, uz_s) = (&mut ux_s[..n], &mut uy_s[..n], &mut uz_s[..n]);
+        // `stretch_now` and `yield_now` already hold the lanes' state (or the virgin one),
+        // and `accumulated` holds zeros for a virgin block.
+        let l0s = &bonds.rest_length[..n];
+        for t in 0..n {
+            let state = PlasticLane {
+                stretch: self.stretch_now[t],
+                alpha: accumulated[t],
+                yield_strain: self.yield_now[t],
+                shear: [ux_s[t], uy_s[t], uz_s[t]],
+            };
+            let loads = LaneLoads {
+                force: [self.fx[t], self.fy[t], self.fz[t]],
+                moment: [self.mx[t], self.my[t], self.mz[t]],
+                energy: if ENERGY { self.energy[t] } else { 0.0 },
+            };
+            let (lane, out, series_holds) = return_lane::<ENERGY, false>(
+                law,
+                hardening,
+                [self.dx[t], self.dy[t], self.dz[t]],
+                l0s[t],
+                self.rm[t],
+                state,
+                loads,
+            );
+            let yields = self.yield_flag[t] > 0.0;
+            let take = yields & series_holds;
+            let pick = |new: f64, old: f64| if take { new } else { old };
+            self.stretch_now[t] = pick(lane.stretch, state.stretch);
+            self.alpha_now[t] = pick(lane.alpha, state.alpha);
+            self.yield_now[t] = pick(lane.yield_strain, state.yield_strain);
+            self.ux_now[t] = pick(lane.shear[0], state.shear[0]);
+            self.uy_now[t] = pick(lane.shear[1], state.shear[1]);
+            self.uz_now[t] = pick(lane.shear[2], state.shear[2]);
+            self.fx[t] = pick(out.force[0], loads.force[0]);
+            self.fy[t] = pick(out.force[1], loads.force[1]);
+            self.fz[t] = pick(out.force[2], loads.force[2]);
+            self.mx[t] = pick(out.moment[0], loads.moment[0]);
+            self.my[t] = pick(out.moment[1], loads.moment[1]);
+            self.mz[t] = pick(out.moment[2], loads.moment[2]);
+            if ENERGY {
+                self.energy[t] = pick(out.energy, loads.energy);
+            }
+            self.exact_flag[t] = if yields & !series_holds { 1.0 } else { 0.0 };
+        }
+        // Lanes not taken hold their old state, so the whole block is written back.
+        stretch.copy_from_slice(&self.stretch_now[..n]);
+        accumulated.copy_from_slice(&self.alpha_now[..n]);
+        yield_strain.copy_from_slice(&self.yield_now[..n]);
+        ux_s.copy_from_slice(&self.ux_now[..n]);
+        uy_s.copy_from_slice(&self.uy_now[..n]);
+        uz_s.copy_from_slice(&self.uz_now[..n]);
+        // The block's copies are no longer the virgin state.
+        self.virgin_of = f64::NAN;
+    }
+
+    /// The return mapping of lane `t` alone, read from and written to `bonds`.
+    #[inline(always)]
+    fn return_one<const ENERGY: bool>(
+        &mut self,
+        law: &BondLaw,
+        hardening: &Hardening,
+        bonds: &mut BondSlice,
+        t: usize,
+    ) {
+        let [stretch, accumulated, yield_strain] = &mut bonds.plastic;
+        let [ux_s, uy_s, uz_s] = &mut bonds.shear;
+        let state = PlasticLane {
+            stretch: stretch[t],
+            alpha: accumulated[t],
+            yield_strain: yield_strain[t],
+            shear: [ux_s[t], uy_s[t], uz_s[t]],
+        };
+        let loads = LaneLoads {
+            force: [self.fx[t], self.fy[t], self.fz[t]],
+            moment: [self.mx[t], self.my[t], self.mz[t]],
+            energy: if ENERGY { self.energy[t] } else { 0.0 },
+        };
+        let (lane, out, _) = return_lane::<ENERGY, true>(
+            law,
+            hardening,
+            [self.dx[t], self.dy[t], self.dz[t]],
+            bonds.rest_length[t],
+            self.rm[t],
+            state,
+            loads,
+        );
+        stretch[t] = lane.stretch;
+        accumulated[t] = lane.alpha;
+        yield_strain[t] = lane.yield_strain;
+        [ux_s[t], uy_s[t], uz_s[t]] = lane.shear;
+        [self.fx[t], self.fy[t], self.fz[t]] = out.force;
+        [self.mx[t], self.my[t], self.mz[t]] = out.moment;
+        if ENERGY {
+            self.energy[t] = out.energy;
+        }
+    }
+}
+
+/// A bond's plastic state and shear displacement, for the return mapping.
+#[derive(Clone, Copy)]
+struct PlasticLane {
+    /// Plastic stretch, m.
+    stretch: f64,
+    /// Accumulated plastic strain.
+    alpha: f64,
+    /// Current yield strain.
+    yield_strain: f64,
+    /// Shear displacement, m.
+    shear: [f64; 3],
+}
+
+/// What a bond puts on its first member: force (N), moment (N·m) and its spring energy (J).
+#[derive(Clone, Copy)]
+struct LaneLoads {
+    force: [f64; 3],
+    moment: [f64; 3],
+    energy: f64,
+}
+
+/// The return mapping of one yielding bond with separation `delta_x` (m), rest length `l0`
+/// (m) and mean radius `rm` (m): the normal spring back onto its yield surface (the force
+/// drops by `k_n` times the stretch that became plastic), then the shear spring back to its
+/// slip force. Without branches, so that lanes run side by side: `EXACT = false` takes the
+/// series only and returns whether it held; `EXACT = true` falls back to the exact mapping.
+#[inline(always)]
+fn return_lane<const ENERGY: bool, const EXACT: bool>(
+    law: &BondLaw,
+    hardening: &Hardening,
+    delta_x: [f64; 3],
+    l0: f64,
+    rm: f64,
+    state: PlasticLane,
+    loads: LaneLoads,
+) -> (PlasticLane, LaneLoads, bool) {
+    let [dx, dy, dz] = delta_x;
+    let d = (dx * dx + dy * dy + dz * dz).sqrt();
+    let inv_d = 1.0 / d;
+    let (nx, ny, nz) = (dx * inv_d, dy * inv_d, dz * inv_d);
+    let k_t = law.micro_modulus_pi * rm * rm / l0;
+    let trial = d - l0 - state.stretch;
+    let k_n = if trial < 0.0 {
+        k_t * law.compression_ratio
+    } else {
+        k_t
+    };
+    let (mut lane, mut out) = (state, loads);
+    // Normal spring.
+    let over = trial.abs() > state.yield_strain * l0;
+    let (delta, y_new, holds) = if EXACT {
+        let (delta, y_new) =
+            hardening.return_to_surface(trial.abs() / l0, state.yield_strain, state.alpha);
+        (delta, y_new, true)
+    } else {
+        hardening.series_return(trial.abs() / l0, state.yield_strain, state.alpha)
+    };
+    let step_back = delta * l0 * if trial < 0.0 { -1.0 } else { 1.0 };
+    let returned = trial - step_back;
+    let change = k_n * step_back;
+    let on = |new: f64, old: f64| if over { new } else { old };
+    lane.stretch = on(state.stretch + step_back, state.stretch);
+    lane.alpha = on(state.alpha + delta, state.alpha);
+    lane.yield_strain = on(y_new, state.yield_strain);
+    out.force = [
+        on(loads.force[0] + change * nx, loads.force[0]),
+        on(loads.force[1] + change * ny, loads.force[1]),
+        on(loads.force[2] + change * nz, loads.force[2]),
+    ];
+    if ENERGY {
+        out.energy = on(
+            loads.energy + 0.5 * k_n * (returned * returned - trial * trial),
+            loads.energy,
+        );
+    }
+    // Shear spring: slips back to its slip force.
+    let k_s = k_t * law.shear_ratio;
+    let [ux, uy, uz] = state.shear;
+    let spring2 = k_s * k_s * (ux * ux + uy * uy + uz * uz);
+    let slip = shear_slip_force(law, rm, lane.yield_strain);
+    let slips = spring2 > slip * slip;
+    let keep = slip / spring2.sqrt();
+    let (dfx, dfy, dfz) = (
+        k_s * ux * (1.0 - keep),
+        k_s * uy * (1.0 - keep),
+        k_s * uz * (1.0 - keep),
+    );
+    let on = |new: f64, old: f64| if slips { new } else { old };
+    let [fx, fy, fz] = out.force;
+    out.force = [on(fx + dfx, fx), on(fy + dfy, fy), on(fz + dfz, fz)];
+    let [mx, my, mz] = loads.moment;
+    out.moment = [
+        on(mx + (ny * dfz - nz * dfy), mx),
+        on(my + (nz * dfx - nx * dfz), my),
+        on(mz + (nx * dfy - ny * dfx), mz),
+    ];
+    lane.shear = [on(ux * keep, ux), on(uy * keep, uy), on(uz * keep, uz)];
+    if ENERGY {
+        out.energy = on(
+            out.energy - 0.5 * spring2 / k_s * (1.0 - keep * keep),
+            out.energy,
+        );
+    }
+    (lane, out, holds | !over)
 }
 
 /// Shear yield force of an elastic–plastic bond over its normal yield force (von Mises).
@@ -1458,7 +1662,8 @@ mod tests {
     /// with and without AVX2 or AVX-512 agree (trial memoisation depends on it). The block
     /// mixes intact, already broken and breaking bonds, and has a ragged tail; with the
     /// elastic–plastic law it also mixes yielding, earlier yielded and elastic bonds, and the
-    /// volumetric term's coefficients are on.
+    /// volumetric term's coefficients are on. The return mapping gives the same bits lane by
+    /// lane and side by side, for increments that the series takes and larger ones.
     #[test]
     fn simd_paths_agree_bit_for_bit() {
         let plasticity = BondPlasticity {
@@ -1519,7 +1724,12 @@ mod tests {
         ];
         let volumetric: Vec<f64> = (0..n).map(|_| 1e9 * rng.normal()).collect();
         type Outcome = (Vec<u64>, Vec<u32>, u32);
-        let run = |simd: Simd, check_shear: bool, energy: bool, plastic: bool| -> Outcome {
+        let run = |simd: Simd,
+                   check_shear: bool,
+                   energy: bool,
+                   plastic: bool,
+                   dense_return_from: usize|
+         -> Outcome {
             let view = ParticleView {
                 pos: &pos,
                 vel: &vel,
@@ -1551,6 +1761,7 @@ mod tests {
                 simd,
                 check_shear,
                 plasticity: plastic.then_some(plasticity),
+                dense_return_from,
                 ..law
             };
             let k = run_block(&mut block, &view, &law, 9, &mut bonds, energy);
@@ -1564,15 +1775,26 @@ mod tests {
             .chain(state.iter().flatten())
             .map(|x| x.to_bits())
             .collect();
-            let yielded = state[1]
+            let increments: Vec<f64> = state[1]
                 .iter()
                 .zip(&plastic0[1])
-                .filter(|(a, b)| a > b)
+                .map(|(a, b)| a - b)
+                .filter(|&d| d > 0.0)
+                .collect();
+            let yielded = increments.len();
+            // The series takes increments up to α_q/16, the exact mapping larger ones.
+            let by_series = increments
+                .iter()
+                .filter(|&&d| d <= plasticity.saturation_scale / 16.0)
                 .count();
             if plastic {
                 assert!(
                     yielded > 0 && yielded < count / 2,
                     "the block should mix yielding and elastic bonds ({yielded} yielded)"
+                );
+                assert!(
+                    by_series > 0 && by_series < yielded,
+                    "the block should mix small and large increments ({by_series} of {yielded} small)"
                 );
             }
             (bits, broken, k)
@@ -1581,18 +1803,21 @@ mod tests {
             for (check_shear, energy) in
                 [(true, true), (true, false), (false, true), (false, false)]
             {
-                let baseline = run(Simd::Baseline, check_shear, energy, plastic);
+                // Lane by lane, or side by side (only the plastic law yields).
+                let baseline = run(Simd::Baseline, check_shear, energy, plastic, usize::MAX);
                 let breaks = baseline.2;
                 assert!(
                     breaks > 0 && (breaks as usize) < count - count / 7 - 1,
                     "the block should mix breaking and surviving bonds ({breaks} broke)"
                 );
-                for simd in [Simd::Avx2, Simd::Avx512] {
+                for simd in [Simd::Baseline, Simd::Avx2, Simd::Avx512] {
                     if simd <= Simd::available() {
-                        assert!(
-                            run(simd, check_shear, energy, plastic) == baseline,
-                            "{simd:?} differs from the baseline (shear limit {check_shear}, energy {energy}, plastic {plastic})"
-                        );
+                        for dense in [0, usize::MAX] {
+                            assert!(
+                                run(simd, check_shear, energy, plastic, dense) == baseline,
+                                "{simd:?} (dense return from {dense}) differs from the baseline (shear limit {check_shear}, energy {energy}, plastic {plastic})"
+                            );
+                        }
                     }
                 }
             }

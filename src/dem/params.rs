@@ -185,12 +185,22 @@ impl Hardening {
         (delta, y_at, delta * self.inv_scale)
     }
 
+    /// [`Hardening::small_step`] without a branch, for the kernel's lanes side by side:
+    /// `(Δα, e_y(α + Δα), holds)`, where `holds` says the series was exact (else the lane
+    /// takes [`Hardening::return_to_surface`]).
+    #[inline(always)]
+    pub(crate) fn series_return(&self, trial: f64, yield_now: f64, alpha: f64) -> (f64, f64, bool) {
+        let (delta, y_new, scaled) = self.small_step(trial, yield_now, alpha);
+        (delta, y_new, scaled <= SMALL_STEP)
+    }
+
     /// The return mapping from the state (α, `yield_now` = e_y(α)) for a trial elastic
     /// strain `trial`: [`Hardening::small_step`] where its series holds, else the exact
     /// [`BondPlasticity::return_mapping`]. Returns `(Δα, e_y(α + Δα))`.
+    #[inline(always)]
     pub(crate) fn return_to_surface(&self, trial: f64, yield_now: f64, alpha: f64) -> (f64, f64) {
-        let (delta, y_new, scaled) = self.small_step(trial, yield_now, alpha);
-        if scaled <= SMALL_STEP {
+        let (delta, y_new, holds) = self.series_return(trial, yield_now, alpha);
+        if holds {
             (delta, y_new)
         } else {
             let delta = self.law.return_mapping(trial, alpha);
