@@ -233,7 +233,16 @@ pub(crate) fn contact_force(
     if ft2 > limit * limit {
         let slide = c.mu_d * f_n.abs();
         f_t *= slide / ft2.sqrt();
-        *xi = if k_t > 0.0 { -f_t / k_t } else { DVec3::ZERO };
+        // The spring keeps only its own share of the limited force, `f_t + γ_t v_t` along
+        // `f_t`, between zero and the whole: storing the dashpot's share too would make the
+        // outcome jump where the first touch (dashpots only) starts to slide.
+        let along = f_t / slide.max(f64::MIN_POSITIVE);
+        let share = (slide + gamma_t * v_t.dot(along)).clamp(0.0, slide);
+        *xi = if k_t > 0.0 {
+            -share / k_t * along
+        } else {
+            DVec3::ZERO
+        };
         *slipping = true;
     } else {
         *slipping = false;

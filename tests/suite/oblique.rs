@@ -16,6 +16,10 @@ const MU: f64 = 0.2;
 const SPEED: f64 = 1.0;
 
 fn impact(angle_deg: f64) -> ObliqueResult {
+    impact_with(angle_deg, MU)
+}
+
+fn impact_with(angle_deg: f64, mu: f64) -> ObliqueResult {
     let particles = Particles::from_spheres(&[DVec3::new(0.0, 0.0, 0.01)], &[R], STEEL);
     let params = SimParams {
         contact: Some(ContactParams {
@@ -25,8 +29,8 @@ fn impact(angle_deg: f64) -> ObliqueResult {
             },
             damping_ratio: 0.1,
             viscoelastic_time: None,
-            static_friction: MU,
-            dynamic_friction: MU,
+            static_friction: mu,
+            dynamic_friction: mu,
             allow_attraction: false,
         }),
         gravity: DVec3::ZERO,
@@ -127,4 +131,31 @@ fn sliding_throughout_begins_where_rigid_body_theory_puts_it() {
     // The rigid-body limit ignores the tangential spring; with k_t/k_n = 2/7 the contact
     // point slides throughout from 48.5°, 2.2° below it (μ = 0.2, ζ = 0.1).
     assert!(sliding_from <= theory && theory - sliding_from < 3.0);
+}
+
+/// The outcome is continuous in the friction coefficient. With dashpots on both springs the
+/// tangential force at the first touch is the dashpots' alone, `γ_t v_t` against a normal
+/// `γ_n v_n`, so below `μ = (γ_t/γ_n) tan θ = √(k_t/k_n) tan θ` the contact slides in its
+/// first step and above it sticks. A slide must leave in the spring only its own share of
+/// the limited force, not the dashpot's; storing the whole force in the spring made the
+/// tangential restitution jump by 0.14 at that μ (0.4065 below, 0.5467 above).
+#[test]
+fn the_tangential_restitution_is_continuous_in_mu_where_the_first_touch_starts_to_slide() {
+    let angle = 20.0_f64;
+    let onset = (2.0_f64 / 7.0).sqrt() * angle.to_radians().tan();
+    let mus: Vec<f64> = (-10..=10).map(|k| onset + 0.0025 * k as f64).collect();
+    let e_t: Vec<f64> = mus
+        .iter()
+        .map(|&mu| impact_with(angle, mu).tangential_restitution)
+        .collect();
+    let largest = e_t
+        .windows(2)
+        .map(|w| (w[1] - w[0]).abs())
+        .fold(0.0, f64::max);
+    eprintln!("onset of sliding at the first touch μ = {onset:.4}; e_t {e_t:.4?}; largest step {largest:.4}");
+    // Away from the onset e_t changes by about 0.004 per step of 0.0025 in μ.
+    assert!(
+        largest < 0.01,
+        "e_t jumps by {largest} between neighbouring μ"
+    );
 }
