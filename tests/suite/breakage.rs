@@ -369,7 +369,7 @@ fn a_squeezed_and_stretched_block_rebonds_to_several_times_its_bonds() {
         // Each half cycle moves the top clamp by 12 % of the height at 5 m/s.
         let speed = 5.0;
         let steps = (0.12 * (hi - lo) / (speed * sim.dt())).ceil() as u64;
-        for round in 0..32 {
+        for round in 0..40 {
             let sign = if round % 2 == 0 { -1.0 } else { 1.0 };
             sim.set_group_velocity(2, DVec3::new(0.0, 0.0, sign * speed));
             for _ in 0..steps {
