@@ -61,6 +61,10 @@ pub trait Evaluate {
     ) -> Result<Vec<Evaluated>, Halt>;
     /// Finite-difference step in `u` of parameter `k` at `u`.
     fn fd_step(&self, k: usize, u: f64) -> f64;
+    /// New points the budget still allows.
+    fn trials_left(&self) -> usize {
+        usize::MAX
+    }
 }
 
 /// Forward-difference Jacobian at `u` with residuals `r0`: all `p` points in one batch.
@@ -70,6 +74,24 @@ pub fn jacobian<E: Evaluate>(
     r0: &[f64],
     iteration: u64,
 ) -> Result<DMatrix<f64>, Halt> {
+    jacobian_and_cheapest(ev, u, r0, iteration).map(|(j, _)| j)
+}
+
+/// A difference point of a Jacobian, with its residuals and cost.
+#[derive(Clone, Debug)]
+struct DifferencePoint {
+    u: DVector<f64>,
+    residuals: DVector<f64>,
+    cost: f64,
+}
+
+/// [`jacobian`], and the difference point of lowest cost among those that finished.
+fn jacobian_and_cheapest<E: Evaluate>(
+    ev: &E,
+    u: &[f64],
+    r0: &[f64],
+    iteration: u64,
+) -> Result<(DMatrix<f64>, Option<DifferencePoint>), Halt> {
     let p = u.len();
     let steps: Vec<f64> = (0..p).map(|k| ev.fd_step(k, u[k])).collect();
     let points: Vec<(Vec<f64>, TrialRole)> = (0..p)
@@ -81,6 +103,7 @@ pub fn jacobian<E: Evaluate>(
         .collect();
     let out = ev.evaluate(&points, iteration)?;
     let mut j = DMatrix::zeros(r0.len(), p);
+    let mut cheapest: Option<DifferencePoint> = None;
     for (k, e) in out.iter().enumerate() {
         // A failed difference point leaves its column zero: the parameter then looks
         // unidentifiable here, and the damping keeps the step small along it.
@@ -89,10 +112,18 @@ pub fn jacobian<E: Evaluate>(
                 for i in 0..r0.len() {
                     j[(i, k)] = (r[i] - r0[i]) / steps[k];
                 }
+                let cost = e.cost();
+                if cheapest.as_ref().is_none_or(|c| cost < c.cost) {
+                    cheapest = Some(DifferencePoint {
+                        u: DVector::from_vec(points[k].0.clone()),
+                        residuals: DVector::from_vec(r.clone()),
+                        cost,
+                    });
+                }
             }
         }
     }
-    Ok(j)
+    Ok((j, cheapest))
 }
 
 /// The problem argmin sees: an evaluator, and the iteration that the points it is asked for
@@ -211,6 +242,8 @@ impl std::fmt::Display for StopReason {
 
 /// Levenberg–Marquardt: solve `(JᵀJ + λ (diag JᵀJ + ε)) δ = −Jᵀr`, accept `u + δ` when it
 /// lowers the cost (λ ÷ 3, new Jacobian), else λ × 4 and solve again (at most 8 times).
+/// When a difference point of the Jacobian costs less than the point itself and than the
+/// step, the optimiser moves to it instead (λ × 4).
 #[derive(Clone, Debug)]
 pub struct LevenbergMarquardt {
     /// Damping λ.
@@ -223,6 +256,8 @@ pub struct LevenbergMarquardt {
     pub first_iteration: u64,
     residuals: DVector<f64>,
     stop: Option<StopReason>,
+    /// The cheapest difference point of the current Jacobian.
+    cheapest: Option<DifferencePoint>,
 }
 
 impl LevenbergMarquardt {
@@ -235,7 +270,53 @@ impl LevenbergMarquardt {
             first_iteration: 0,
             residuals: DVector::zeros(0),
             stop: None,
+            cheapest: None,
         }
+    }
+}
+
+impl LevenbergMarquardt {
+    /// Move to `to` (cheaper than `cost`, the current point's) and take the Jacobian there,
+    /// which the next step and, at the end, the report's intervals need.
+    fn accept<E: Evaluate>(
+        &mut self,
+        ev: &E,
+        state: LmState,
+        to: DifferencePoint,
+        cost: f64,
+        iteration: u64,
+    ) -> Result<(LmState, Option<KV>), Error> {
+        let DifferencePoint {
+            u,
+            residuals,
+            cost: new_cost,
+        } = to;
+        self.residuals = residuals.clone();
+        let gain = (cost - new_cost) / cost;
+        let mut state = state
+            .param(u.clone())
+            .cost(new_cost)
+            .residuals(residuals.clone());
+        if new_cost.sqrt() <= self.stop_at {
+            self.stop = Some(StopReason::TargetMet {
+                root_cost: Some(new_cost.sqrt()),
+                stop_at: self.stop_at,
+            });
+        } else if gain < self.stagnation {
+            self.stop = Some(StopReason::Stagnated { gain });
+        }
+        match jacobian_and_cheapest(ev, u.as_slice(), residuals.as_slice(), iteration) {
+            Ok((j, cheapest)) => {
+                self.cheapest = cheapest;
+                state = state.jacobian(j);
+            }
+            // The previous point's Jacobian is not this one's: leave none.
+            Err(Halt::Budget) => {
+                self.stop.get_or_insert(StopReason::BudgetExhausted);
+            }
+            Err(h) => return Err(to_argmin(h)),
+        }
+        Ok((state, None))
     }
 }
 
@@ -271,8 +352,11 @@ impl<E: Evaluate> Solver<TrialProblem<'_, E>, LmState> for LevenbergMarquardt {
         self.residuals = r.clone();
         let mut state = state.cost(cost).residuals(r.clone());
         if cost.sqrt() > self.stop_at {
-            match jacobian(ev, u.as_slice(), r.as_slice(), at) {
-                Ok(j) => state = state.jacobian(j),
+            match jacobian_and_cheapest(ev, u.as_slice(), r.as_slice(), at) {
+                Ok((j, cheapest)) => {
+                    self.cheapest = cheapest;
+                    state = state.jacobian(j);
+                }
                 Err(Halt::Budget) => self.stop = Some(StopReason::BudgetExhausted),
                 Err(h) => return Err(to_argmin(h)),
             }
@@ -293,11 +377,22 @@ impl<E: Evaluate> Solver<TrialProblem<'_, E>, LmState> for LevenbergMarquardt {
         let j = state.take_jacobian().expect("jacobian");
         let r = self.residuals.clone();
         let cost = state.get_cost();
+        // A difference point of the last Jacobian that cost less than the point itself: on a
+        // cost that the fracture makes rough, the linear model's step can miss what a
+        // difference trial has already found.
+        let cheaper = self.cheapest.take().filter(|d| d.cost < cost);
         let jtj = j.transpose() * &j;
         let g = j.transpose() * &r;
         let scale = jtj.diagonal().max().max(1e-300);
         let mut rejected = 0;
         loop {
+            // A step is taken only while the budget also holds the Jacobian at the point it
+            // may reach: the last accepted point keeps its own Jacobian for the report's
+            // intervals, never the previous point's.
+            if ev.trials_left() < 1 + u.len() {
+                self.stop = Some(StopReason::BudgetExhausted);
+                return Ok((state.jacobian(j), None));
+            }
             let mut a = jtj.clone();
             for k in 0..a.nrows() {
                 a[(k, k)] += self.lambda * (jtj[(k, k)] + 1e-9 * scale);
@@ -317,36 +412,27 @@ impl<E: Evaluate> Solver<TrialProblem<'_, E>, LmState> for LevenbergMarquardt {
                 Err(h) => return Err(to_argmin(h)),
             };
             let new_cost = out[0].cost();
-            if new_cost < cost {
+            let beaten = cheaper.as_ref().is_some_and(|d| d.cost < new_cost);
+            if new_cost < cost && !beaten {
                 let r_new = DVector::from_vec(out[0].residuals.clone().expect("finite cost"));
                 self.lambda = (self.lambda / 3.0).max(1e-9);
-                self.residuals = r_new.clone();
-                let gain = (cost - new_cost) / cost;
-                state = state
-                    .param(trial.clone())
-                    .cost(new_cost)
-                    .residuals(r_new.clone());
-                if new_cost.sqrt() <= self.stop_at {
-                    self.stop = Some(StopReason::TargetMet {
-                        root_cost: Some(new_cost.sqrt()),
-                        stop_at: self.stop_at,
-                    });
-                } else if gain < self.stagnation {
-                    self.stop = Some(StopReason::Stagnated { gain });
-                }
-                // The Jacobian at the accepted point is needed for the next step and, at
-                // the end, for the confidence intervals.
-                match jacobian(ev, trial.as_slice(), r_new.as_slice(), iteration) {
-                    Ok(j_new) => state = state.jacobian(j_new),
-                    Err(Halt::Budget) => {
-                        self.stop.get_or_insert(StopReason::BudgetExhausted);
-                        state = state.jacobian(j);
-                    }
-                    Err(h) => return Err(to_argmin(h)),
-                }
-                return Ok((state, None));
+                let moved = DifferencePoint {
+                    u: trial,
+                    residuals: r_new,
+                    cost: new_cost,
+                };
+                return self.accept(ev, state, moved, cost, iteration);
             }
             self.lambda *= 4.0;
+            // The step did worse than a difference point: move there instead (the damping
+            // grows, since the linear model did not hold this far).
+            if let Some(to) = cheaper {
+                if ev.trials_left() < u.len() {
+                    self.stop = Some(StopReason::BudgetExhausted);
+                    return Ok((state.jacobian(j), None));
+                }
+                return self.accept(ev, state, to, cost, iteration);
+            }
             rejected += 1;
             // Each rejected step is a whole trial: after a few, the damped steps are too
             // short to matter.
@@ -651,6 +737,74 @@ mod tests {
         fn fd_step(&self, _k: usize, _u: f64) -> f64 {
             0.1
         }
+
+        fn trials_left(&self) -> usize {
+            self.budget - self.asked.lock().unwrap().len()
+        }
+    }
+
+    /// Levenberg–Marquardt stops before a step whose Jacobian the budget could not pay for:
+    /// the Jacobian it returns is always the final point's. Start and Jacobian take 3
+    /// trials; a step and its Jacobian 3 more.
+    #[test]
+    fn levenberg_marquardt_returns_the_jacobian_of_its_final_point_or_none() {
+        for budget in [4, 5, 6, 7] {
+            let ev = Quadratic {
+                budget,
+                asked: Mutex::new(Vec::new()),
+            };
+            let out = levenberg_marquardt(&ev, vec![0.0, 0.0], 1e-12, 0.0, 100).unwrap();
+            let asked = ev.asked.lock().unwrap();
+            assert!(asked.len() <= budget);
+            if out.jacobian.is_some() {
+                // Both difference points of the final point were asked.
+                for k in 0..2 {
+                    let mut v = out.best.clone();
+                    v[k] += 0.1;
+                    assert!(
+                        asked.iter().any(|(a, _, _)| *a == v),
+                        "budget {budget}: the Jacobian is not the final point's {:?}",
+                        out.best
+                    );
+                }
+            }
+            assert!(out.jacobian.is_some(), "budget {budget}");
+            if budget < 6 {
+                assert_eq!(out.best, vec![0.0, 0.0], "budget {budget}: no step taken");
+            } else {
+                assert_ne!(out.best, vec![0.0, 0.0], "budget {budget}: a step taken");
+            }
+        }
+    }
+
+    /// A difference point cheaper than its base and than the step is moved to: from
+    /// (0.9, 2) the first difference point, (1.0, 2), is the minimum itself, and the damped
+    /// step stops just short of it.
+    #[test]
+    fn levenberg_marquardt_moves_to_a_difference_point_that_cost_less() {
+        let ev = Quadratic {
+            budget: 100,
+            asked: Mutex::new(Vec::new()),
+        };
+        let out = levenberg_marquardt(&ev, vec![0.9, 2.0], 1e-12, 0.0, 100).unwrap();
+        let asked = ev.asked.lock().unwrap();
+        let difference_point = vec![0.9 + 0.1, 2.0];
+        assert_eq!(out.best, difference_point);
+        assert!(
+            matches!(out.reason, StopReason::TargetMet { .. }),
+            "{}",
+            out.reason
+        );
+        let steps: Vec<_> = asked.iter().filter(|a| a.1 == TrialRole::Step).collect();
+        assert_eq!(steps.len(), 1, "{asked:?}");
+        assert!(
+            steps[0].0[0] < 1.0,
+            "the damped step falls short: {:?}",
+            steps[0].0
+        );
+        // The Jacobian returned is the new point's: its difference points were asked.
+        assert!(out.jacobian.is_some());
+        assert!(asked.iter().any(|a| a.0 == vec![1.1, 2.0]));
     }
 
     #[test]

@@ -461,4 +461,9 @@ impl Evaluate for Evaluator {
             .space
             .fd_step(k, u, self.orchestrator.step)
     }
+
+    fn trials_left(&self) -> usize {
+        let asked = self.orchestrator.index.lock().expect("lock").len();
+        self.orchestrator.max_trials.saturating_sub(asked)
+    }
 }

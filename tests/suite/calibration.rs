@@ -1520,25 +1520,39 @@ fn optimisers_compared_on_the_five_parameter_problem() {
     println!("{table}");
 }
 
-/// The five-parameter target with 5 % noise on every value: the fit's 95 % intervals should
-/// hold the true values (long: about 80 s on 2 cores;
+/// The five-parameter target with 5 % noise on every value: every interval the report gives
+/// holds the true value, and a parameter without one is one the report calls not identified
+/// (long: about 100 s on 2 cores;
 /// `cargo test --release -- --ignored five_parameters_with_noise --nocapture`).
 #[test]
 #[ignore]
 fn five_parameters_with_noise_land_within_their_intervals() {
+    use demcal::calibration::report::ParameterStatus;
     let (_dir, report) = five_parameter_study(0.05);
     let mut outside = Vec::new();
+    let mut without = Vec::new();
     for (p, (name, truth)) in report.parameters.iter().zip(FIVE_TRUTH) {
-        let inside = p.ci95.is_some_and(|[lo, hi]| lo <= truth && truth <= hi);
         println!(
-            "{name}: {} against {truth}, interval {:?}: inside {inside}",
-            p.value, p.ci95
+            "{name}: {} against {truth}, interval {:?} ({:?})",
+            p.value, p.ci95, p.status
         );
-        if !inside {
-            outside.push(name);
+        match p.ci95 {
+            Some([lo, hi]) if lo <= truth && truth <= hi => {}
+            Some(_) => outside.push(name),
+            None => {
+                assert_eq!(p.status, ParameterStatus::NotIdentified, "{name}");
+                without.push(name);
+            }
         }
     }
     assert!(outside.is_empty(), "outside their intervals: {outside:?}");
+    // Only the pair that E and Rm fix together may go without an interval.
+    assert!(
+        without
+            .iter()
+            .all(|n| ["bond.micro_modulus_pa", "bond.search_radius"].contains(n)),
+        "not identified: {without:?}"
+    );
 }
 
 /// One sphere on a linear floor: its height over time in one drop, sampled by the simulator
