@@ -1135,11 +1135,7 @@ impl Block {
                 yield_strain: self.yield_now[t],
                 shear: [ux_s[t], uy_s[t], uz_s[t]],
             };
-            let loads = LaneLoads {
-                force: [self.fx[t], self.fy[t], self.fz[t]],
-                moment: [self.mx[t], self.my[t], self.mz[t]],
-                energy: if ENERGY { self.energy[t] } else { 0.0 },
-            };
+            let loads = self.lane_loads::<ENERGY>(t);
             let (lane, out, series_holds) = return_lane::<ENERGY, false>(
                 law,
                 hardening,
@@ -1180,6 +1176,16 @@ impl Block {
         self.virgin_of = f64::NAN;
     }
 
+    /// What lane `t` puts on its first member so far.
+    #[inline(always)]
+    fn lane_loads<const ENERGY: bool>(&self, t: usize) -> LaneLoads {
+        LaneLoads {
+            force: [self.fx[t], self.fy[t], self.fz[t]],
+            moment: [self.mx[t], self.my[t], self.mz[t]],
+            energy: if ENERGY { self.energy[t] } else { 0.0 },
+        }
+    }
+
     /// The return mapping of lane `t` alone, read from and written to `bonds`.
     #[inline(always)]
     fn return_one<const ENERGY: bool>(
@@ -1197,11 +1203,7 @@ impl Block {
             yield_strain: yield_strain[t],
             shear: [ux_s[t], uy_s[t], uz_s[t]],
         };
-        let loads = LaneLoads {
-            force: [self.fx[t], self.fy[t], self.fz[t]],
-            moment: [self.mx[t], self.my[t], self.mz[t]],
-            energy: if ENERGY { self.energy[t] } else { 0.0 },
-        };
+        let loads = self.lane_loads::<ENERGY>(t);
         let (lane, out, _) = return_lane::<ENERGY, true>(
             law,
             hardening,
