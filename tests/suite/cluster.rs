@@ -58,7 +58,8 @@ fn worker(dir: &Path, db: &str, lease: &str) -> Child {
         .unwrap()
 }
 
-/// The study's trials from `history`, or None while the study is not there yet.
+/// The study's trials from `history`, or None while the study is not there yet (no file, a
+/// fresh PostgreSQL database the orchestrator has not migrated yet, or no study row).
 fn trials(dir: &Path, db: &str) -> Option<Vec<Value>> {
     let out = demcal_in(
         &["history", "synthetic", "--db", db, "--format", "json"],
@@ -67,7 +68,9 @@ fn trials(dir: &Path, db: &str) -> Option<Vec<Value>> {
     if !out.status.success() {
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(
-            err.contains("no study named") || err.contains("no such database"),
+            err.contains("no study named")
+                || err.contains("no such database")
+                || err.contains("no demcal tables"),
             "history failed while workers write: {err}"
         );
         return None;
