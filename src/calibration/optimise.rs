@@ -273,9 +273,7 @@ impl LevenbergMarquardt {
             cheapest: None,
         }
     }
-}
 
-impl LevenbergMarquardt {
     /// Move to `to` (cheaper than `cost`, the current point's) and take the Jacobian there,
     /// which the next step and, at the end, the report's intervals need.
     fn accept<E: Evaluate>(
