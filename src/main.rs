@@ -328,7 +328,7 @@ fn calibration_failure(e: demcal::calibration::CalibrateError) -> Failure {
     use demcal::calibration::CalibrateError;
     match e {
         CalibrateError::Input(c) => bad(c.to_string()),
-        CalibrateError::Database(m) => bad(m),
+        CalibrateError::Database(m) | CalibrateError::Usage(m) => bad(m),
         CalibrateError::Failed(m) => Failure {
             code: 1,
             message: m,
@@ -741,7 +741,7 @@ fn worker_command(a: WorkerArgs) -> Result<(), Failure> {
                     .study(n)
                     .await
                     .map_err(failed)?
-                    .ok_or_else(|| bad(format!("{db}: no study named '{n}'")))?
+                    .ok_or_else(|| bad(format!("{db}: no study named '{}'", n.escape_debug())))?
                     .id,
             ),
         };
@@ -834,7 +834,7 @@ fn main() -> ExitCode {
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(f) => {
-            eprintln!("demcal: {}", f.message);
+            eprintln!("demcal: {}", demcal::util::one_line_message(&f.message));
             ExitCode::from(f.code)
         }
     }

@@ -40,6 +40,103 @@ pub fn check_memory(what: &str, count: u64, bytes_each: u64) -> Result<(), Strin
     Ok(())
 }
 
+/// Largest text input (target, study, experiment file, measured specimen curve), bytes: a
+/// thousand times the largest shipped one, and small enough that reading it cannot exhaust
+/// memory.
+pub const MAX_TEXT_FILE_BYTES: u64 = 16 << 20;
+
+/// Read an input file of at most `limit` bytes. Refuses what is not a regular file (a FIFO
+/// would block the read forever, a device such as `/dev/zero` never ends) before opening it,
+/// and stops reading one byte past the limit, so neither a special file nor a huge one can
+/// hang the program or exhaust its memory. The error is a sentence without the path.
+pub fn read_input_file(path: &std::path::Path, limit: u64) -> Result<Vec<u8>, String> {
+    use std::io::Read;
+    let meta = std::fs::metadata(path).map_err(|e| e.to_string())?;
+    if !meta.is_file() {
+        let what = if meta.is_dir() {
+            "a directory"
+        } else {
+            "not a regular file (a pipe, socket or device)"
+        };
+        return Err(format!("is {what}; give a regular file"));
+    }
+    let too_large = || {
+        format!(
+            "is larger than the {} an input file of this kind may be",
+            format_bytes(limit)
+        )
+    };
+    if meta.len() > limit {
+        return Err(too_large());
+    }
+    let file = std::fs::File::open(path).map_err(|e| e.to_string())?;
+    let mut bytes = Vec::with_capacity(meta.len() as usize);
+    file.take(limit + 1)
+        .read_to_end(&mut bytes)
+        .map_err(|e| e.to_string())?;
+    // The file may have grown since its size was read.
+    if bytes.len() as u64 > limit {
+        return Err(too_large());
+    }
+    Ok(bytes)
+}
+
+/// [`read_input_file`] for UTF-8 text of at most [`MAX_TEXT_FILE_BYTES`].
+pub fn read_text_file(path: &std::path::Path) -> Result<String, String> {
+    let bytes = read_input_file(path, MAX_TEXT_FILE_BYTES)?;
+    String::from_utf8(bytes).map_err(|_| "is not UTF-8 text".to_string())
+}
+
+/// A byte count in the largest binary unit that keeps it at least 1 (`16 MiB`).
+pub fn format_bytes(bytes: u64) -> String {
+    const UNITS: [&str; 5] = ["bytes", "KiB", "MiB", "GiB", "TiB"];
+    let mut value = bytes as f64;
+    let mut unit = 0;
+    while value >= 1024.0 && unit + 1 < UNITS.len() {
+        value /= 1024.0;
+        unit += 1;
+    }
+    if value.fract() == 0.0 {
+        format!("{value} {}", UNITS[unit])
+    } else {
+        format!("{value:.1} {}", UNITS[unit])
+    }
+}
+
+/// Longest number a message prints as written; longer ones (`-1e308` in full is 310
+/// characters) are rewritten in exponent form.
+const LONGEST_SHOWN_NUMBER: usize = 24;
+
+/// A message fit for one line of stderr: line breaks become `; `, and every decimal number
+/// longer than [`LONGEST_SHOWN_NUMBER`] characters is printed in exponent form (`-1e308`).
+pub fn one_line_message(message: &str) -> String {
+    let text = message.trim().replace(['\r', '\n'], "; ");
+    let mut out = String::with_capacity(text.len());
+    let mut rest = text.as_str();
+    while let Some(start) = rest.find(|c: char| c.is_ascii_digit()) {
+        // A sign and the digits, point and digits that follow.
+        let start = if rest[..start].ends_with('-') {
+            start - 1
+        } else {
+            start
+        };
+        let len = rest[start..]
+            .char_indices()
+            .skip(1)
+            .find(|(_, c)| !(c.is_ascii_digit() || *c == '.'))
+            .map_or(rest.len() - start, |(i, _)| i);
+        let number = &rest[start..start + len];
+        out.push_str(&rest[..start]);
+        match number.parse::<f64>() {
+            Ok(v) if number.len() > LONGEST_SHOWN_NUMBER => out.push_str(&format!("{v:e}")),
+            _ => out.push_str(number),
+        }
+        rest = &rest[start + len..];
+    }
+    out.push_str(rest);
+    out
+}
+
 /// Sum `f(i)` for `i in 0..n`, bit-identically for any thread count (fixed chunks, each summed
 /// in order, chunk sums added in order).
 pub fn det_sum<F>(n: usize, f: F) -> f64
@@ -215,6 +312,46 @@ mod tests {
         let a = one.install(|| det_sum(n, f));
         let b = two.install(|| det_sum(n, f));
         assert_eq!(a.to_bits(), b.to_bits());
+    }
+
+    #[test]
+    fn input_files_refuse_special_files_and_stop_at_their_limit() {
+        let dir = tempfile::tempdir().unwrap();
+        let fifo = dir.path().join("pipe");
+        let made = std::process::Command::new("mkfifo").arg(&fifo).status();
+        if made.is_ok_and(|s| s.success()) {
+            // Would block forever if it were opened.
+            let e = read_input_file(&fifo, 100).unwrap_err();
+            assert!(e.contains("not a regular file"), "{e}");
+        }
+        if std::path::Path::new("/dev/zero").exists() {
+            let e = read_input_file(std::path::Path::new("/dev/zero"), 100).unwrap_err();
+            assert!(e.contains("not a regular file"), "{e}");
+        }
+        let e = read_input_file(dir.path(), 100).unwrap_err();
+        assert!(e.contains("directory"), "{e}");
+        let big = dir.path().join("big.toml");
+        std::fs::write(&big, vec![b'#'; 2048]).unwrap();
+        let e = read_input_file(&big, 1024).unwrap_err();
+        assert!(e.contains("larger than the 1 KiB"), "{e}");
+        assert_eq!(read_input_file(&big, 2048).unwrap().len(), 2048);
+        assert_eq!(format_bytes(MAX_TEXT_FILE_BYTES), "16 MiB");
+    }
+
+    #[test]
+    fn messages_stay_on_one_line_and_print_huge_numbers_in_exponent_form() {
+        let huge = format!("must be in [0, 1e6], got {}", -1e308);
+        assert!(huge.len() > 300);
+        assert_eq!(one_line_message(&huge), "must be in [0, 1e6], got -1e308");
+        assert_eq!(
+            one_line_message("a\nb: 0.5 of 2e11 at 7.000000000000001"),
+            "a; b: 0.5 of 2e11 at 7.000000000000001"
+        );
+        assert_eq!(
+            one_line_message(&format!("x {}", 123456789012345678901234567890.5_f64)),
+            "x 1.2345678901234568e29"
+        );
+        assert_eq!(one_line_message("host:1234 trial 7"), "host:1234 trial 7");
     }
 
     #[test]

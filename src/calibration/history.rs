@@ -155,7 +155,7 @@ pub fn trials(db: &Location, study: &str, best: bool, format: Format) -> Result<
             .study(study)
             .await
             .map_err(|e| e.to_string())?
-            .ok_or_else(|| format!("{}: no study named '{study}'", db))?;
+            .ok_or_else(|| format!("{}: no study named '{}'", db, study.escape_debug()))?;
         let mut rows = store.trials(s.id).await.map_err(|e| e.to_string())?;
         store.close().await;
         if best {

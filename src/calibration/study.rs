@@ -17,6 +17,11 @@ pub const DEFAULT_STUDY: &str = include_str!("../../calibration/default.toml");
 /// Name under which the default study is reported.
 pub const DEFAULT_STUDY_PATH: &str = "calibration/default.toml";
 
+/// The narrowest range a varied parameter may have, relative to its bounds' size (on a log
+/// scale, the log of their ratio): below it the optimiser's transform has no representable
+/// point between them and its difference steps vanish.
+pub const MIN_RELATIVE_RANGE: f64 = 1e-6;
+
 /// Optimisation method.
 #[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq)]
 #[serde(rename_all = "kebab-case")]
@@ -307,7 +312,7 @@ fn kinds(list: &[String]) -> Result<Vec<ExperimentKind>, String> {
 impl Study {
     /// Read a study file (`path`) for `target`.
     pub fn load(path: &Path, target: &Target) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|e| err(path, "file", e.to_string()))?;
+        let text = crate::util::read_text_file(path).map_err(|e| err(path, "file", e))?;
         Self::parse(&text, path, target)
     }
 
@@ -451,27 +456,47 @@ impl Study {
             if !(p.min.is_finite() && p.max.is_finite()) || p.min >= p.max {
                 return Err(at(
                     "max",
-                    format!("bounds inverted or empty: min {} ≥ max {}", p.min, p.max),
+                    format!(
+                        "bounds inverted or empty: min {:e} ≥ max {:e}",
+                        p.min, p.max
+                    ),
                 ));
             }
             let range = name.admissible();
             for (f, v) in [("min", p.min), ("max", p.max)] {
                 if !range.contains(v) {
-                    return Err(at(f, format!("must be {range} for {name}, got {v}")));
+                    return Err(at(f, format!("must be {range} for {name}, got {v:e}")));
                 }
             }
             let scale = p.scale.unwrap_or(name.default_scale());
             if scale == Scale::Log && p.min <= 0.0 {
                 return Err(at(
                     "min",
-                    format!("must be positive on a log scale, got {}", p.min),
+                    format!("must be positive on a log scale, got {:e}", p.min),
+                ));
+            }
+            // The optimiser maps the range onto the real line and takes difference steps of a
+            // small share of it: bounds closer than that share (relative to their size) have
+            // no representable point between them, and the transform would give NaN.
+            let relative_range = match scale {
+                Scale::Log => p.max.ln() - p.min.ln(),
+                Scale::Linear => (p.max - p.min) / p.min.abs().max(p.max.abs()),
+            };
+            // NaN (an overflowing range) is refused too.
+            if relative_range.is_nan() || relative_range <= MIN_RELATIVE_RANGE {
+                return Err(at(
+                    "max",
+                    format!(
+                        "bounds {:e} and {:e} are too close to vary between: they must differ by more than {MIN_RELATIVE_RANGE:e} of their size (fix the parameter instead)",
+                        p.min, p.max
+                    ),
                 ));
             }
             if let Some(s) = p.start {
                 if !(p.min < s && s < p.max) {
                     return Err(at(
                         "start",
-                        format!("{s} is not strictly inside [{}, {}]", p.min, p.max),
+                        format!("{s:e} is not strictly inside [{:e}, {:e}]", p.min, p.max),
                     ));
                 }
             }
@@ -665,6 +690,17 @@ clamp_length_mm = 1.5
                 "min = 0.1\nmax = 2.0",
                 "min = -1e308\nmax = 1e308",
                 "parameter[0].min",
+            ),
+            // Bounds that no representable point lies between (on either scale).
+            (
+                "min = 0.1\nmax = 2.0",
+                "min = 0.5\nmax = 0.5000000000000001",
+                "parameter[0].max",
+            ),
+            (
+                "min = 0.1\nmax = 2.0",
+                "min = 0.5\nmax = 0.5000000000000001\nscale = \"log\"",
+                "parameter[0].max",
             ),
             (
                 "\"bond.max_strain\" = 0.004",

@@ -202,8 +202,9 @@ impl ObliqueTarget {
 }
 
 /// One measured quantity: the value, how closely it must be met and how much it counts.
-#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
-#[serde(deny_unknown_fields)]
+/// Read only from an object: serde would also take a positional array (`[1, 2]` as value 1,
+/// tolerance 2), which no one writing a target means.
+#[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct Quantity {
     /// Target value (SI); in a tensile target with measured specimens it may be left out,
     /// and is then the specimens' mean.
@@ -219,6 +220,43 @@ pub struct Quantity {
     /// Where this number comes from, when not the file's source.
     #[serde(default)]
     pub source: Option<String>,
+}
+
+/// The fields of a [`Quantity`] as a file writes them.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct QuantityFields {
+    #[serde(default = "missing_value")]
+    value: f64,
+    #[serde(default = "default_tolerance")]
+    tolerance: f64,
+    #[serde(default = "one")]
+    weight: f64,
+    #[serde(default)]
+    source: Option<String>,
+}
+
+impl<'de> Deserialize<'de> for Quantity {
+    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        struct ObjectOnly;
+        impl<'de> serde::de::Visitor<'de> for ObjectOnly {
+            type Value = Quantity;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str(r#"an object such as {"value": 2.1e11, "tolerance": 0.03}"#)
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(self, map: A) -> Result<Quantity, A::Error> {
+                let q =
+                    QuantityFields::deserialize(serde::de::value::MapAccessDeserializer::new(map))?;
+                Ok(Quantity {
+                    value: q.value,
+                    tolerance: q.tolerance,
+                    weight: q.weight,
+                    source: q.source,
+                })
+            }
+        }
+        deserializer.deserialize_map(ObjectOnly)
+    }
 }
 
 /// A value not given (filled from the specimens, or refused on validation).
@@ -448,6 +486,18 @@ fn rebound_tolerance() -> f64 {
     0.02
 }
 
+/// A height-curve sample at most this share of the drop height above the floor is a touch.
+pub const HEIGHT_CURVE_TOUCH: f64 = 1e-3;
+
+/// The highest sample of a height curve after its first touch of the floor, m (none if it
+/// never touches).
+pub fn first_rebound_apex(h0: f64, samples: &[[f64; 2]]) -> Option<f64> {
+    let touch = samples
+        .iter()
+        .position(|s| s[1] <= HEIGHT_CURVE_TOUCH * h0)?;
+    Some(samples[touch..].iter().map(|s| s[1]).fold(0.0, f64::max))
+}
+
 /// Which form a rebound target takes.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Rebound<'a> {
@@ -562,8 +612,8 @@ impl Target {
 
     /// Read and validate a target file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| ConfigError::new(path, "file", e.to_string()))?;
+        let text =
+            crate::util::read_text_file(path).map_err(|e| ConfigError::new(path, "file", e))?;
         Self::parse(&text, path)
     }
 
@@ -795,6 +845,17 @@ impl Target {
                         // than a tenth of the drop into the floor.
                         within(&field, h, -0.1 * h0, h0)?;
                     }
+                    // The curve must show a bounce: the study's start (a restitution from the
+                    // first apex) and its residuals are read from one.
+                    if first_rebound_apex(h0, samples).is_none_or(|apex| apex <= 0.0) {
+                        return Err(FieldError::new(
+                            "rebound.height_curve",
+                            format!(
+                                "shows no rebound: the lowest point must come within {:e} m of the floor and rise again after it",
+                                HEIGHT_CURVE_TOUCH * h0
+                            ),
+                        ));
+                    }
                 }
                 Rebound::Apexes(_, apexes) => {
                     let h0 = drop_height(r, "apex heights need the drop height")?;
@@ -930,10 +991,45 @@ mod tests {
                     "rebound":{"source":"s","restitution":0.9,"weight":0}}"#,
                 "tensile.youngs_modulus_pa.weight",
             ),
+            // A rebound height curve that never bounces gives no start and no residual.
+            (
+                r#"{"material":"m","source":"s","density_kg_per_m3":7850,
+                    "rebound":{"source":"s","drop_height_m":0.01,
+                               "height_curve":[[0, 0.01], [100, 0]]}}"#,
+                "rebound.height_curve",
+            ),
         ] {
             let e = parse(json).unwrap_err();
             assert_eq!(e.field, field, "{e}");
         }
+    }
+
+    #[test]
+    fn a_quantity_is_an_object_never_a_positional_array() {
+        for quantity in ["[1, 2]", "[2e11]", "2e11", "\"2e11\""] {
+            let json = format!(
+                r#"{{"material":"m","source":"s","density_kg_per_m3":7850,
+                    "tensile":{{"youngs_modulus_pa":{quantity}}}}}"#
+            );
+            let e = parse(&json).expect_err(quantity);
+            assert!(
+                e.to_string().contains("expected an object"),
+                "{quantity}: {e}"
+            );
+        }
+        let t = parse(
+            r#"{"material":"m","source":"s","density_kg_per_m3":7850,
+                "tensile":{"youngs_modulus_pa":{"value":2e11,"tolerance":0.02}}}"#,
+        )
+        .unwrap();
+        let e = t
+            .tensile
+            .as_ref()
+            .unwrap()
+            .youngs_modulus_pa
+            .as_ref()
+            .unwrap();
+        assert_eq!((e.value, e.tolerance, e.weight), (2e11, 0.02, 1.0));
     }
 
     #[test]

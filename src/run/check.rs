@@ -28,7 +28,7 @@ impl ConfigError {
 }
 
 fn one_line(s: &str) -> String {
-    s.trim().replace(['\r', '\n'], "; ")
+    crate::util::one_line_message(s)
 }
 
 /// A field that failed a check, before the file is known.

@@ -621,8 +621,8 @@ pub mod limits {
 impl ExperimentFile {
     /// Read and validate an experiment file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| ConfigError::new(path, "file", e.to_string()))?;
+        let text =
+            crate::util::read_text_file(path).map_err(|e| ConfigError::new(path, "file", e))?;
         Self::parse(&text, path)
     }
 

@@ -686,6 +686,7 @@ pub fn prepare(
         bodies.push(body);
     }
     check_clamps(&cfg, file, &shape, &bodies)?;
+    check_drop_heights(&cfg, file, &bodies)?;
     Ok(Prepared {
         cfg,
         file: file.to_path_buf(),
@@ -697,6 +698,43 @@ pub fn prepare(
 
 /// `specimen.particles = 1`: the specimen is one sphere of the shape's radius (the classic
 /// case of impact theory), nothing packed or cut.
+/// The lowest drop height, in mean sphere radii of the body. Below it the body barely leaves
+/// the floor: a drop from next to nothing (1e-300 mm passed before) sits in its contact and
+/// never bounces, and ran towards the step cap for minutes. At this height the first flight
+/// clears the gap at which a skipped flight lands (0.05 r̄) twice over.
+pub const MIN_DROP_HEIGHT_RADII: f64 = 0.1;
+
+/// Refuse drop heights below [`MIN_DROP_HEIGHT_RADII`] of the bodies' mean radius.
+fn check_drop_heights(
+    cfg: &ExperimentFile,
+    file: &Path,
+    bodies: &[Module],
+) -> Result<(), RunError> {
+    let Experiment::Drop(d) = &cfg.experiment else {
+        return Ok(());
+    };
+    let Some(body) = bodies.first().filter(|b| !b.radii.is_empty()) else {
+        return Ok(());
+    };
+    let mean_radius_mm = body.radii.iter().sum::<f64>() / body.radii.len() as f64 * 1e3;
+    let lowest_mm = MIN_DROP_HEIGHT_RADII * mean_radius_mm;
+    let (field, heights) = if d.heights_mm.is_empty() {
+        ("drop.height_mm", std::slice::from_ref(&d.height_mm))
+    } else {
+        ("drop.heights_mm", &d.heights_mm[..])
+    };
+    if let Some(h) = heights.iter().find(|h| **h < lowest_mm) {
+        return Err(bad(
+            file,
+            field,
+            format!(
+                "{h:e} mm is below the lowest drop height, {MIN_DROP_HEIGHT_RADII} mean sphere radii ({lowest_mm:.3e} mm): the body would not leave the floor"
+            ),
+        ));
+    }
+    Ok(())
+}
+
 fn single_sphere(cfg: ExperimentFile, file: &Path, start: Instant) -> Result<Prepared, RunError> {
     let dims: Vec<(String, f64)> = cfg
         .specimen
@@ -723,6 +761,7 @@ fn single_sphere(cfg: ExperimentFile, file: &Path, start: Instant) -> Result<Pre
         serde_json::json!({ "single_sphere": { "radius_m": radius } }),
     );
     let bodies = vec![one; cfg.specimen.replicas];
+    check_drop_heights(&cfg, file, &bodies)?;
     Ok(Prepared {
         cfg,
         file: file.to_path_buf(),

@@ -268,14 +268,21 @@ impl Module {
 
     /// Read a module file.
     pub fn load(path: &Path) -> Result<Self, ModuleFileError> {
-        let bytes = std::fs::read(path).map_err(|source| ModuleFileError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
         let fail = |reason: String| ModuleFileError::Format {
             path: path.to_path_buf(),
             reason,
         };
+        // 32 bytes a sphere: refuse a file whose spheres would not fit in memory before
+        // reading it, and never read past the size it had when it was checked.
+        let size = std::fs::metadata(path)
+            .map_err(|source| ModuleFileError::Io {
+                path: path.to_path_buf(),
+                source,
+            })?
+            .len();
+        crate::util::check_memory("spheres", size / 32, crate::util::BYTES_PER_SPHERE)
+            .map_err(fail)?;
+        let bytes = crate::util::read_input_file(path, size).map_err(fail)?;
         if bytes.len() < 16 || &bytes[..8] != MAGIC {
             return Err(fail("not a demcal module file (bad magic)".into()));
         }

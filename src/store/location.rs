@@ -70,8 +70,21 @@ impl Location {
     }
 
     fn file(path: &str) -> Result<Self, String> {
-        if path.is_empty() {
+        if path.trim().is_empty() {
             return Err("empty database path".into());
+        }
+        // A blank, a control character or a lone dash is a slip on the command line (a
+        // missing value, stdin's conventional name), never a database someone means to make.
+        if path.chars().any(char::is_control) {
+            return Err("a database path may not hold control characters".into());
+        }
+        if path.starts_with('-') {
+            return Err(format!(
+                "'{path}' looks like an option, not a database path (write ./{path} for a file of that name)"
+            ));
+        }
+        if path != path.trim() {
+            return Err("a database path may not begin or end with blanks".into());
         }
         Ok(Location::File(PathBuf::from(path)))
     }
@@ -164,5 +177,32 @@ mod tests {
         assert!(!bad.contains("s3cret"), "{bad}");
         assert!(Location::parse("mysql://u@h/d").is_err());
         assert!(Location::parse("").is_err());
+    }
+
+    #[test]
+    fn blank_dashed_and_control_character_paths_are_refused() {
+        for text in [
+            "  ",
+            "\t",
+            "-",
+            "--",
+            "sqlite:  ",
+            "sqlite:-",
+            "a\nb.sqlite",
+            " a.sqlite",
+        ] {
+            assert!(
+                Location::parse(text).is_err(),
+                "{text:?} must not name a database file"
+            );
+        }
+        assert_eq!(
+            Location::parse("./-").unwrap(),
+            Location::File("./-".into())
+        );
+        assert_eq!(
+            Location::parse("my studies.sqlite").unwrap(),
+            Location::File("my studies.sqlite".into())
+        );
     }
 }

@@ -318,6 +318,12 @@ fn bad_experiment_files_name_the_file_and_field() {
             single_sphere_drop("height_mm = 5.0\nuntil_s = 0.0"),
             "drop.until_s",
         ),
+        // A drop from next to nothing sat on the floor for minutes towards the step cap.
+        (single_sphere_drop("height_mm = 1e-300"), "drop.height_mm"),
+        (
+            single_sphere_drop("heights_mm = [10.0, 1e-300]"),
+            "drop.heights_mm",
+        ),
         // One particle makes a sphere, nothing else; a stiffness ratio out of range.
         (
             TENSILE.replace("particles = 1500\nmean_radius_mm = 0.3", "particles = 1"),
@@ -362,6 +368,44 @@ fn bad_experiment_files_name_the_file_and_field() {
             || std::fs::read_dir(dir.path().join("runs")).unwrap().count() == 0,
         "no run folder for bad input"
     );
+}
+
+#[test]
+fn special_and_oversized_files_are_refused_without_reading_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let fifo = d.join("pipe.toml");
+    let has_fifo = std::process::Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .is_ok_and(|s| s.success());
+    let big = d.join("big.toml");
+    std::fs::write(&big, vec![b'#'; (17 << 20) as usize]).unwrap();
+    let module_dir = d.join("module.dem");
+    std::fs::create_dir(&module_dir).unwrap();
+    let with_module = TENSILE.replace(
+        "particles = 1500\nmean_radius_mm = 0.3",
+        "module = \"module.dem\"",
+    );
+    std::fs::write(d.join("m.toml"), with_module).unwrap();
+    let mut cases: Vec<(String, &str)> = vec![
+        (big.display().to_string(), "larger than the 16 MiB"),
+        (d.join("m.toml").display().to_string(), "specimen.module"),
+    ];
+    if has_fifo {
+        // A FIFO blocked the read forever; /dev/zero read 6 GB before running out of memory.
+        cases.push((fifo.display().to_string(), "not a regular file"));
+    }
+    if Path::new("/dev/zero").exists() {
+        cases.push(("/dev/zero".into(), "not a regular file"));
+    }
+    for (file, needle) in cases {
+        let out = demcal(&["run", &file, "--out", d.join("runs").to_str().unwrap()]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{file}: {err}");
+        assert_eq!(err.trim_end().lines().count(), 1, "one line: {err:?}");
+        assert!(err.contains(needle), "'{needle}' not in {err:?}");
+    }
 }
 
 #[test]
