@@ -35,6 +35,10 @@ pub enum CalibrateError {
     /// program, or migrated by a newer demcal (exit code 2; nothing is written to it).
     #[error("{0}")]
     Database(String),
+    /// A command-line option out of range, named as the option (exit code 2; nothing is
+    /// written to the database).
+    #[error("{0}")]
+    Usage(String),
     /// Something failed while running (exit code 1).
     #[error("{0}")]
     Failed(String),
@@ -80,33 +84,36 @@ fn input(file: &Path, field: &str, message: impl Into<String>) -> CalibrateError
 const THREADS_PER_CORE: usize = 4;
 
 /// Worker tasks and threads per worker for `opts` and the study, checked against the cores.
+/// A number from the command line is refused as the option it is (`--workers: …`); one from
+/// the study as its field in `study_file`.
 fn worker_layout(
     opts: &Options,
     study: &Study,
-    file: &Path,
+    study_file: &Path,
 ) -> Result<(usize, usize), CalibrateError> {
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let limit = THREADS_PER_CORE * cores;
     let workers = opts.workers.or(study.optimiser.workers).unwrap_or(2);
     if workers > limit {
-        return Err(input(
-            file,
-            "workers",
-            format!("{workers} worker(s) on {cores} core(s): at most {limit}"),
-        ));
+        let message = format!("{workers} worker(s) on {cores} core(s): at most {limit}");
+        return Err(match opts.workers {
+            Some(_) => CalibrateError::Usage(format!("--workers: {message}")),
+            None => input(study_file, "optimiser.workers", message),
+        });
     }
     let threads = opts
         .threads_per_worker
         .unwrap_or((cores / workers.max(1)).max(1));
     if workers * threads > limit {
-        return Err(input(
-            file,
-            "threads-per-worker",
-            format!(
-                "{workers} worker(s) × {threads} thread(s) on {cores} core(s): at most {limit} \
-                 threads in all"
-            ),
-        ));
+        let option = if opts.threads_per_worker.is_some() {
+            "--threads-per-worker"
+        } else {
+            "--workers"
+        };
+        return Err(CalibrateError::Usage(format!(
+            "{option}: {workers} worker(s) × {threads} thread(s) on {cores} core(s): at most \
+             {limit} threads in all"
+        )));
     }
     Ok((workers, threads))
 }
@@ -189,7 +196,11 @@ pub fn calibrate(
         });
     check_name(&name, target_path)?;
 
-    let layout = worker_layout(opts, &study, target_path)?;
+    let layout = worker_layout(
+        opts,
+        &study,
+        study_path.unwrap_or(Path::new(study::DEFAULT_STUDY_PATH)),
+    )?;
     check_outputs(opts)?;
     let target_json = serde_json::to_string(&target).expect("serialises");
     let study_json = study.to_json();
@@ -213,15 +224,10 @@ pub fn calibrate(
     }
     if let Some(row) = &existing {
         if row.config_hash != hash && !opts.allow_changed_config {
-            return Err(input(
-                target_path,
-                "study",
-                format!(
-                    "study '{name}' in {} was made with another configuration or target; \
-                     name a new study with --study, or pass --allow-changed-config",
-                    opts.db
-                ),
-            ));
+            let store = rt.block_on(Store::open(&opts.db))?;
+            let _ = rt.block_on(store.release_study(row.id, &crate::store::this_process()));
+            rt.block_on(store.close());
+            return Err(changed_config(target_path, &name, opts));
         }
     }
     let shown_path = study_path
@@ -240,16 +246,24 @@ pub fn calibrate(
     };
     let row = match existing {
         Some(row) => row,
-        None => rt.block_on(store.create_study(&NewStudy {
-            name: &name,
-            target_path: &target_path.display().to_string(),
-            target_json: &target_json,
-            config_json: &study_json,
-            config_hash: &hash,
-            optimiser: objective.study.optimiser.method.name(),
-        }))?,
+        None => rt.block_on(store.create_study(
+            &NewStudy {
+                name: &name,
+                target_path: &target_path.display().to_string(),
+                target_json: &target_json,
+                config_json: &study_json,
+                config_hash: &hash,
+                optimiser: objective.study.optimiser.method.name(),
+            },
+            &crate::store::this_process(),
+        ))?,
     };
     let owner = claim(&rt, &store, &row, opts)?;
+    // Another process may have made the study between the look-up and the creation.
+    if row.config_hash != hash && !opts.allow_changed_config {
+        let _ = rt.block_on(store.release_study(row.id, &owner));
+        return Err(changed_config(target_path, &name, opts));
+    }
     if row.config_hash != hash {
         rt.block_on(store.replace_config(row.id, &study_json, &hash, &target_json))?;
     }
@@ -258,6 +272,19 @@ pub fn calibrate(
             rt, store, row.id, &owner, &name, hash, objective, layout, opts,
         )
     })
+}
+
+/// The refusal of a stored study whose configuration or target differs from the one given.
+fn changed_config(target_path: &Path, name: &str, opts: &Options) -> CalibrateError {
+    input(
+        target_path,
+        "study",
+        format!(
+            "study '{name}' in {} was made with another configuration or target; \
+             name a new study with --study, or pass --allow-changed-config",
+            opts.db
+        ),
+    )
 }
 
 /// Seconds after which a study's claim by a process on another host, not renewed, lapses;
@@ -297,7 +324,7 @@ pub fn resume(name: &str, opts: &Options) -> Result<report::Report, CalibrateErr
         input(
             &opts.db.as_error_path(),
             "study",
-            format!("no study named '{name}'"),
+            format!("no study named '{}'", name.escape_debug()),
         )
     })?;
     let target: Target = serde_json::from_str(&row.target_json)
@@ -559,7 +586,9 @@ fn drive(
         Some(j) if seen[best].u == best_u => Some(j),
         _ => {
             let r = seen[best].result.residuals.clone().unwrap_or_default();
-            optimise::jacobian(&evaluator, &seen[best].u, &r, 1 << 30).ok()
+            // Labelled as the iteration after the optimiser's last.
+            let iteration = orchestrator.last_iteration() + 1;
+            optimise::jacobian(&evaluator, &seen[best].u, &r, iteration).ok()
         }
     };
     let seen = orchestrator.seen();
@@ -617,7 +646,10 @@ mod tests {
         let owner = crate::store::this_process();
         let id = rt.block_on(async {
             let store = Store::open(&opts.db).await.unwrap();
-            let row = store.create_study(&NewStudy::EXAMPLE).await.unwrap();
+            let row = store
+                .create_study(&NewStudy::EXAMPLE, &crate::store::this_process())
+                .await
+                .unwrap();
             assert_eq!(store.claim_study(row.id, &owner, 60.0).await.unwrap(), None);
             store.close().await;
             row.id

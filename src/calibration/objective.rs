@@ -314,6 +314,32 @@ fn interpolate(points: &[(f64, f64)], x: f64) -> f64 {
 }
 
 impl Objective {
+    /// The weight the target gives the residual named `name` (as the residual functions
+    /// name them), so that a residual can be read back in tolerances: its value over this.
+    pub fn residual_weight(&self, name: &str) -> f64 {
+        let t = &self.target;
+        if name.starts_with("tensile.stress_pa@") {
+            let curves = t.tensile.as_ref().and_then(|x| x.specimens.as_ref());
+            return curves.map_or(1.0, |c| c.weight);
+        }
+        if name.starts_with("rebound.") {
+            return t.rebound.as_ref().map_or(1.0, |r| r.weight);
+        }
+        if let Some(rest) = name.strip_prefix("oblique.") {
+            let key = rest.split('@').next().unwrap_or(rest);
+            return t.oblique.as_ref().map_or(1.0, |o| {
+                o.curves()
+                    .into_iter()
+                    .find(|(q, _)| q.key() == key)
+                    .map_or(1.0, |(_, c)| c.weight)
+            });
+        }
+        t.quantities()
+            .iter()
+            .find(|(p, _)| format!("{}.{}", p.experiment(), p.key()) == name)
+            .map_or(1.0, |(_, q)| q.weight)
+    }
+
     /// Pack and cut the specimens of every experiment (once for the whole study). The drop
     /// height and bounce count follow the target's rebound data.
     pub fn prepare(
@@ -430,7 +456,7 @@ impl Objective {
                 };
                 let v = p
                     .start
-                    .or(estimate)
+                    .or(estimate.filter(|v| v.is_finite()))
                     .or_else(in_file)
                     .unwrap_or(0.5 * (p.min + p.max));
                 strictly_inside(v, p)
@@ -451,11 +477,12 @@ impl Objective {
             }
             // The first rebound's apex: the highest sample after the first touch.
             Rebound::HeightCurve(h0, samples) => {
-                let touch = samples.iter().position(|s| s[1] <= 1e-3 * h0)?;
-                let apex = samples[touch..].iter().map(|s| s[1]).fold(0.0, f64::max);
-                (apex / h0).sqrt()
+                (super::target::first_rebound_apex(h0, samples)? / h0).sqrt()
             }
         })
+        // The damping estimate needs 0 < e < 1; a target that gives no such mean gives no
+        // estimate, and the start comes from the study instead.
+        .filter(|e| *e > 0.0 && *e < 1.0)
     }
 
     /// The prepared experiment with the trial's parameters set where they apply.

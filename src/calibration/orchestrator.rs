@@ -51,6 +51,8 @@ pub struct Orchestrator {
     queue: bool,
     seen: Mutex<Vec<Seen>>,
     index: Mutex<HashMap<String, usize>>,
+    /// The largest iteration asked for so far (the report's own trials come after it).
+    last_iteration: std::sync::atomic::AtomicU64,
     observer: Arc<dyn Observer>,
 }
 
@@ -134,6 +136,7 @@ impl Orchestrator {
             queue,
             seen: Mutex::new(Vec::new()),
             index: Mutex::new(HashMap::new()),
+            last_iteration: std::sync::atomic::AtomicU64::new(0),
             observer,
         })
     }
@@ -141,6 +144,12 @@ impl Orchestrator {
     /// Everything this run has asked for, in order.
     pub fn seen(&self) -> Vec<Seen> {
         self.seen.lock().expect("lock").clone()
+    }
+
+    /// The largest iteration any batch has been asked for so far (0 before the first).
+    pub fn last_iteration(&self) -> u64 {
+        self.last_iteration
+            .load(std::sync::atomic::Ordering::Relaxed)
     }
 
     /// Who hears of the progress.
@@ -169,6 +178,8 @@ impl Orchestrator {
         points: Vec<(Vec<f64>, TrialRole)>,
         iteration: u64,
     ) -> Result<Vec<Evaluated>, Halt> {
+        self.last_iteration
+            .fetch_max(iteration, std::sync::atomic::Ordering::Relaxed);
         let names = self.objective.names();
         let keyed: Vec<(Vec<f64>, Vec<f64>, String, TrialRole)> = points
             .into_iter()
@@ -178,6 +189,14 @@ impl Orchestrator {
                 (u, x, key, role)
             })
             .collect();
+        // A non-finite parameter would only reach the engine as a diverged run; it is a fault
+        // of the proposal (the study's bounds are checked to make it impossible), never run.
+        if let Some((_, x, _, _)) = keyed.iter().find(|k| k.1.iter().any(|v| !v.is_finite())) {
+            return Err(Halt::Fault(format!(
+                "the optimiser proposed a non-finite parameter ({}); nothing was run",
+                self.describe(x)
+            )));
+        }
         // The budget counts distinct parameter vectors asked for, stored or not, so that a
         // resumed study stops where the uninterrupted one would.
         {

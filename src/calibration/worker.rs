@@ -349,7 +349,10 @@ mod tests {
         for location in crate::store::tests::test_locations(dir.path()).await {
             let store = Store::open(&location).await.unwrap();
             // The example study's stored target `{}` is none this demcal reads.
-            let study = store.create_study(&NewStudy::EXAMPLE).await.unwrap();
+            let study = store
+                .create_study(&NewStudy::EXAMPLE, &crate::store::this_process())
+                .await
+                .unwrap();
             let (unreadable, ..) = store
                 .enqueue_trial(study.id, "h", "ka", "{}", 0, TrialRole::Start)
                 .await

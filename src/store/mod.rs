@@ -771,13 +771,21 @@ impl Store {
         .map_err(ctx(format!("reading study {id}")))
     }
 
-    /// Create a study.
-    pub async fn create_study(&self, s: &NewStudy<'_>) -> Result<StudyRow, StoreError> {
+    /// Create a study claimed by `owner` (`host:pid`), or, when a study of that name exists
+    /// already (another process made it a moment ago), return that one unchanged: the caller
+    /// then claims it like any stored study, so of several processes starting one study at
+    /// once one runs it and the others are told which process does.
+    pub async fn create_study(
+        &self,
+        s: &NewStudy<'_>,
+        owner: &str,
+    ) -> Result<StudyRow, StoreError> {
         let t = now();
         on_pool!(self, |pool, d| sqlx::query(
             "INSERT INTO studies (name, target_path, target_json, config_json, config_hash, \
-             program_version, optimiser, status, created_at, updated_at) \
-             VALUES ($1, $2, $3, $4, $5, $6, $7, 'running', $8, $9)",
+             program_version, optimiser, status, created_at, updated_at, owner, owner_seen_s) \
+             VALUES ($1, $2, $3, $4, $5, $6, $7, 'running', $8, $9, $10, $11) \
+             ON CONFLICT (name) DO NOTHING",
         )
         .bind(s.name)
         .bind(s.target_path)
@@ -788,11 +796,16 @@ impl Store {
         .bind(s.optimiser)
         .bind(&t)
         .bind(&t)
+        .bind(owner)
+        .bind(unix_seconds())
         .execute(pool)
         .await
         .map(|_| ()))
         .map_err(ctx(format!("creating study {}", s.name)))?;
-        Ok(self.study(s.name).await?.expect("just inserted"))
+        // Studies are never deleted, so the row is there now, whoever made it.
+        self.study(s.name)
+            .await?
+            .ok_or_else(|| ctx(format!("reading study {}", s.name))(sqlx::Error::RowNotFound))
     }
 
     /// Replace a study's configuration (resuming with a changed config on request).
@@ -1493,7 +1506,10 @@ pub(crate) mod tests {
 
     async fn claimed_finished_and_read_back(location: &Location) {
         let store = Store::open(location).await.unwrap();
-        let study = store.create_study(&NewStudy::EXAMPLE).await.unwrap();
+        let study = store
+            .create_study(&NewStudy::EXAMPLE, &crate::store::this_process())
+            .await
+            .unwrap();
         assert_eq!(study.status, StudyStatus::Running);
         let (id, sequence) = store
             .claim_trial(study.id, "h", "k", "{}", 2, TrialRole::Jacobian(1), 1)
@@ -1536,6 +1552,59 @@ pub(crate) mod tests {
         store.close().await;
     }
 
+    #[test]
+    fn a_study_made_by_several_processes_at_once_is_one_study_held_by_its_maker() {
+        let rt = || {
+            tokio::runtime::Builder::new_current_thread()
+                .enable_all()
+                .build()
+                .unwrap()
+        };
+        let dir = tempfile::tempdir().unwrap();
+        for location in rt().block_on(test_locations(dir.path())) {
+            // Five threads with a store and a runtime each, as five processes would have,
+            // all making the study at once: none may fail (it was the raw UNIQUE
+            // violation), and all get the same row.
+            let start = std::sync::Arc::new(std::sync::Barrier::new(5));
+            let makers: Vec<_> = (0..5)
+                .map(|k| {
+                    let (location, start) = (location.clone(), start.clone());
+                    std::thread::spawn(move || {
+                        rt().block_on(async {
+                            let store = Store::open(&location).await.unwrap();
+                            start.wait();
+                            let owner = format!("maker:{k}");
+                            let made = store.create_study(&NewStudy::EXAMPLE, &owner).await;
+                            store.close().await;
+                            made.map(|row| row.id).map_err(|e| e.to_string())
+                        })
+                    })
+                })
+                .collect();
+            let ids: Vec<i64> = makers
+                .into_iter()
+                .map(|m| {
+                    m.join()
+                        .unwrap()
+                        .expect("no process fails to make the study")
+                })
+                .collect();
+            assert!(ids.iter().all(|id| *id == ids[0]), "{ids:?}");
+            // The study is held by the one process that made it: the others are refused
+            // with its name.
+            rt().block_on(async {
+                let store = Store::open(&location).await.unwrap();
+                let holder = store
+                    .claim_study(ids[0], "elsewhere:9", 60.0)
+                    .await
+                    .unwrap()
+                    .expect("held by its maker");
+                assert!(holder.owner.starts_with("maker:"), "{}", holder.owner);
+                store.close().await;
+            });
+        }
+    }
+
     #[tokio::test]
     async fn a_study_is_held_by_one_live_process_at_a_time() {
         let dir = tempfile::tempdir().unwrap();
@@ -1546,7 +1615,10 @@ pub(crate) mod tests {
 
     async fn held_by_one_process(location: &Location) {
         let store = Store::open(location).await.unwrap();
-        let study = store.create_study(&NewStudy::EXAMPLE).await.unwrap();
+        let study = store
+            .create_study(&NewStudy::EXAMPLE, &crate::store::this_process())
+            .await
+            .unwrap();
         let me = this_process();
         assert_eq!(store.claim_study(study.id, &me, 60.0).await.unwrap(), None);
         // A second process on another host is refused while the claim is fresh...
@@ -1593,7 +1665,10 @@ pub(crate) mod tests {
 
     async fn queue_and_leases(location: &Location) {
         let store = Store::open(location).await.unwrap();
-        let study = store.create_study(&NewStudy::EXAMPLE).await.unwrap();
+        let study = store
+            .create_study(&NewStudy::EXAMPLE, &crate::store::this_process())
+            .await
+            .unwrap();
         let (a, seq_a, status) = store
             .enqueue_trial(study.id, "h", "ka", "{}", 0, TrialRole::Start)
             .await
