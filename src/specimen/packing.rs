@@ -56,7 +56,7 @@ pub enum PackError {
     #[error("{0}")]
     Invalid(String),
     /// The relaxation stalled (the fraction is above jamming for this protocol).
-    #[error("packing stalled at solid fraction {fraction:.4} with largest overlap {overlap:.4} r̄ after {iterations} iterations; try a lower target fraction")]
+    #[error("packing stalled at solid fraction {fraction:.4} with largest overlap {overlap:.4} r̄ after {iterations} iterations from {PACK_ATTEMPTS} random starts; try more spheres, another seed or a lower target fraction")]
     Stalled {
         /// Fraction reached.
         fraction: f64,
@@ -82,7 +82,18 @@ pub struct Packing {
     pub stages: usize,
     /// Largest overlap across the periodic box / r̄.
     pub max_overlap_ratio: f64,
+    /// Random starts drawn (1 unless the first jammed below the target fraction).
+    pub attempts: usize,
 }
+
+/// Random starts tried before a packing is given up as stalled.
+///
+/// A random start jams at a solid fraction that scatters from start to start, the more so
+/// the fewer the spheres (at 300 spheres a third of the seeds jammed below 0.63, at 600 one
+/// in six, at 1 300 none of twelve). That is the protocol's finite-size scatter, not the seed
+/// mixing: a seed whose start jams gets another start, drawn from the seed and the attempt,
+/// so every seed packs while the packings of seeds that packed before are unchanged.
+pub const PACK_ATTEMPTS: usize = 8;
 
 impl PackSpec {
     /// Check the specification; the message names the offending field.
@@ -387,11 +398,47 @@ fn largest_scale(x: &[DVec3], r: &[f64], scale: f64, tol: f64, nb: &Neighbours, 
         .reduce(|| scale, f64::min)
 }
 
-/// Pack spheres as specified.
+/// Pack spheres as specified: from the seed's random start, and when that jams below the
+/// target fraction from up to [`PACK_ATTEMPTS`] − 1 further starts drawn from the seed.
 pub fn pack(spec: &PackSpec) -> Result<Packing, PackError> {
     spec.validate()?;
+    let mut iterations = 0;
+    let mut last = None;
+    for attempt in 0..PACK_ATTEMPTS {
+        let seed = if attempt == 0 {
+            spec.seed
+        } else {
+            Rng::new(spec.seed ^ (attempt as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)).next_u64()
+        };
+        match pack_from(spec, seed) {
+            Ok(mut p) => {
+                p.iterations += iterations;
+                p.attempts = attempt + 1;
+                return Ok(p);
+            }
+            Err(PackError::Stalled {
+                fraction,
+                overlap,
+                iterations: used,
+            }) => {
+                iterations += used;
+                last = Some((fraction, overlap));
+            }
+            Err(e) => return Err(e),
+        }
+    }
+    let (fraction, overlap) = last.expect("at least one attempt");
+    Err(PackError::Stalled {
+        fraction,
+        overlap,
+        iterations,
+    })
+}
+
+/// One packing from the random start of `seed`.
+fn pack_from(spec: &PackSpec, seed: u64) -> Result<Packing, PackError> {
     let n = spec.particles;
-    let mut rng = Rng::new(spec.seed);
+    let mut rng = Rng::new(seed);
     let r: Vec<f64> = (0..n)
         .map(|_| 1.0 + spec.spread * (2.0 * rng.uniform() - 1.0))
         .collect();
@@ -549,5 +596,6 @@ pub fn pack(spec: &PackSpec) -> Result<Packing, PackError> {
         iterations,
         stages,
         max_overlap_ratio: worst,
+        attempts: 1,
     })
 }

@@ -64,6 +64,25 @@ fn packing_is_dense_barely_overlapping_and_reproducible() {
 }
 
 #[test]
+fn every_seed_packs_a_small_module_even_when_its_first_start_jams() {
+    // 300 spheres: seeds 1–12 jammed below the target fraction a third of the time from one
+    // random start; seeds near the ends of the range must pack like the others.
+    for seed in [1, 3, 4, 7, 9, 10, 11, 12, (1u64 << 63) - 1, u64::MAX] {
+        let spec = PackSpec {
+            particles: 300,
+            mean_radius: 5e-4,
+            seed,
+            ..PackSpec::default()
+        };
+        let p = pack(&spec).unwrap_or_else(|e| panic!("seed {seed}: {e}"));
+        assert!(p.attempts <= 3, "seed {seed}: {} starts", p.attempts);
+        assert!(p.max_overlap_ratio <= 0.01, "seed {seed}");
+        let again = pack(&spec).unwrap();
+        assert_eq!(p.positions, again.positions, "seed {seed} is reproducible");
+    }
+}
+
+#[test]
 fn module_files_round_trip_bit_for_bit_and_reject_damage() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("m.dem");
