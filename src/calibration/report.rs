@@ -50,7 +50,10 @@ pub struct LowerCostTrial {
 pub enum ParameterStatus {
     /// The targets determine it; it has an interval.
     Identified,
-    /// The targets do not determine it (a weak direction of the Jacobian).
+    /// The targets determine it only loosely: its 95 % interval reaches beyond a factor
+    /// [`IDENTIFIED_FACTOR`] of its value on one side. The interval is given.
+    Weak,
+    /// The targets do not determine it (a weak direction of the Jacobian); no interval.
     NotIdentified,
     /// It ended at a bound of the study: the fit wants it beyond, and no interval is given.
     AtBound,
@@ -65,10 +68,26 @@ pub enum ParameterStatus {
 /// not identified.
 const WIDE_INTERVAL: f64 = 0.5;
 
+/// What "identified" means in numbers: the 95 % interval lies within this factor of the
+/// calibrated value on both sides (`x / 1.5 ≤ lo` and `hi ≤ 1.5 x`). A wider one is weak.
+pub const IDENTIFIED_FACTOR: f64 = 1.5;
+
+/// A direction of relative parameter change along which the residuals change by less than
+/// this share of the Jacobian's largest singular value (or less than a thousandth of a
+/// tolerance per 100 % change) is one the targets do not see.
+const WEAK_SINGULAR_VALUE: f64 = 1e-3;
+
+/// A parameter takes part in a weak direction when its component there (a unit vector of
+/// relative changes) is at least this: its interval is then unbounded in the linear model.
+/// Above round-off, so that an exactly rank-deficient Jacobian names only the parameters in
+/// its null direction.
+const WEAK_COMPONENT: f64 = 0.01;
+
 impl ParameterStatus {
     fn text(self) -> &'static str {
         match self {
             ParameterStatus::Identified => "identified",
+            ParameterStatus::Weak => "weakly identified",
             ParameterStatus::NotIdentified => "not identified",
             ParameterStatus::AtBound => "at bound",
             ParameterStatus::NotAssessed | ParameterStatus::DifferenceFailed => "not assessed",
@@ -128,8 +147,14 @@ pub struct Report {
     /// Singular values of the Jacobian of the residuals with respect to the relative
     /// parameter changes, largest first.
     pub singular_values: Option<Vec<f64>>,
+    /// Directions of relative parameter change that the targets do not see (weakest
+    /// first): along each, the parameters with a component in it have no finite interval.
+    pub weak_directions: Vec<WeakDirection>,
     /// Parameters the targets cannot identify.
     pub unidentified: Vec<String>,
+    /// Every quantity outside its tolerance at the best trial, judged by the tolerance (not
+    /// by the weighted residual), and whether the fit could have reached it.
+    pub missed: Vec<MissedQuantity>,
     /// Pairs of parameters whose estimates correlate by at least `STRONG_CORRELATION`: the
     /// targets fix a combination of the two far better than either.
     pub correlated: Vec<CorrelatedPair>,
@@ -137,7 +162,7 @@ pub struct Report {
     pub quantities: Vec<QuantityResult>,
     /// Cost of every trial in order of request (`null` for failed ones).
     pub cost_history: Vec<Option<f64>>,
-    /// Whether every residual is within its tolerance (|r| ≤ 1).
+    /// Whether every quantity is within its tolerance (`missed` is empty).
     pub within_tolerance: bool,
     /// The best trial's curves (name, columns, rows), for the plots.
     #[serde(skip)]
@@ -251,6 +276,294 @@ pub fn best(seen: &[Seen]) -> Option<usize> {
     best
 }
 
+/// A combination of relative parameter changes that the targets do not see.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct WeakDirection {
+    /// Its singular value: the residuals' change, in tolerances, per unit relative change
+    /// along it.
+    pub singular_value: f64,
+    /// (parameter, component) of the unit direction in relative changes `d ln x`, for the
+    /// parameters with a component of at least [`WEAK_COMPONENT`].
+    pub components: Vec<(String, f64)>,
+}
+
+impl WeakDirection {
+    /// `+0.71 d ln bond.micro_modulus_pa −0.70 d ln bond.search_radius`.
+    pub fn text(&self) -> String {
+        self.components
+            .iter()
+            .map(|(name, c)| format!("{c:+.2} d ln {name}"))
+            .collect::<Vec<_>>()
+            .join(" ")
+    }
+}
+
+/// A quantity outside its tolerance at the best trial.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct MissedQuantity {
+    /// Residual name.
+    pub name: String,
+    /// How far off, in tolerances (unweighted: a residual of weight 0.5 that is 0.8 off in
+    /// the fit is 1.6 tolerances off here).
+    pub tolerances_off: f64,
+    /// Whether the fit could have moved it.
+    pub reach: Reach,
+}
+
+/// Whether the parameters that the fit may still move can change a quantity.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+#[serde(rename_all = "kebab-case", tag = "kind", content = "parameters")]
+pub enum Reach {
+    /// Parameters inside their bounds move it: the fit traded it against the others.
+    Free,
+    /// No parameter inside its bounds moves it, and these are at a bound (where the
+    /// Jacobian cannot tell whether they would): unreachable unless the bounds are widened.
+    OnlyAtBound(Vec<String>),
+    /// No parameter moves it at the best point (a flat cost along it): unreachable by this
+    /// study.
+    Flat,
+    /// No Jacobian at the best point: not known.
+    Unknown,
+}
+
+impl MissedQuantity {
+    /// The report's line.
+    pub fn line(&self) -> String {
+        let why = match &self.reach {
+            Reach::Free => "not reached: the fit traded it against the other quantities".into(),
+            Reach::OnlyAtBound(names) => format!(
+                "unreachable by this study: no parameter inside its bounds moves it, and {} \
+                 at a bound (widen it)",
+                names.join(", ")
+            ),
+            Reach::Flat => {
+                "unreachable by this study: no varied parameter moves it (flat cost)".into()
+            }
+            Reach::Unknown => "no Jacobian at the best point to say why".into(),
+        };
+        format!(
+            "outside its tolerance: {} ({:.2} tolerances off; {why})",
+            self.name, self.tolerances_off
+        )
+    }
+}
+
+/// What the Jacobian at the best point says.
+struct Assessment {
+    correlation: Option<Vec<Vec<f64>>>,
+    singular_values: Vec<f64>,
+    weak_directions: Vec<WeakDirection>,
+    unidentified: Vec<String>,
+    /// For each residual (the Jacobian's rows), which parameters move it.
+    reach: Vec<Reach>,
+}
+
+/// Assess identifiability from the Jacobian `j` (residuals in tolerances against the
+/// optimiser's `u`) at the best trial `b`, and set each parameter's status and interval.
+fn assess(
+    j: &DMatrix<f64>,
+    space: &Space,
+    b: &Seen,
+    parameters: &mut [ParameterResult],
+    difference_failed: &[bool],
+    at_bound: &[bool],
+) -> Assessment {
+    let p = parameters.len();
+    // Jacobian with respect to relative changes of the physical parameters:
+    // ∂r/∂(ln x) = ∂r/∂u · x / (dx/du).
+    let mut jr = j.clone();
+    for k in 0..p {
+        let dxdu = space.derivative(k, b.u[k]);
+        let factor = if dxdu != 0.0 { b.x[k] / dxdu } else { 0.0 };
+        for i in 0..jr.nrows() {
+            jr[(i, k)] *= factor;
+        }
+    }
+    // With fewer residuals than parameters the thin SVD would give only as many singular
+    // values as residuals and hide the null directions: pad with zero rows, so that every
+    // one of the p directions has its singular value (zero for the null ones).
+    let padded = if jr.nrows() < p {
+        jr.clone().resize_vertically(p, 0.0)
+    } else {
+        jr.clone()
+    };
+    let svd = padded.svd(false, true);
+    let mut sv: Vec<f64> = svd.singular_values.iter().copied().collect();
+    sv.sort_by(|a, b| b.total_cmp(a));
+    let largest = sv.first().copied().unwrap_or(0.0);
+    let floor = (WEAK_SINGULAR_VALUE * largest).max(WEAK_SINGULAR_VALUE);
+    let mut unidentified: Vec<String> = Vec::new();
+    let mark = |k: usize, unidentified: &mut Vec<String>| {
+        if !difference_failed[k] && !unidentified.contains(&parameters[k].name) {
+            unidentified.push(parameters[k].name.clone());
+        }
+    };
+    let mut weak_directions = Vec::new();
+    if let Some(v_t) = &svd.v_t {
+        for (row, s) in svd.singular_values.iter().enumerate() {
+            if *s >= floor {
+                continue;
+            }
+            let mut components = Vec::new();
+            for k in 0..p {
+                let c = v_t[(row, k)];
+                // A parameter at a bound has a zero column (the logit is flat there): it is
+                // reported at its bound, not as a direction the targets miss.
+                if c.abs() >= WEAK_COMPONENT && !at_bound[k] {
+                    mark(k, &mut unidentified);
+                    components.push((parameters[k].name.clone(), c));
+                }
+            }
+            // The sign of a singular vector is arbitrary: make the largest component positive.
+            if let Some(big) =
+                components
+                    .iter()
+                    .map(|c| c.1)
+                    .reduce(|a, c| if c.abs() > a.abs() { c } else { a })
+            {
+                if big < 0.0 {
+                    components.iter_mut().for_each(|c| c.1 = -c.1);
+                }
+            }
+            if !components.is_empty() {
+                weak_directions.push(WeakDirection {
+                    singular_value: *s,
+                    components,
+                });
+            }
+        }
+    }
+    weak_directions.sort_by(|a, b| a.singular_value.total_cmp(&b.singular_value));
+    for (k, bound) in at_bound.iter().enumerate() {
+        if jr.column(k).norm() < floor && !bound {
+            mark(k, &mut unidentified);
+        }
+    }
+    // For each residual: is it moved by a parameter inside its bounds, only by ones at a
+    // bound, or by none?
+    let reach = (0..jr.nrows())
+        .map(|i| {
+            // At a bound the logit is flat, so the Jacobian's column there is zero whether or
+            // not the parameter moves the quantity: such parameters are named as the only
+            // ones that could.
+            let moves = |k: usize| jr[(i, k)].abs() >= floor && !difference_failed[k];
+            if (0..p).any(|k| moves(k) && !at_bound[k]) {
+                Reach::Free
+            } else if at_bound.iter().any(|b| *b) {
+                Reach::OnlyAtBound(
+                    (0..p)
+                        .filter(|&k| at_bound[k])
+                        .map(|k| parameters[k].name.clone())
+                        .collect(),
+                )
+            } else {
+                Reach::Flat
+            }
+        })
+        .collect();
+    // Covariance in the optimiser's bounded space u: (JᵀJ)⁺ with the residuals in units of
+    // their tolerance. Intervals u ± 1.96 σ_u mapped back stay inside the bounds; the
+    // standard deviation is the linearised σ_u · dx/du. The pseudo-inverse gives a null
+    // direction no variance at all, so a parameter in one has no interval (unidentified).
+    let jtj = j.transpose() * j;
+    let largest_u = jtj.diagonal().max().max(1e-300);
+    let mut correlation = None;
+    if let Ok(cov) = jtj.clone().pseudo_inverse(1e-12 * largest_u) {
+        let std: Vec<f64> = (0..p).map(|k| cov[(k, k)].max(0.0).sqrt()).collect();
+        // An interval over more than half of the study's range (on the parameter's scale)
+        // says the targets barely constrain it, however the Jacobian's rank looks.
+        let position = |u: f64| 1.0 / (1.0 + (-u).exp());
+        for k in 0..p {
+            let spread = position(b.u[k] + 1.96 * std[k]) - position(b.u[k] - 1.96 * std[k]);
+            if spread > WIDE_INTERVAL && !at_bound[k] {
+                mark(k, &mut unidentified);
+            }
+        }
+        for (k, par) in parameters.iter_mut().enumerate() {
+            let ends = [
+                space.physical(k, b.u[k] - 1.96 * std[k]),
+                space.physical(k, b.u[k] + 1.96 * std[k]),
+            ];
+            let (lo, hi) = (ends[0].min(ends[1]), ends[0].max(ends[1]));
+            let x = par.value;
+            let tight = x > 0.0 && lo >= x / IDENTIFIED_FACTOR && hi <= x * IDENTIFIED_FACTOR;
+            par.status = if difference_failed[k] {
+                ParameterStatus::DifferenceFailed
+            } else if at_bound[k] {
+                ParameterStatus::AtBound
+            } else if unidentified.contains(&par.name) {
+                ParameterStatus::NotIdentified
+            } else if tight {
+                ParameterStatus::Identified
+            } else {
+                ParameterStatus::Weak
+            };
+            par.identified = par.status == ParameterStatus::Identified;
+            if matches!(
+                par.status,
+                ParameterStatus::Identified | ParameterStatus::Weak
+            ) {
+                par.std = Some(std[k] * space.derivative(k, b.u[k]).abs());
+                par.ci95 = Some([lo, hi]);
+            }
+        }
+        correlation = Some(
+            (0..p)
+                .map(|a| {
+                    (0..p)
+                        .map(|c| {
+                            let d = std[a] * std[c];
+                            if d > 0.0 {
+                                cov[(a, c)] / d
+                            } else {
+                                f64::NAN
+                            }
+                        })
+                        .collect()
+                })
+                .collect(),
+        );
+    }
+    Assessment {
+        correlation,
+        singular_values: sv,
+        weak_directions,
+        unidentified,
+        reach,
+    }
+}
+
+/// The quantities outside their tolerance, by the tolerance: the stored residual over its
+/// weight. `reach` gives, row by row of the Jacobian, whether the fit could move each.
+fn missed_quantities(
+    objective: &Objective,
+    quantities: &[QuantityResult],
+    reach: Option<&[Reach]>,
+) -> Vec<MissedQuantity> {
+    quantities
+        .iter()
+        .enumerate()
+        .filter_map(|(i, q)| {
+            let weight = objective.residual_weight(&q.name);
+            // A band point past the bar's fracture is stored as 0 (A is its residual) and
+            // a weight-0 quantity is reported, not fitted: neither is judged here.
+            let off = if weight > 0.0 {
+                q.residual / weight
+            } else {
+                0.0
+            };
+            // NaN (a missing simulated value) counts as missed.
+            (off.abs() > 1.0 || off.is_nan()).then(|| MissedQuantity {
+                name: q.name.clone(),
+                tolerances_off: off.abs(),
+                reach: reach
+                    .filter(|r| r.len() == quantities.len())
+                    .map_or(Reach::Unknown, |r| r[i].clone()),
+            })
+        })
+        .collect()
+}
+
 /// Build the report from what the run saw and the best trial's stored data.
 #[allow(clippy::too_many_arguments)]
 pub async fn build(
@@ -305,110 +618,22 @@ pub async fn build(
             !(AT_BOUND..=1.0 - AT_BOUND).contains(&s)
         })
         .collect();
-    let mut correlation = None;
-    let mut singular_values = None;
-    let mut unidentified = Vec::new();
-    if let Some(j) = jacobian {
-        // Jacobian with respect to relative changes of the physical parameters:
-        // ∂r/∂(ln x) = ∂r/∂u · x / (dx/du).
-        let mut jr = j.clone();
-        for k in 0..p {
-            let dxdu = space.derivative(k, b.u[k]);
-            let factor = if dxdu != 0.0 { b.x[k] / dxdu } else { 0.0 };
-            for i in 0..jr.nrows() {
-                jr[(i, k)] *= factor;
-            }
-        }
-        let svd = jr.clone().svd(true, true);
-        let mut sv: Vec<f64> = svd.singular_values.iter().copied().collect();
-        sv.sort_by(|a, b| b.total_cmp(a));
-        let largest = sv.first().copied().unwrap_or(0.0);
-        // A direction the residuals change by less than a thousandth of a tolerance per
-        // 100 % parameter change is not determined by the targets.
-        let floor = (1e-3 * largest).max(1e-3);
-        let column_norms: Vec<f64> = (0..p).map(|k| jr.column(k).norm()).collect();
-        if let Some(v_t) = &svd.v_t {
-            for (row, s) in svd.singular_values.iter().enumerate() {
-                if *s < floor {
-                    // The parameters that dominate this weak direction.
-                    for k in 0..p {
-                        if v_t[(row, k)].abs() > 0.5
-                            && !difference_failed[k]
-                            && !unidentified.contains(&parameters[k].name)
-                        {
-                            unidentified.push(parameters[k].name.clone());
-                        }
-                    }
-                }
-            }
-        }
-        for k in 0..p {
-            if column_norms[k] < floor
-                && !difference_failed[k]
-                && !unidentified.contains(&parameters[k].name)
-            {
-                unidentified.push(parameters[k].name.clone());
-            }
-        }
-        // Covariance in the optimiser's bounded space u: (JᵀJ)⁺ with the residuals in units
-        // of their tolerance. Intervals u ± 1.96 σ_u mapped back stay inside the bounds; the
-        // standard deviation is the linearised σ_u · dx/du.
-        let jtj = j.transpose() * j;
-        let largest_u = jtj.diagonal().max().max(1e-300);
-        if let Ok(cov) = jtj.clone().pseudo_inverse(1e-12 * largest_u) {
-            let std: Vec<f64> = (0..p).map(|k| cov[(k, k)].max(0.0).sqrt()).collect();
-            // An interval over more than half of the study's range (on the parameter's
-            // scale) says the targets barely constrain it, however the Jacobian's rank
-            // looks: not identified.
-            let position = |u: f64| 1.0 / (1.0 + (-u).exp());
-            for k in 0..p {
-                let spread = position(b.u[k] + 1.96 * std[k]) - position(b.u[k] - 1.96 * std[k]);
-                if spread > WIDE_INTERVAL
-                    && !at_bound[k]
-                    && !unidentified.contains(&parameters[k].name)
-                {
-                    unidentified.push(parameters[k].name.clone());
-                }
-            }
-            for (k, par) in parameters.iter_mut().enumerate() {
-                par.status = if difference_failed[k] {
-                    ParameterStatus::DifferenceFailed
-                } else if at_bound[k] {
-                    ParameterStatus::AtBound
-                } else if unidentified.contains(&par.name) {
-                    ParameterStatus::NotIdentified
-                } else {
-                    ParameterStatus::Identified
-                };
-                par.identified = par.status == ParameterStatus::Identified;
-                if par.identified {
-                    par.std = Some(std[k] * space.derivative(k, b.u[k]).abs());
-                    let ends = [
-                        space.physical(k, b.u[k] - 1.96 * std[k]),
-                        space.physical(k, b.u[k] + 1.96 * std[k]),
-                    ];
-                    par.ci95 = Some([ends[0].min(ends[1]), ends[0].max(ends[1])]);
-                }
-            }
-            correlation = Some(
-                (0..p)
-                    .map(|a| {
-                        (0..p)
-                            .map(|c| {
-                                let d = std[a] * std[c];
-                                if d > 0.0 {
-                                    cov[(a, c)] / d
-                                } else {
-                                    f64::NAN
-                                }
-                            })
-                            .collect()
-                    })
-                    .collect(),
-            );
-        }
-        singular_values = Some(sv);
-    }
+    let assessment =
+        jacobian.map(|j| assess(j, space, b, &mut parameters, &difference_failed, &at_bound));
+    let missed = missed_quantities(
+        objective,
+        &quantities,
+        assessment.as_ref().map(|a| &a.reach[..]),
+    );
+    let (correlation, singular_values, weak_directions, unidentified) = match assessment {
+        Some(a) => (
+            a.correlation,
+            Some(a.singular_values),
+            a.weak_directions,
+            a.unidentified,
+        ),
+        None => (None, None, Vec::new(), Vec::new()),
+    };
     let curves = store
         .curves(b.trial_id)
         .await
@@ -481,12 +706,14 @@ pub async fn build(
             trial: seen[l].trial_id,
             cost: seen[l].result.cost(),
         }),
-        within_tolerance: quantities.iter().all(|q| q.residual.abs() <= 1.0),
+        within_tolerance: missed.is_empty(),
         parameters,
         correlated,
         correlation,
         singular_values,
+        weak_directions,
         unidentified,
+        missed,
         quantities,
         cost_history: seen
             .iter()
@@ -611,7 +838,20 @@ impl Report {
                 .collect()
         };
         if self.parameters.iter().all(|p| p.identified) {
-            let _ = writeln!(t, "every parameter is identified by the targets");
+            let _ = writeln!(
+                t,
+                "every parameter is identified by the targets (95 % interval within a factor \
+                 {IDENTIFIED_FACTOR} of its value)"
+            );
+        }
+        for d in &self.weak_directions {
+            let _ = writeln!(
+                t,
+                "the targets do not see {} (singular value {:.2e}): no finite interval for the \
+                 parameters in it",
+                d.text(),
+                d.singular_value
+            );
         }
         for pair in &self.correlated {
             let _ = writeln!(
@@ -623,8 +863,12 @@ impl Report {
         }
         for (status, says) in [
             (
+                ParameterStatus::Weak,
+                "weakly identified (95 % interval beyond a factor 1.5 of the value)",
+            ),
+            (
                 ParameterStatus::NotIdentified,
-                "not identified by these targets",
+                "not identified by these targets (no finite interval)",
             ),
             (
                 ParameterStatus::AtBound,
@@ -668,15 +912,12 @@ impl Report {
                 100.0 * b
             );
         }
-        let _ = writeln!(
-            t,
-            "{}",
-            if self.within_tolerance {
-                "every quantity is within its tolerance"
-            } else {
-                "some quantities are outside their tolerance (|residual| > 1): see the residual per point"
-            }
-        );
+        if self.within_tolerance {
+            let _ = writeln!(t, "every quantity is within its tolerance");
+        }
+        for m in &self.missed {
+            let _ = writeln!(t, "{}", m.line());
+        }
         t
     }
 
@@ -931,6 +1172,94 @@ mod tests {
         // failed; the fourth differs in two; the fifth finished.
         assert_eq!(best(&seen), Some(1));
         assert_eq!(failed_differences(&seen, 1), vec![false, true, false]);
+    }
+
+    /// Three log-scaled parameters at the middle of their bounds, their report rows and the
+    /// best trial there.
+    fn three_parameters() -> (Space, Seen, Vec<ParameterResult>) {
+        use super::super::param::{Param, Scale};
+        use super::super::study::Parameter;
+        use crate::calibration::optimise::Evaluated;
+        let space = Space::new(vec![
+            Parameter::bounded(Param::BondMicroModulus, 1e10, 1e12, Scale::Log),
+            Parameter::bounded(Param::BondMaxStrain, 1e-4, 1e-2, Scale::Log),
+            Parameter::bounded(Param::BondSearchRadius, 1.05, 1.6, Scale::Log),
+        ]);
+        let u = vec![0.0; 3];
+        let x = space.to_physical(&u);
+        let parameters = (0..3)
+            .map(|k| ParameterResult {
+                name: space.parameters[k].name.key().to_string(),
+                value: x[k],
+                start: x[k],
+                std: None,
+                ci95: None,
+                identified: false,
+                status: ParameterStatus::NotAssessed,
+            })
+            .collect();
+        let best = Seen {
+            u,
+            x,
+            result: Evaluated {
+                residuals: Ok(vec![0.0, 0.0]),
+            },
+            trial_id: 0,
+            reused: false,
+        };
+        (space, best, parameters)
+    }
+
+    #[test]
+    fn fewer_quantities_than_parameters_leave_a_named_direction_without_intervals() {
+        // Two quantities (E and Rm) and three parameters: E moves with the modulus and the
+        // radius, Rm with the strain and the radius. A 2 × 3 Jacobian has a null direction,
+        // which the thin SVD hid (2 singular values, "every parameter is identified").
+        let (space, best, mut parameters) = three_parameters();
+        let j = DMatrix::from_row_slice(2, 3, &[40.0, 0.0, 30.0, 0.0, 40.0, 30.0]);
+        let a = assess(&j, &space, &best, &mut parameters, &[false; 3], &[false; 3]);
+        assert_eq!(a.singular_values.len(), 3, "{:?}", a.singular_values);
+        assert!(a.singular_values[2] < 1e-9 * a.singular_values[0]);
+        assert_eq!(a.weak_directions.len(), 1);
+        let names: Vec<&str> = a.weak_directions[0]
+            .components
+            .iter()
+            .map(|(n, _)| n.as_str())
+            .collect();
+        assert_eq!(names.len(), 3, "all three take part: {names:?}");
+        for p in &parameters {
+            assert_eq!(p.status, ParameterStatus::NotIdentified, "{}", p.name);
+            assert!(p.ci95.is_none(), "{}: no finite interval", p.name);
+        }
+        // With a third quantity on the radius alone every direction is seen.
+        let (space, best, mut parameters) = three_parameters();
+        let j = DMatrix::from_row_slice(3, 3, &[40.0, 0.0, 30.0, 0.0, 40.0, 30.0, 0.0, 0.0, 50.0]);
+        let a = assess(&j, &space, &best, &mut parameters, &[false; 3], &[false; 3]);
+        assert!(a.weak_directions.is_empty());
+        assert!(parameters.iter().all(|p| p.identified), "{parameters:?}");
+    }
+
+    #[test]
+    fn a_parameter_whose_interval_spans_more_than_a_factor_one_and_a_half_is_weak() {
+        // The first column is small: the modulus's 95 % interval (σ_u = 0.2 over two decades
+        // of bounds) reaches beyond 1.5 × its value, though it spans only a fifth of the
+        // range, like the shipped steel study's volumetric ratio (a factor 3), which was
+        // called identified.
+        let (space, best, mut parameters) = three_parameters();
+        let j = DMatrix::from_row_slice(3, 3, &[5.0, 0.0, 0.0, 0.0, 40.0, 0.0, 0.0, 0.0, 40.0]);
+        let a = assess(&j, &space, &best, &mut parameters, &[false; 3], &[false; 3]);
+        assert!(a.weak_directions.is_empty());
+        assert_eq!(parameters[1].status, ParameterStatus::Identified);
+        assert_eq!(parameters[0].status, ParameterStatus::Weak);
+        let [lo, hi] = parameters[0]
+            .ci95
+            .expect("a weak parameter keeps its interval");
+        let x = parameters[0].value;
+        assert!(
+            hi > IDENTIFIED_FACTOR * x && lo < x / IDENTIFIED_FACTOR,
+            "{lo} {x} {hi}"
+        );
+        assert!(!parameters[0].identified);
     }
 
     #[test]

@@ -3,7 +3,8 @@
 //! properties, and the scatter band between them that a simulated curve is compared with.
 
 use crate::experiment::properties::{
-    at_first_crossing, peak_index, rp02, window_slope, yield_point, MODULUS_WINDOW,
+    at_first_crossing, initial_transient, peak_index, rp02, window_slope, yield_point,
+    MODULUS_WINDOW,
 };
 use crate::run::check::FieldError;
 use serde::{Deserialize, Serialize};
@@ -96,7 +97,32 @@ pub struct SpecimenProperties {
     pub strain_at_break: Option<f64>,
     /// Reduction of area Z = 1 − (du/d0)² (None: no final diameter given).
     pub reduction_of_area: Option<f64>,
+    /// The strain up to which the curve's start was an initial transient (it unloaded and
+    /// reloaded below a tenth of Rm: grip or extensometer seating), skipped when looking for
+    /// a yield point. None when the curve rose without one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub transient_until_strain: Option<f64>,
 }
+
+impl SpecimenProperties {
+    /// The properties by name, in the order a report lists them (SI units).
+    pub fn listed(&self) -> [(&'static str, Option<f64>); 7] {
+        [
+            ("E", Some(self.youngs_modulus_pa)),
+            ("ReH", self.upper_yield_pa),
+            ("ReL/Rp0.2", self.lower_yield_pa),
+            ("Rm", Some(self.tensile_strength_pa)),
+            ("Ag", Some(self.uniform_elongation)),
+            ("A", self.strain_at_break),
+            ("Z", self.reduction_of_area),
+        ]
+    }
+}
+
+/// A specimen's property this far (relative) from the specimens' median is
+/// named in a warning: a scatter that large is more likely a misread curve (a seating
+/// transient taken for a yield point, a wrong column or unit) than the material's.
+pub const OUTLIER_SHARE: f64 = 0.25;
 
 /// Most rows a specimen file may hold (a tensile test logged at 100 Hz for an hour).
 const MAX_ROWS: usize = 400_000;
@@ -184,6 +210,62 @@ impl SpecimenCurves {
             .collect()
     }
 
+    /// One line per specimen: its file, what was taken from it, and the transient skipped.
+    pub fn taken(&self) -> Vec<String> {
+        self.specimens
+            .iter()
+            .map(|s| {
+                let p = &s.properties;
+                let mut line = format!("specimen {}:", s.file);
+                for (name, v) in p.listed() {
+                    if let Some(v) = v {
+                        line.push_str(&match name {
+                            "E" => format!(" E {:.1} GPa", v * 1e-9),
+                            "Ag" | "A" | "Z" => format!(" {name} {v:.3}"),
+                            _ => format!(" {name} {:.1} MPa", v * 1e-6),
+                        });
+                    }
+                }
+                if let Some(e) = p.transient_until_strain {
+                    line.push_str(&format!(
+                        " (an initial transient up to strain {e:.2e} was skipped)"
+                    ));
+                }
+                line
+            })
+            .collect()
+    }
+
+    /// Warnings for every property of a specimen that lies more than [`OUTLIER_SHARE`] from
+    /// the median over all specimens (with at least two).
+    pub fn outliers(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        if self.specimens.len() < 2 {
+            return out;
+        }
+        for s in &self.specimens {
+            for (k, (name, v)) in s.properties.listed().into_iter().enumerate() {
+                let Some(v) = v else { continue };
+                let mut all: Vec<f64> = self
+                    .specimens
+                    .iter()
+                    .filter_map(|o| o.properties.listed()[k].1)
+                    .collect();
+                all.sort_by(f64::total_cmp);
+                let n = all.len();
+                let median = 0.5 * (all[(n - 1) / 2] + all[n / 2]);
+                if median != 0.0 && ((v - median) / median).abs() > OUTLIER_SHARE {
+                    out.push(format!(
+                        "specimen {}: {name} {v:.4e} lies {:+.0} % from the specimens' median {median:.4e}: check its curve (a seating transient, a column or a unit)",
+                        s.file,
+                        100.0 * (v - median) / median
+                    ));
+                }
+            }
+        }
+        out
+    }
+
     /// Mean over the specimens of a property (None unless every specimen has it).
     pub fn mean(&self, pick: impl Fn(&SpecimenProperties) -> Option<f64>) -> Option<f64> {
         let values: Option<Vec<f64>> = self.specimens.iter().map(|s| pick(&s.properties)).collect();
@@ -224,7 +306,7 @@ impl Specimen {
 /// Read one specimen file: a header row naming the columns, then numbers; the specimen's
 /// dimensions in the first data row.
 fn read_specimen(path: &Path, file: &str, c: &SpecimenColumns) -> Result<Specimen, String> {
-    let text = std::fs::read_to_string(path).map_err(|e| format!("{file}: {e}"))?;
+    let text = crate::util::read_text_file(path).map_err(|e| format!("{file}: {e}"))?;
     let mut lines = text.lines().filter(|l| !l.trim().is_empty());
     let header: Vec<&str> = lines
         .next()
@@ -311,7 +393,9 @@ fn read_specimen(path: &Path, file: &str, c: &SpecimenColumns) -> Result<Specime
         ));
     }
     let yield_pt = yield_point(&strain, &stress, peak);
+    let (transient_end, seated) = initial_transient(&stress, peak);
     let properties = SpecimenProperties {
+        transient_until_strain: seated.then(|| strain[transient_end]),
         youngs_modulus_pa: e,
         upper_yield_pa: yield_pt.map(|y| y.0),
         lower_yield_pa: yield_pt.map(|y| y.1).or(rp02(&strain, &stress, e, peak)),
@@ -330,4 +414,126 @@ fn read_specimen(path: &Path, file: &str, c: &SpecimenColumns) -> Result<Specime
         stress,
         properties,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A specimen file of a steel with a yield point (ReH 400, ReL 380, Rm 600 MPa, E 200
+    /// GPa), d0 10 mm, L0 50 mm; with `seating`, the curve first rises to 18.7 MPa, unloads
+    /// to 12 MPa and reloads, as a grip settling does.
+    fn steel_csv(seating: bool) -> String {
+        let area_mm2 = std::f64::consts::PI * 25.0;
+        let mut points: Vec<(f64, f64)> = Vec::new();
+        let mut offset = 0.0;
+        if seating {
+            points.extend([(2e-4, 6e6), (5e-4, 15e6), (7e-4, 18.7e6), (8e-4, 12e6)]);
+            offset = 8e-4 - 12e6 / 2e11;
+        }
+        for k in 1..=40 {
+            let sigma = 400e6 * k as f64 / 40.0;
+            if sigma > points.last().map_or(0.0, |p| p.1) {
+                points.push((offset + sigma / 2e11, sigma));
+            }
+        }
+        let e_y = points.last().unwrap().0;
+        for k in 1..=20 {
+            points.push((e_y + 1e-3 * k as f64, 380e6 + 1e5 * (k % 3) as f64));
+        }
+        let e_l = points.last().unwrap().0;
+        for k in 1..=40 {
+            let t = k as f64 / 40.0;
+            points.push((e_l + 0.13 * t, 380e6 + 220e6 * (t * (2.0 - t))));
+        }
+        let e_m = points.last().unwrap().0;
+        for k in 1..=10 {
+            points.push((e_m + 0.005 * k as f64, 600e6 - 25e6 * k as f64));
+        }
+        let mut text = String::from("strain,load_kN,d0,L0\n");
+        for (i, (e, sigma)) in points.iter().enumerate() {
+            let load = sigma * area_mm2 * 1e-6 / 1e3;
+            if i == 0 {
+                text.push_str(&format!("{e},{load},10,50\n"));
+            } else {
+                text.push_str(&format!("{e},{load},,\n"));
+            }
+        }
+        text
+    }
+
+    fn curves(files: &[&str]) -> SpecimenCurves {
+        SpecimenCurves {
+            source: "synthetic".into(),
+            files: files.iter().map(|f| f.to_string()).collect(),
+            columns: SpecimenColumns {
+                strain: "strain".into(),
+                load: "load_kN".into(),
+                load_unit_n: 1000.0,
+                diameter_mm: "d0".into(),
+                gauge_length_mm: "L0".into(),
+                final_length_mm: None,
+                final_diameter_mm: None,
+            },
+            strains: vec![0.01, 0.05],
+            tolerance: 0.05,
+            weight: 1.0,
+            specimens: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn a_seating_transient_is_not_read_as_a_yield_point_and_is_reported() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join("clean.csv"), steel_csv(false)).unwrap();
+        std::fs::write(dir.path().join("seated.csv"), steel_csv(true)).unwrap();
+        let mut c = curves(&["clean.csv", "seated.csv", "seated.csv"]);
+        c.load(dir.path()).unwrap();
+        for s in &c.specimens {
+            let p = &s.properties;
+            let (reh, rel) = (p.upper_yield_pa.unwrap(), p.lower_yield_pa.unwrap());
+            assert!((reh - 400e6).abs() < 1e6, "{}: ReH {reh}", s.file);
+            assert!((rel - 380e6).abs() < 1e6, "{}: ReL {rel}", s.file);
+            assert_eq!(
+                p.transient_until_strain.is_some(),
+                s.file == "seated.csv",
+                "{}",
+                s.file
+            );
+        }
+        let taken = c.taken();
+        assert!(taken[1].contains("initial transient"), "{}", taken[1]);
+        assert!(c.outliers().is_empty(), "{:?}", c.outliers());
+    }
+
+    #[test]
+    fn a_specimen_far_from_the_others_is_named() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join("a.csv"), steel_csv(false)).unwrap();
+        // The same curve with the load in the wrong unit for this column map: 10 × the stress.
+        let wrong: String = steel_csv(false)
+            .lines()
+            .enumerate()
+            .map(|(i, l)| {
+                if i == 0 {
+                    return format!("{l}\n");
+                }
+                let mut cells: Vec<String> = l.split(',').map(String::from).collect();
+                cells[1] = (cells[1].parse::<f64>().unwrap() * 10.0).to_string();
+                format!("{}\n", cells.join(","))
+            })
+            .collect();
+        std::fs::write(dir.path().join("b.csv"), wrong).unwrap();
+        let mut c = curves(&["a.csv", "a.csv", "b.csv"]);
+        c.load(dir.path()).unwrap();
+        let warnings = c.outliers();
+        assert!(
+            warnings.iter().any(|w| w.starts_with("specimen b.csv: Rm")),
+            "{warnings:?}"
+        );
+        assert!(
+            !warnings.iter().any(|w| w.starts_with("specimen a.csv")),
+            "{warnings:?}"
+        );
+    }
 }

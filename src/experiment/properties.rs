@@ -122,17 +122,45 @@ pub struct TensileProperties {
 /// Fall that makes a yield point, as a fraction of the stress before it.
 pub const YIELD_DROP: f64 = 0.01;
 
+/// Share of the peak stress below which the start of a curve is its initial transient: a
+/// measured curve that unloads and reloads there is seating in its grips or extensometer,
+/// not yielding (the E window begins at this share too).
+pub const TRANSIENT_SHARE: f64 = 0.1;
+
+/// The initial transient of a curve with its peak at `peak`: the index from which the
+/// stress stays above [`TRANSIENT_SHARE`] of the peak up to it, and whether the curve fell
+/// (by at least [`YIELD_DROP`] of its running maximum) before that index, i.e. whether
+/// there was a seating transient to skip at all.
+pub fn initial_transient(stress: &[f64], peak: usize) -> (usize, bool) {
+    let end = peak.min(stress.len().saturating_sub(1));
+    let level = TRANSIENT_SHARE * stress.get(end).copied().unwrap_or(0.0);
+    let start = (0..end)
+        .rev()
+        .find(|&k| stress[k] <= level)
+        .map_or(0, |k| k + 1);
+    let mut highest = f64::NEG_INFINITY;
+    let mut fell = false;
+    for &s in &stress[..start] {
+        fell |= highest > 0.0 && s < (1.0 - YIELD_DROP) * highest;
+        highest = highest.max(s);
+    }
+    (start, fell)
+}
+
 /// Upper and lower yield strength (ISO 6892-1 ReH, ReL) of a curve with a yield point, Pa:
 /// ReH is the stress at the first sample before the peak `peak` after which the stress
 /// falls by at least [`YIELD_DROP`] of it before rising past it again; ReL the lowest stress
-/// from there until the curve first rises past ReH (the yield plateau; the standard's rule
-/// of ignoring an initial transient is not applied). A yield point opens plastic flow, so
-/// only falls in the first quarter of the strain to the peak count (later ones are damage).
-/// None when the curve has no such fall.
+/// from there until the curve first rises past ReH (the yield plateau). The initial
+/// transient is ignored, as the standard asks: only samples after the curve has risen past
+/// [`TRANSIENT_SHARE`] of the peak for good can be ReH ([`initial_transient`]), so a grip
+/// or extensometer seating that unloads a little at the start is not a yield point. A yield
+/// point opens plastic flow, so only falls in the first quarter of the strain to the peak
+/// count (later ones are damage). None when the curve has no such fall.
 pub fn yield_point(strain: &[f64], stress: &[f64], peak: usize) -> Option<(f64, f64)> {
     let end = peak.min(stress.len().saturating_sub(1));
     let early = 0.25 * strain.get(end).copied().unwrap_or(0.0);
-    for k in (1..end).take_while(|&k| strain[k] <= early) {
+    let (start, _) = initial_transient(stress, end);
+    for k in (start.max(1)..end).take_while(|&k| strain[k] <= early) {
         let top = stress[k];
         if !(top > 0.0 && top >= stress[k - 1]) {
             continue;

@@ -145,7 +145,8 @@ fn options(dir: &Path) -> Options {
     }
 }
 
-fn recovers(method: &str, max_trials: usize) {
+/// Calibrate the synthetic target with `method`; the folder holding its store is returned.
+fn recovers(method: &str, max_trials: usize) -> tempfile::TempDir {
     let dir = tempfile::tempdir().unwrap();
     let target = synthetic_target(dir.path());
     let study = dir.path().join("study.toml");
@@ -178,6 +179,7 @@ fn recovers(method: &str, max_trials: usize) {
     assert!(report.trials <= max_trials);
     assert!(report.unidentified.is_empty(), "{:?}", report.unidentified);
     check_report_agrees_with_itself(&report);
+    dir
 }
 
 /// Both parameters identified, their intervals inside the bounds and the footer agreeing
@@ -228,6 +230,25 @@ fn a_parameter_pinned_at_its_bound_is_reported_at_bound_without_an_interval() {
         "{text}"
     );
     assert!(!text.contains("every parameter is identified"), "{text}");
+    // The report names what it missed, by its tolerance, and why the fit could not reach it:
+    // only the pinned modulus moves E.
+    let missed = report
+        .missed
+        .iter()
+        .find(|m| m.name == "tensile.youngs_modulus_pa")
+        .unwrap_or_else(|| panic!("E is outside its tolerance: {text}"));
+    assert!(missed.tolerances_off > 1.0, "{missed:?}");
+    assert_eq!(
+        missed.reach,
+        demcal::calibration::report::Reach::OnlyAtBound(vec!["bond.micro_modulus_pa".into()]),
+        "{text}"
+    );
+    assert!(
+        text.contains("outside its tolerance: tensile.youngs_modulus_pa")
+            && text.contains("unreachable by this study"),
+        "{text}"
+    );
+    assert!(!report.within_tolerance);
     check_report_agrees_with_itself(&report);
 }
 
@@ -238,7 +259,38 @@ fn gauss_newton_recovers_known_parameters_from_a_synthetic_target() {
 
 #[test]
 fn nelder_mead_recovers_known_parameters_from_a_synthetic_target() {
-    recovers("nelder-mead", 90);
+    let dir = recovers("nelder-mead", 90);
+    // The report's own Jacobian (Nelder–Mead makes none) is labelled as the iteration after
+    // the optimiser's last, never with an internal sentinel.
+    let trials = stored_trials(&options(dir.path()).db, "synthetic");
+    let last_simplex = trials
+        .iter()
+        .filter(|t| !matches!(t.role, demcal::store::TrialRole::Jacobian(_)))
+        .map(|t| t.iteration)
+        .max()
+        .unwrap();
+    let report_jacobian: Vec<i64> = trials
+        .iter()
+        .filter(|t| matches!(t.role, demcal::store::TrialRole::Jacobian(_)))
+        .map(|t| t.iteration)
+        .collect();
+    assert!(!report_jacobian.is_empty());
+    assert!(
+        report_jacobian.iter().all(|i| *i == last_simplex + 1),
+        "simplex up to iteration {last_simplex}, report's Jacobian at {report_jacobian:?}"
+    );
+}
+
+/// Every stored trial of study `name`, in order.
+fn stored_trials(db: &demcal::store::Location, name: &str) -> Vec<demcal::store::TrialRow> {
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    rt.block_on(async {
+        let store = demcal::store::Store::open(db).await.unwrap();
+        let study = store.study(name).await.unwrap().unwrap();
+        let trials = store.trials(study.id).await.unwrap();
+        store.close().await;
+        trials
+    })
 }
 
 #[test]
