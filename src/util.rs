@@ -105,7 +105,7 @@ pub fn format_bytes(bytes: u64) -> String {
 
 /// Longest number a message prints as written; longer ones (`-1e308` in full is 310
 /// characters) are rewritten in exponent form.
-const LONGEST_SHOWN_NUMBER: usize = 24;
+pub const LONGEST_SHOWN_NUMBER: usize = 24;
 
 /// A message fit for one line of stderr: line breaks become `; `, and every decimal number
 /// longer than [`LONGEST_SHOWN_NUMBER`] characters is printed in exponent form (`-1e308`).

@@ -201,7 +201,18 @@ pub fn show(db: &Location, id: i64, curves_dir: Option<&Path>) -> Result<String,
             .map_err(|e| e.to_string())?
             .ok_or_else(|| format!("{}: no trial {id}", db))?;
         let curves = store.curves(id).await.map_err(|e| e.to_string())?;
+        let study = store
+            .study_by_id(t.study_id)
+            .await
+            .map_err(|e| e.to_string())?;
         store.close().await;
+        // What the study's target took from each measured specimen, and the specimens that
+        // lie far from the others (a study of an older target may not read: then none).
+        let specimens = study
+            .and_then(|s| serde_json::from_str::<super::target::Target>(&s.target_json).ok())
+            .and_then(|t| t.tensile.and_then(|t| t.specimens))
+            .map(|c| json!({"taken": c.taken(), "warnings": c.outliers()}))
+            .unwrap_or(Value::Null);
         let parse = |s: &Option<String>| -> Value {
             s.as_deref()
                 .and_then(|m| serde_json::from_str(m).ok())
@@ -242,6 +253,7 @@ pub fn show(db: &Location, id: i64, curves_dir: Option<&Path>) -> Result<String,
             "error": t.error,
             "curves": curves.iter().map(|c| c.name.clone()).collect::<Vec<_>>(),
             "curves_written": written,
+            "specimens": specimens,
         });
         Ok(serde_json::to_string_pretty(&v).expect("serialises"))
     })

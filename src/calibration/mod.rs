@@ -274,6 +274,16 @@ pub fn calibrate(
     })
 }
 
+/// Warnings about the target's measured specimens (one far from the others), said before
+/// any trial so that a misread curve is seen before it is fitted.
+fn specimen_notes(target: &Target) -> Vec<String> {
+    target
+        .tensile
+        .as_ref()
+        .and_then(|t| t.specimens.as_ref())
+        .map_or_else(Vec::new, |c| c.outliers())
+}
+
 /// The refusal of a stored study whose configuration or target differs from the one given.
 fn changed_config(target_path: &Path, name: &str, opts: &Options) -> CalibrateError {
     input(
@@ -508,6 +518,7 @@ fn drive(
                         u.name, u.target, u.reason
                     )
                 })
+                .chain(specimen_notes(&objective.target))
                 .chain(queue.then(|| {
                     format!(
                         "trials are queued in {} for `demcal worker --db …` processes{}",

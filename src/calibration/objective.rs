@@ -475,9 +475,9 @@ impl Objective {
             Rebound::Apexes(h0, apexes) => {
                 (apexes[apexes.len() - 1] / h0).powf(0.5 / apexes.len() as f64)
             }
-            // The first rebound's apex: the highest sample after the first touch.
+            // The first rebound's apex: the highest sample after the curve first rises.
             Rebound::HeightCurve(h0, samples) => {
-                (super::target::first_rebound_apex(h0, samples)? / h0).sqrt()
+                (super::target::first_rebound_apex(samples)? / h0).sqrt()
             }
         })
         // The damping estimate needs 0 < e < 1; a target that gives no such mean gives no

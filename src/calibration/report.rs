@@ -81,7 +81,7 @@ const WEAK_SINGULAR_VALUE: f64 = 1e-3;
 /// relative changes) is at least this: its interval is then unbounded in the linear model.
 /// Above round-off, so that an exactly rank-deficient Jacobian names only the parameters in
 /// its null direction.
-const WEAK_COMPONENT: f64 = 0.01;
+pub const WEAK_COMPONENT: f64 = 0.01;
 
 impl ParameterStatus {
     fn text(self) -> &'static str {
@@ -124,6 +124,10 @@ pub struct Report {
     pub stop_reason: String,
     /// Target quantities the model cannot reach, left out of the fit.
     pub unreachable: Vec<super::target::Unreachable>,
+    /// What the target took from each measured specimen (one line each).
+    pub specimens_taken: Vec<String>,
+    /// Specimens whose properties lie far from the others'.
+    pub specimen_warnings: Vec<String>,
     /// Trials asked for by this run (stored ones included).
     pub trials: usize,
     /// Of them, taken from the store.
@@ -652,11 +656,12 @@ pub async fn build(
         .as_deref()
         .and_then(|m| serde_json::from_str::<super::objective::TrialMetrics>(m).ok())
         .and_then(|m| m.tensile);
-    let specimen_curves = objective
+    let measured = objective
         .target
         .tensile
         .as_ref()
-        .and_then(|t| t.specimens.as_ref())
+        .and_then(|t| t.specimens.as_ref());
+    let specimen_curves = measured
         .map(|c| {
             c.specimens
                 .iter()
@@ -685,6 +690,8 @@ pub async fn build(
             })
         }),
         unreachable: objective.unreachable.clone(),
+        specimens_taken: measured.map_or_else(Vec::new, |c| c.taken()),
+        specimen_warnings: measured.map_or_else(Vec::new, |c| c.outliers()),
         curves,
         target_modulus: objective
             .target
@@ -787,6 +794,9 @@ impl Report {
                 "unreachable, not fitted: {} = {} ({})",
                 u.name, u.target, u.reason
             );
+        }
+        for line in self.specimens_taken.iter().chain(&self.specimen_warnings) {
+            let _ = writeln!(t, "{line}");
         }
         let _ = writeln!(
             t,

@@ -486,16 +486,12 @@ fn rebound_tolerance() -> f64 {
     0.02
 }
 
-/// A height-curve sample at most this share of the drop height above the floor is a touch.
-pub const HEIGHT_CURVE_TOUCH: f64 = 1e-3;
-
-/// The highest sample of a height curve after its first touch of the floor, m (none if it
-/// never touches).
-pub fn first_rebound_apex(h0: f64, samples: &[[f64; 2]]) -> Option<f64> {
-    let touch = samples
-        .iter()
-        .position(|s| s[1] <= HEIGHT_CURVE_TOUCH * h0)?;
-    Some(samples[touch..].iter().map(|s| s[1]).fold(0.0, f64::max))
+/// The highest sample of a height curve after its first bounce, m: after the first sample
+/// from which the height rises again (the impact falls between samples, so the lowest
+/// sample need not touch the floor). None when the curve never rises again.
+pub fn first_rebound_apex(samples: &[[f64; 2]]) -> Option<f64> {
+    let bottom = samples.windows(2).position(|w| w[1][1] > w[0][1])?;
+    Some(samples[bottom..].iter().map(|s| s[1]).fold(0.0, f64::max))
 }
 
 /// Which form a rebound target takes.
@@ -847,13 +843,10 @@ impl Target {
                     }
                     // The curve must show a bounce: the study's start (a restitution from the
                     // first apex) and its residuals are read from one.
-                    if first_rebound_apex(h0, samples).is_none_or(|apex| apex <= 0.0) {
+                    if first_rebound_apex(samples).is_none_or(|apex| apex <= 0.0) {
                         return Err(FieldError::new(
                             "rebound.height_curve",
-                            format!(
-                                "shows no rebound: the lowest point must come within {:e} m of the floor and rise again after it",
-                                HEIGHT_CURVE_TOUCH * h0
-                            ),
+                            "shows no rebound: the lowest point must fall and rise again",
                         ));
                     }
                 }

@@ -1658,7 +1658,10 @@ height_mm = 20.0
 "#;
     let study_path = d.join("study.toml");
     std::fs::write(&study_path, study).unwrap();
-    let placeholder = Target::parse(&target_text(&[0.01; 40]), Path::new("p.json")).unwrap();
+    // A placeholder target to prepare the study with: a touch of the floor and a bounce.
+    let mut bounce = [0.01; 40];
+    bounce[1] = 0.0;
+    let placeholder = Target::parse(&target_text(&bounce), Path::new("p.json")).unwrap();
     let pool = two_threads();
     let s = Study::load(&study_path, &placeholder).unwrap();
     let obj = Objective::prepare(s, placeholder, &study_path, &pool).unwrap();

@@ -15,6 +15,63 @@ fn assert_bad(args: &[&str], needle: &str) {
 }
 
 #[test]
+fn options_are_refused_as_options_and_numbers_and_names_stay_short_and_on_one_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("s.sqlite");
+    let db = db.to_str().unwrap();
+    let target = concat!(env!("CARGO_MANIFEST_DIR"), "/targets/glass.json");
+    // A worker count is the command line's, not the target file's.
+    for (option, value) in [("--workers", "100000"), ("--threads-per-worker", "100000")] {
+        let out = demcal(&["calibrate", "--target", target, "--db", db, option, value]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{err}");
+        assert!(
+            err.starts_with(&format!("demcal: {option}: ")),
+            "{option}: {err:?}"
+        );
+        assert!(!err.contains("glass.json"), "{err:?}");
+    }
+    assert!(
+        !std::path::Path::new(db).exists(),
+        "no database for bad options"
+    );
+    // A study name with a line break is refused, and its message stays one line.
+    assert_bad(
+        &[
+            "calibrate",
+            "--target",
+            target,
+            "--db",
+            db,
+            "--study",
+            "a\nb",
+        ],
+        "study",
+    );
+    std::fs::write(db, "").unwrap();
+    assert_bad(&["resume", "a\nb", "--db", db], "a\\nb");
+    std::fs::remove_file(db).unwrap();
+    // −1e308 written out is 310 characters; the message prints it in exponent form.
+    let experiment = dir.path().join("e.toml");
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/examples/drop-steel.toml"
+    ))
+    .unwrap()
+    .replace("height_mm = 10.0", "height_mm = -1e308");
+    std::fs::write(&experiment, text).unwrap();
+    let out = demcal(&[
+        "run",
+        experiment.to_str().unwrap(),
+        "--out",
+        dir.path().to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("-1e308") && err.len() < 200, "{err:?}");
+}
+
+#[test]
 fn bad_arguments_are_one_line_errors_with_exit_code_2() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("m.dem");

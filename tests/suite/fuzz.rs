@@ -367,12 +367,43 @@ fn bad_inputs_on_the_command_line_exit_2_in_one_line_and_write_no_database() {
         "nan,1,1",
     ];
     let bad_threads = ["0", "1000000000", "-2"];
+    // Database paths and URLs that name no usable database (a blank, stdin's dash, an
+    // option's dashes, another server, a URL without a host).
+    let bad_databases = [
+        "  ",
+        "\t",
+        "-",
+        "--",
+        "sqlite:",
+        "sqlite: ",
+        "mysql://u@h/d",
+        "postgres://",
+        "postgres://u:pw@/d",
+        "a\nb.sqlite",
+    ];
+    let bad_worker_flags = [
+        ("--threads", "0"),
+        ("--threads", "1000000000"),
+        ("--lease", "-1"),
+        ("--lease", "nan"),
+        ("--lease", "1e300"),
+        ("--idle-exit", "-1"),
+        ("--idle-exit", "nan"),
+        ("--max-trials", "0"),
+    ];
+    let steel = read("targets/steel.json");
+    let specimen = read("targets/data/steel-1045-normalized/specimen-2.csv");
+    let fifo = d.join("pipe");
+    let has_fifo = Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .is_ok_and(|s| s.success());
     // clap's own errors are one line too, and keep what they list (a missing argument).
     refused(&["bench", "--particles", "200"], d, "--steps", "");
     refused(&["pack", "--partcles", "3"], d, "--particles", "");
     let mut run = 0;
     while run < processes {
-        match rng.below(5) {
+        match rng.below(9) {
             // A target the parser refuses: calibrate exits 2 and makes no database.
             0 => {
                 let text = mutate(rng.pick::<String>(&targets), &mut rng);
@@ -433,6 +464,67 @@ fn bad_inputs_on_the_command_line_exit_2_in_one_line_and_write_no_database() {
                 args.push(&with);
                 refused(&args, d, option.trim_start_matches('-'), &with);
                 assert!(!d.join("p.dem").exists());
+            }
+            // A measured specimen curve mutated under the steel target: refused in one line
+            // naming the target, no database.
+            5 => {
+                let text = mutate(&specimen, &mut rng);
+                let csv = data.join("specimen-2.csv");
+                std::fs::write(&csv, &text).unwrap();
+                std::fs::write(&target_file, &steel).unwrap();
+                let loaded = Target::load(&target_file);
+                if loaded.is_err() {
+                    let args = ["calibrate", "--target", "t.json", "--db", "f.sqlite"];
+                    refused(&args, d, "t.json", &text);
+                    assert!(!d.join("f.sqlite").exists(), "a database for:\n{text}");
+                }
+                std::fs::write(&csv, &specimen).unwrap();
+                if loaded.is_ok() {
+                    continue;
+                }
+            }
+            // A database that is no database: every command that takes --db refuses it.
+            6 => {
+                let db = *rng.pick(&bad_databases);
+                let with = format!("--db={db}");
+                let command = *rng.pick(&["history", "resume", "worker"]);
+                let mut args = vec![command, with.as_str()];
+                if command == "resume" {
+                    args.push("s");
+                }
+                refused(&args, d, "--db", &with);
+                let left: Vec<_> = std::fs::read_dir(d)
+                    .unwrap()
+                    .filter_map(|e| e.ok())
+                    .map(|e| e.file_name().to_string_lossy().into_owned())
+                    .filter(|n| n.trim().is_empty() || n.starts_with('-'))
+                    .collect();
+                assert!(left.is_empty(), "{with} made {left:?}");
+            }
+            // Worker flags out of range: exit 2 naming the flag, before any database.
+            7 => {
+                let (flag, value) = *rng.pick(&bad_worker_flags);
+                let with = format!("{flag}={value}");
+                refused(&["worker", "--db", "w.sqlite", &with], d, flag, &with);
+                assert!(!d.join("w.sqlite").exists(), "{with} made a database");
+            }
+            // Special files as inputs: refused at once, never read.
+            8 => {
+                let special = if has_fifo && rng.below(2) == 0 {
+                    fifo.display().to_string()
+                } else {
+                    "/dev/zero".to_string()
+                };
+                if !Path::new(&special).exists() {
+                    continue;
+                }
+                let args: Vec<&str> = match rng.below(3) {
+                    0 => vec!["run", &special, "--out", "runs"],
+                    1 => vec!["calibrate", "--target", &special, "--db", "f.sqlite"],
+                    _ => vec!["info", &special],
+                };
+                refused(&args, d, "not a regular file", &special);
+                assert!(!d.join("f.sqlite").exists());
             }
             // Threads no machine has.
             _ => {
