@@ -215,18 +215,18 @@ pub fn calibrate(
     } else {
         None
     };
-    // A study that another process runs is refused before this one packs anything.
+    // A study that another process runs, or that was made with another configuration, is
+    // refused before this one packs anything (and a claim taken for it is given back).
     if let Some(row) = &existing {
         let store = rt.block_on(Store::open(&opts.db))?;
         let held = claim(&rt, &store, row, opts);
+        let changed = row.config_hash != hash && !opts.allow_changed_config;
+        if let (Ok(owner), true) = (&held, changed) {
+            let _ = rt.block_on(store.release_study(row.id, owner));
+        }
         rt.block_on(store.close());
         held?;
-    }
-    if let Some(row) = &existing {
-        if row.config_hash != hash && !opts.allow_changed_config {
-            let store = rt.block_on(Store::open(&opts.db))?;
-            let _ = rt.block_on(store.release_study(row.id, &crate::store::this_process()));
-            rt.block_on(store.close());
+        if changed {
             return Err(changed_config(target_path, &name, opts));
         }
     }

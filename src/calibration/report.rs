@@ -871,11 +871,11 @@ impl Report {
                 pair.first, pair.second, pair.correlation
             );
         }
+        let weak = format!(
+            "weakly identified (95 % interval beyond a factor {IDENTIFIED_FACTOR} of the value)"
+        );
         for (status, says) in [
-            (
-                ParameterStatus::Weak,
-                "weakly identified (95 % interval beyond a factor 1.5 of the value)",
-            ),
+            (ParameterStatus::Weak, weak.as_str()),
             (
                 ParameterStatus::NotIdentified,
                 "not identified by these targets (no finite interval)",

@@ -21,14 +21,10 @@ impl ConfigError {
     pub fn new(file: &Path, field: impl Into<String>, message: impl Into<String>) -> Self {
         Self {
             file: file.to_path_buf(),
-            field: one_line(&field.into()),
-            message: one_line(&message.into()),
+            field: crate::util::one_line_message(&field.into()),
+            message: crate::util::one_line_message(&message.into()),
         }
     }
-}
-
-fn one_line(s: &str) -> String {
-    crate::util::one_line_message(s)
 }
 
 /// A field that failed a check, before the file is known.

@@ -716,7 +716,7 @@ fn check_drop_heights(
     let Some(body) = bodies.first().filter(|b| !b.radii.is_empty()) else {
         return Ok(());
     };
-    let mean_radius_mm = body.radii.iter().sum::<f64>() / body.radii.len() as f64 * 1e3;
+    let mean_radius_mm = body.mean_radius() * 1e3;
     let lowest_mm = MIN_DROP_HEIGHT_RADII * mean_radius_mm;
     let (field, heights) = if d.heights_mm.is_empty() {
         ("drop.height_mm", std::slice::from_ref(&d.height_mm))

@@ -233,7 +233,7 @@ impl Module {
 
     /// Sort spheres along a Z-order curve (locality for the engine).
     pub fn sort_spatially(&mut self) {
-        let r = self.radii.iter().sum::<f64>() / self.len().max(1) as f64;
+        let r = self.mean_radius();
         let order = morton_order(&self.positions, 2.0 * r.max(1e-300));
         self.positions = order.iter().map(|&i| self.positions[i]).collect();
         self.radii = order.iter().map(|&i| self.radii[i]).collect();
@@ -339,10 +339,15 @@ impl Module {
         })
     }
 
+    /// Mean sphere radius, m (0 for an empty module).
+    pub fn mean_radius(&self) -> f64 {
+        self.radii.iter().sum::<f64>() / self.len().max(1) as f64
+    }
+
     /// Statistics of the module (see [`ModuleStats`]).
     pub fn stats(&self) -> ModuleStats {
         let n = self.len();
-        let mean = self.radii.iter().sum::<f64>() / n.max(1) as f64;
+        let mean = self.mean_radius();
         let min = self.radii.iter().cloned().fold(f64::INFINITY, f64::min);
         let max = self.radii.iter().cloned().fold(0.0, f64::max);
         let tol = 0.01 * mean;

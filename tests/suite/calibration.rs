@@ -253,6 +253,30 @@ fn a_parameter_pinned_at_its_bound_is_reported_at_bound_without_an_interval() {
 }
 
 #[test]
+fn a_study_made_with_another_configuration_is_refused_unless_asked() {
+    use demcal::calibration::CalibrateError;
+    let dir = tempfile::tempdir().unwrap();
+    let target = synthetic_target(dir.path());
+    let study = dir.path().join("study.toml");
+    std::fs::write(&study, study_text("gauss-newton", 3, 0.05)).unwrap();
+    let opts = options(dir.path());
+    calibrate(&target, Some(&study), Some("s"), &opts).unwrap();
+    // The same study name with another budget: refused as bad input, before any trial.
+    std::fs::write(&study, study_text("gauss-newton", 4, 0.05)).unwrap();
+    let refused = calibrate(&target, Some(&study), Some("s"), &opts).unwrap_err();
+    assert!(
+        matches!(&refused, CalibrateError::Input(e) if e.message.contains("another configuration")),
+        "{refused}"
+    );
+    // Asked to, the same study takes the new configuration.
+    let changed = Options {
+        allow_changed_config: true,
+        ..options(dir.path())
+    };
+    calibrate(&target, Some(&study), Some("s"), &changed).unwrap();
+}
+
+#[test]
 fn gauss_newton_recovers_known_parameters_from_a_synthetic_target() {
     recovers("gauss-newton", 30);
 }
