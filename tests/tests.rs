@@ -18,6 +18,8 @@ mod energy;
 mod friction;
 #[path = "suite/fuzz.rs"]
 mod fuzz;
+#[path = "suite/kinds.rs"]
+mod kinds;
 #[path = "suite/lattice.rs"]
 mod lattice;
 #[path = "suite/oblique.rs"]

@@ -10,7 +10,6 @@ pub mod param;
 pub mod progress;
 pub mod report;
 pub mod space;
-pub mod specimens;
 pub mod study;
 pub mod target;
 pub mod worker;
@@ -456,26 +455,17 @@ fn drive(
     // process's workers (if any) serve the queue like any other.
     let queue = opts.db.is_server() || workers == 0;
     let (stop_local, stopped) = tokio::sync::watch::channel(false);
-    let local: Vec<_> = (1..=if queue { workers } else { 0 })
-        .map(|w| {
-            let options = worker::WorkerOptions {
-                name: format!("{owner}/{w}"),
-                threads,
-                max_trials: None,
-                idle_exit_s: None,
-                lease_s: LOCAL_LEASE_S,
-                study: Some(study_id),
-                report: None,
-            };
-            let known = Some((study_id, hash.clone(), Arc::clone(&objective)));
-            rt.spawn(worker::serve(
-                store.clone(),
-                options,
-                known,
-                stopped.clone(),
-            ))
-        })
-        .collect();
+    let local = spawn_local_workers(
+        &rt,
+        &store,
+        study_id,
+        owner,
+        &hash,
+        &objective,
+        if queue { workers } else { 0 },
+        threads,
+        &stopped,
+    );
     let orchestrator = Arc::new(
         Orchestrator::new(
             store.clone(),
@@ -508,67 +498,13 @@ fn drive(
             workers,
             threads,
             max_trials: o.max_trials,
-            // Said once, before any trial: what the model cannot reach is not fitted.
-            notes: objective
-                .unreachable
-                .iter()
-                .map(|u| {
-                    format!(
-                        "{} = {} cannot be reached: {}; reported, not fitted",
-                        u.name, u.target, u.reason
-                    )
-                })
-                .chain(specimen_notes(&objective.target))
-                .chain(queue.then(|| {
-                    format!(
-                        "trials are queued in {} for `demcal worker --db …` processes{}",
-                        opts.db,
-                        if workers > 0 {
-                            format!(" and this process's {workers} worker(s)")
-                        } else {
-                            String::new()
-                        }
-                    )
-                }))
-                .collect(),
+            notes: start_notes(&objective, queue, workers, opts),
         });
     let evaluator = Evaluator {
         orchestrator: Arc::clone(&orchestrator),
         handle: rt.handle().clone(),
     };
-    // The optimiser blocks on the orchestrator's futures: it runs on a thread of its own.
-    let outcome = std::thread::scope(|s| {
-        s.spawn(|| match o.method {
-            Method::GaussNewton => optimise::levenberg_marquardt(
-                &evaluator,
-                u0.clone(),
-                o.stop_at,
-                o.stagnation,
-                o.max_trials as u64,
-            )
-            .map(|r| (r.best, r.reason, r.jacobian)),
-            Method::NelderMead => optimise::nelder_mead(
-                &evaluator,
-                u0.clone(),
-                3.0,
-                o.stop_at,
-                10 * o.max_trials as u64,
-            )
-            .map(|(best, reason)| (best, reason, None)),
-            Method::DesignLm => optimise::design_then_lm(
-                &evaluator,
-                u0.clone(),
-                o.design_size(space.len()),
-                o.starts.unwrap_or(1),
-                o.stop_at,
-                o.stagnation,
-                o.max_trials as u64,
-            )
-            .map(|r| (r.best, r.reason, r.jacobian)),
-        })
-        .join()
-        .unwrap_or_else(|_| Err("the optimiser panicked".into()))
-    });
+    let outcome = run_optimiser(&evaluator, &o, u0, space.len());
     // The optimiser is done: the report's own trials (a Jacobian for Nelder–Mead) follow.
     orchestrator.observer().study_finished();
     let (best_u, reason, jacobian) = match outcome {
@@ -635,6 +571,118 @@ fn drive(
         .map_err(|e| failed(e.to_string()))?;
     rt.block_on(store.close());
     Ok(rep)
+}
+
+/// What the study says once, before any trial: the quantities it cannot reach (reported,
+/// not fitted), warnings about the target's specimens, and where its trials are queued.
+fn start_notes(objective: &Objective, queue: bool, workers: usize, opts: &Options) -> Vec<String> {
+    objective
+        .unreachable
+        .iter()
+        .map(|u| {
+            format!(
+                "{} = {} cannot be reached: {}; reported, not fitted",
+                u.name, u.target, u.reason
+            )
+        })
+        .chain(specimen_notes(&objective.target))
+        .chain(queue.then(|| {
+            format!(
+                "trials are queued in {} for `demcal worker --db …` processes{}",
+                opts.db,
+                if workers > 0 {
+                    format!(" and this process's {workers} worker(s)")
+                } else {
+                    String::new()
+                }
+            )
+        }))
+        .collect()
+}
+
+/// Where an optimiser ended: the best point (unbounded space), why it stopped, and its
+/// Jacobian there when it made one.
+type OptimiserEnd = (
+    Vec<f64>,
+    optimise::StopReason,
+    Option<nalgebra::DMatrix<f64>>,
+);
+
+/// The best point, why the optimiser stopped and its last Jacobian. The optimiser blocks
+/// on the orchestrator's futures: it runs on a thread of its own.
+fn run_optimiser(
+    evaluator: &Evaluator,
+    o: &study::OptimiserConfig,
+    u0: Vec<f64>,
+    parameters: usize,
+) -> Result<OptimiserEnd, String> {
+    std::thread::scope(|s| {
+        s.spawn(|| match o.method {
+            Method::GaussNewton => optimise::levenberg_marquardt(
+                evaluator,
+                u0.clone(),
+                o.stop_at,
+                o.stagnation,
+                o.max_trials as u64,
+            )
+            .map(|r| (r.best, r.reason, r.jacobian)),
+            Method::NelderMead => optimise::nelder_mead(
+                evaluator,
+                u0.clone(),
+                3.0,
+                o.stop_at,
+                10 * o.max_trials as u64,
+            )
+            .map(|(best, reason)| (best, reason, None)),
+            Method::DesignLm => optimise::design_then_lm(
+                evaluator,
+                u0.clone(),
+                o.design_size(parameters),
+                o.starts.unwrap_or(1),
+                o.stop_at,
+                o.stagnation,
+                o.max_trials as u64,
+            )
+            .map(|r| (r.best, r.reason, r.jacobian)),
+        })
+        .join()
+        .unwrap_or_else(|_| Err("the optimiser panicked".into()))
+    })
+}
+
+/// This process's `count` queue workers for the study, each serving until `stopped`.
+#[allow(clippy::too_many_arguments)]
+fn spawn_local_workers(
+    rt: &tokio::runtime::Runtime,
+    store: &Store,
+    study_id: i64,
+    owner: &str,
+    hash: &str,
+    objective: &Arc<Objective>,
+    count: usize,
+    threads: usize,
+    stopped: &tokio::sync::watch::Receiver<bool>,
+) -> Vec<tokio::task::JoinHandle<Result<worker::Served, String>>> {
+    (1..=count)
+        .map(|w| {
+            let options = worker::WorkerOptions {
+                name: format!("{owner}/{w}"),
+                threads,
+                max_trials: None,
+                idle_exit_s: None,
+                lease_s: LOCAL_LEASE_S,
+                study: Some(study_id),
+                report: None,
+            };
+            let known = Some((study_id, hash.to_string(), Arc::clone(objective)));
+            rt.spawn(worker::serve(
+                store.clone(),
+                options,
+                known,
+                stopped.clone(),
+            ))
+        })
+        .collect()
 }
 
 #[cfg(test)]

@@ -4,13 +4,10 @@
 //! as the scale. Results stay typed here; the orchestrator turns them into JSON for the
 //! store.
 
-use super::specimens::SpecimenCurves;
 use super::study::Study;
-use super::target::{ObliqueQuantity, ObliqueTarget, Rebound, ReboundTarget, Target};
-use crate::run::{
-    evaluate, prepare, Curve, Evaluation, Experiment, ExperimentKind, Prepared, Property, RunError,
-    DROP_GRAVITY,
-};
+use super::target::{Rebound, Target};
+use crate::experiment::fit::{Metrics, TrialRun};
+use crate::run::{evaluate, prepare, Curve, Evaluation, ExperimentKind, Prepared, RunError};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -28,115 +25,14 @@ pub struct Objective {
     prepared: BTreeMap<ExperimentKind, Prepared>,
 }
 
-/// One residual: a target quantity, or one point of a target curve.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Residual {
-    /// Name, e.g. `tensile.youngs_modulus_pa` or `rebound.e@0.443m/s`.
-    pub name: String,
-    /// `w (sim − target) / scale` (dimensionless, in tolerances).
-    pub value: f64,
-    /// Target value of the quantity.
-    pub target: f64,
-    /// Simulated value of the quantity.
-    pub simulated: f64,
-}
+pub use crate::experiment::drop::fit::DropMetrics;
+pub use crate::experiment::fit::{Residual, SizeMetrics};
+pub use crate::experiment::oblique::fit::{oblique_residuals, ObliqueMetrics};
+pub use crate::experiment::shear::fit::ShearMetrics;
+pub use crate::experiment::tensile::fit::{band_residuals, TensileMetrics};
 
-/// What a tensile test measured in one trial (means over replicas).
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct TensileMetrics {
-    /// Young's modulus from the extensometer, Pa.
-    pub youngs_modulus_pa: Option<f64>,
-    /// Its standard deviation over replicas, Pa.
-    pub youngs_modulus_pa_std: Option<f64>,
-    /// Young's modulus from the clamp path, Pa.
-    pub youngs_modulus_clamp_pa: Option<f64>,
-    /// Poisson's ratio.
-    pub poisson_ratio: Option<f64>,
-    /// Initial modulus (below the first yield), Pa.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub initial_modulus_pa: Option<f64>,
-    /// Poisson's ratio below the first yield.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub initial_poisson_ratio: Option<f64>,
-    /// Tensile strength, Pa.
-    pub tensile_strength_pa: Option<f64>,
-    /// Extensometer strain at the peak.
-    pub strain_at_peak: Option<f64>,
-    /// Strain at break.
-    pub strain_at_break: Option<f64>,
-    /// 0.2 % offset yield strength, Pa.
-    pub rp02_pa: Option<f64>,
-    /// Upper yield strength ReH, Pa.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub upper_yield_pa: Option<f64>,
-    /// Lower yield strength ReL (Rp0.2 without a yield point), Pa.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub lower_yield_pa: Option<f64>,
-    /// Plastic extension at maximum force Ag.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub uniform_elongation: Option<f64>,
-    /// Reduction of area Z.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub reduction_of_area: Option<f64>,
-    /// Share of the target's band strains at which the first replica's curve lies inside
-    /// the specimens' band widened by its tolerance (None: the target has no specimens).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub band_share: Option<f64>,
-    /// Largest relative difference of the force sensors at the peak.
-    pub sensor_disagreement: Option<f64>,
-    /// Whether the first replica's sensors agreed within 2 %.
-    pub quasi_static: Option<bool>,
-    /// Spheres, bonds, steps.
-    #[serde(flatten)]
-    pub sizes: SizeMetrics,
-}
-
-/// What a drop test measured in one trial.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct DropMetrics {
-    /// Restitution of each bounce.
-    pub restitution: Vec<f64>,
-    /// Impact speed of each bounce, m/s.
-    pub impact_speeds_m_per_s: Vec<f64>,
-    /// Apex height after each bounce, m.
-    pub apex_heights_m: Vec<f64>,
-    /// Drop height, m.
-    pub drop_height_m: Option<f64>,
-    /// Spheres, bonds, steps.
-    #[serde(flatten)]
-    pub sizes: SizeMetrics,
-}
-
-/// What a shear test measured in one trial (means over replicas).
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct ShearMetrics {
-    /// Shear modulus from the layer strain, Pa.
-    pub shear_modulus_pa: Option<f64>,
-    /// Its standard deviation over replicas, Pa.
-    pub shear_modulus_pa_std: Option<f64>,
-    /// Shear modulus from the clamp path, Pa.
-    pub shear_modulus_clamp_pa: Option<f64>,
-    /// Peak shear stress, Pa.
-    pub shear_strength_pa: Option<f64>,
-    /// Layer strain at the peak.
-    pub strain_at_peak: Option<f64>,
-    /// Spheres, bonds, steps.
-    #[serde(flatten)]
-    pub sizes: SizeMetrics,
-}
-
-/// The size of a trial's run of one experiment.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct SizeMetrics {
-    /// Spheres of the first replica.
-    pub particles: Option<usize>,
-    /// Bonds of the first replica.
-    pub bonds: Option<usize>,
-    /// Steps of all replicas.
-    pub steps: Option<u64>,
-}
-
-/// Everything one trial measured, per experiment; its JSON is the trial's stored metrics.
+/// Everything one trial measured, per experiment; its JSON is the trial's stored metrics
+/// (one key per test, each written only when the study ran it).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct TrialMetrics {
     /// The tensile test, when the study ran one.
@@ -153,126 +49,6 @@ pub struct TrialMetrics {
     pub oblique: Option<ObliqueMetrics>,
 }
 
-/// What the oblique impacts measured in one trial, angle by angle (means over replicas).
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct ObliqueMetrics {
-    /// Impact angles from the normal, degrees.
-    pub angles_deg: Vec<f64>,
-    /// Normal restitution at each angle.
-    pub normal_restitution: Vec<f64>,
-    /// Tangential restitution at each angle.
-    pub tangential_restitution: Vec<f64>,
-    /// Rebound angle at each angle, degrees.
-    pub rebound_angle_deg: Vec<f64>,
-    /// Spin at each angle, rad/s.
-    pub spin_rad_per_s: Vec<f64>,
-    /// Spheres, bonds, steps.
-    #[serde(flatten)]
-    pub sizes: SizeMetrics,
-}
-
-impl ObliqueMetrics {
-    /// The simulated series of a target quantity.
-    pub fn series(&self, q: ObliqueQuantity) -> &[f64] {
-        match q {
-            ObliqueQuantity::TangentialRestitution => &self.tangential_restitution,
-            ObliqueQuantity::ReboundAngle => &self.rebound_angle_deg,
-            ObliqueQuantity::Spin => &self.spin_rad_per_s,
-        }
-    }
-}
-
-fn oblique_metrics(eval: &Evaluation) -> ObliqueMetrics {
-    ObliqueMetrics {
-        angles_deg: eval.oblique_series(|o| &o.angles_deg),
-        normal_restitution: eval.oblique_series(|o| &o.normal_restitution),
-        tangential_restitution: eval.oblique_series(|o| &o.tangential_restitution),
-        rebound_angle_deg: eval.oblique_series(|o| &o.rebound_angle_deg),
-        spin_rad_per_s: eval.oblique_series(|o| &o.spin_rad_per_s),
-        sizes: size_metrics(eval),
-    }
-}
-
-/// One residual per fitted point of every oblique-impact curve: the simulated value at the
-/// point's angle (the experiment runs at every target angle) against the measured one.
-pub fn oblique_residuals(
-    target: &ObliqueTarget,
-    m: &ObliqueMetrics,
-    out: &mut Vec<Residual>,
-) -> Result<(), String> {
-    for (q, curve) in target.curves() {
-        if curve.weight == 0.0 {
-            continue;
-        }
-        for &[angle, value] in curve.points.iter().filter(|p| p[0] >= curve.fit_from_deg) {
-            let sim = m
-                .angles_deg
-                .iter()
-                .position(|a| *a == angle)
-                .and_then(|k| m.series(q).get(k).copied())
-                .filter(|v| v.is_finite())
-                .ok_or_else(|| format!("oblique: no {} at {angle}°", q.key()))?;
-            let scale = if curve.relative {
-                curve.tolerance * value.abs()
-            } else {
-                curve.tolerance
-            };
-            out.push(Residual {
-                name: format!("oblique.{}@{angle}°", q.key()),
-                value: curve.weight * (sim - value) / scale,
-                target: value,
-                simulated: sim,
-            });
-        }
-    }
-    Ok(())
-}
-
-/// Engineering stress of a tensile curve (columns `strain` and `stress_pa`) at extensometer
-/// strain `e`: linear between samples at its first crossing; None when the bar broke before
-/// reaching it (NaN without those columns).
-fn curve_stress_at(curve: &Curve, e: f64) -> Option<f64> {
-    let col = |name: &str| curve.columns.iter().position(|c| c == name);
-    let (Some(x), Some(y)) = (col("strain"), col("stress_pa")) else {
-        return Some(f64::NAN);
-    };
-    crate::experiment::properties::at_first_crossing(curve.rows.iter().map(|r| (r[x], r[y])), e)
-}
-
-/// One residual per band strain of the measured specimens: the simulated stress there
-/// against the specimens' mean, over the band's half width plus the tolerance (so 1 at the
-/// widened band's edge). Returns the share of the strains inside the widened band.
-///
-/// A strain the bar did not reach before it broke counts as outside the band, and its
-/// residual is 0: where the bar breaks is the elongation's residual (A) to fit. Otherwise
-/// such a point would add a constant `mean / allowance` that no small change of the
-/// parameters moves (17 tolerances on the steel target's last strain), and a jump of that
-/// size where the fracture crosses it.
-pub fn band_residuals(curves: &SpecimenCurves, curve: &Curve, out: &mut Vec<Residual>) -> f64 {
-    let band = curves.band();
-    let mut inside = 0usize;
-    for (&e, &(mean, half)) in curves.strains.iter().zip(&band) {
-        let reached = curve_stress_at(curve, e);
-        let sim = reached.unwrap_or(0.0);
-        let allowance = half + curves.tolerance * mean.abs();
-        let off = (sim - mean) / allowance;
-        inside += (reached.is_some() && off.abs() <= 1.0) as usize;
-        if curves.weight > 0.0 {
-            out.push(Residual {
-                name: format!("tensile.stress_pa@{e}"),
-                value: if reached.is_some() {
-                    curves.weight * off
-                } else {
-                    0.0
-                },
-                target: mean,
-                simulated: sim,
-            });
-        }
-    }
-    inside as f64 / curves.strains.len() as f64
-}
-
 /// What one trial measured and how far it is from the target.
 #[derive(Clone, Debug)]
 pub struct TrialResult {
@@ -286,6 +62,28 @@ pub struct TrialResult {
     pub curves: Vec<(ExperimentKind, Curve)>,
 }
 
+impl TrialMetrics {
+    /// Keep one test's metrics (replacing any it held).
+    pub fn insert(&mut self, metrics: Metrics) {
+        match metrics {
+            Metrics::Tensile(m) => self.tensile = Some(m),
+            Metrics::Drop(m) => self.drop = Some(m),
+            Metrics::Shear(m) => self.shear = Some(m),
+            Metrics::Oblique(m) => self.oblique = Some(m),
+        }
+    }
+
+    /// The metrics of one test, when the trial ran it.
+    pub fn get(&self, kind: ExperimentKind) -> Option<Metrics> {
+        match kind {
+            ExperimentKind::Tensile => self.tensile.clone().map(Metrics::Tensile),
+            ExperimentKind::Drop => self.drop.clone().map(Metrics::Drop),
+            ExperimentKind::Shear => self.shear.clone().map(Metrics::Shear),
+            ExperimentKind::Oblique => self.oblique.clone().map(Metrics::Oblique),
+        }
+    }
+}
+
 impl TrialResult {
     /// The residual values, in order.
     pub fn values(&self) -> Vec<f64> {
@@ -293,51 +91,11 @@ impl TrialResult {
     }
 }
 
-/// Linear interpolation of `y(x)` through points sorted by `x`; constant beyond the ends.
-fn interpolate(points: &[(f64, f64)], x: f64) -> f64 {
-    match points {
-        [] => f64::NAN,
-        [only] => only.1,
-        _ => {
-            if x <= points[0].0 {
-                return points[0].1;
-            }
-            for w in points.windows(2) {
-                if x <= w[1].0 {
-                    let t = (x - w[0].0) / (w[1].0 - w[0].0);
-                    return w[0].1 + t * (w[1].1 - w[0].1);
-                }
-            }
-            points[points.len() - 1].1
-        }
-    }
-}
-
 impl Objective {
-    /// The weight the target gives the residual named `name` (as the residual functions
-    /// name them), so that a residual can be read back in tolerances: its value over this.
+    /// The weight the target gives the residual named `name`, so that a residual can be
+    /// read back in tolerances: its value over this.
     pub fn residual_weight(&self, name: &str) -> f64 {
-        let t = &self.target;
-        if name.starts_with("tensile.stress_pa@") {
-            let curves = t.tensile.as_ref().and_then(|x| x.specimens.as_ref());
-            return curves.map_or(1.0, |c| c.weight);
-        }
-        if name.starts_with("rebound.") {
-            return t.rebound.as_ref().map_or(1.0, |r| r.weight);
-        }
-        if let Some(rest) = name.strip_prefix("oblique.") {
-            let key = rest.split('@').next().unwrap_or(rest);
-            return t.oblique.as_ref().map_or(1.0, |o| {
-                o.curves()
-                    .into_iter()
-                    .find(|(q, _)| q.key() == key)
-                    .map_or(1.0, |(_, c)| c.weight)
-            });
-        }
-        t.quantities()
-            .iter()
-            .find(|(p, _)| format!("{}.{}", p.experiment(), p.key()) == name)
-            .map_or(1.0, |(_, q)| q.weight)
+        self.target.residual_weight(name)
     }
 
     /// Pack and cut the specimens of every experiment (once for the whole study). The drop
@@ -359,39 +117,9 @@ impl Objective {
         let mut prepared = BTreeMap::new();
         for (kind, cfg) in &study.experiments {
             let mut cfg = cfg.clone();
-            if let (Experiment::Drop(d), Some(rebound)) = (&mut cfg.experiment, &target.rebound) {
-                match rebound.form() {
-                    Rebound::Curve(points) => {
-                        // One drop per point, from the height that gives its impact speed:
-                        // successive bounces of one drop span only a few per cent in speed.
-                        d.heights_mm = points
-                            .iter()
-                            .map(|p| drop_height_mm(p.impact_speed_m_per_s))
-                            .collect();
-                        d.height_mm = 0.0;
-                        d.bounces = 1;
-                    }
-                    Rebound::Apexes(h0, apexes) => {
-                        d.heights_mm.clear();
-                        d.height_mm = h0 * 1e3;
-                        d.bounces = apexes.len();
-                    }
-                    Rebound::HeightCurve(h0, samples) => {
-                        d.heights_mm.clear();
-                        d.height_mm = h0 * 1e3;
-                        // As many bounces as fit: the drop runs a little past the last
-                        // sample, so that every sample lies inside the simulated curve.
-                        d.bounces = crate::run::file::MAX_BOUNCES;
-                        let last = samples[samples.len() - 1][0];
-                        d.until_s = Some(1.02 * last + 1e-3);
-                    }
-                    Rebound::Constant(_) => {}
-                }
-            }
-            // The impacts run at the target's speed and at every angle it has data for.
-            if let (Experiment::Oblique(o), Some(t)) = (&mut cfg.experiment, &target.oblique) {
-                o.speed_m_per_s = t.speed_m_per_s;
-                o.angles_deg = t.angles();
+            // The drop heights, bounces and impact angles follow the target's data.
+            if let Some(section) = target.section(*kind) {
+                section.adapt(&mut cfg.experiment);
             }
             prepared.insert(*kind, prepare(cfg, study_path, pool)?);
         }
@@ -529,41 +257,19 @@ impl Objective {
             if let Some(e) = eval.failure {
                 return Err(format!("{kind}: {e}"));
             }
-            self.scalar_residuals(*kind, &eval, &mut residuals)?;
-            match kind {
-                ExperimentKind::Tensile => {
-                    let mut m = tensile_metrics(&eval);
-                    let specimens = self
-                        .target
-                        .tensile
-                        .as_ref()
-                        .and_then(|t| t.specimens.as_ref());
-                    if let (Some(curves), Some(r)) = (specimens, eval.replicas.first()) {
-                        m.band_share = Some(band_residuals(curves, &r.curve, &mut residuals));
-                    }
-                    metrics.tensile = Some(m);
-                }
-                ExperimentKind::Shear => metrics.shear = Some(shear_metrics(&eval)),
-                ExperimentKind::Oblique => {
-                    let m = oblique_metrics(&eval);
-                    if let Some(o) = &self.target.oblique {
-                        oblique_residuals(o, &m, &mut residuals)?;
-                    }
-                    metrics.oblique = Some(m);
-                }
-                ExperimentKind::Drop => {
-                    let m = drop_metrics(&eval);
-                    if let Some(rebound) = &self.target.rebound {
-                        let wanted = match &prep.cfg.experiment {
-                            Experiment::Drop(d) => d.bounces,
-                            _ => 1,
-                        };
-                        let curve = eval.replicas.first().map(|r| &r.curve);
-                        rebound_residuals(rebound, &m, wanted, curve, &mut residuals)?;
-                    }
-                    metrics.drop = Some(m);
-                }
+            self.scalar_residuals(prep, &eval, &mut residuals)?;
+            let replicas = measured(&eval);
+            let run = TrialRun {
+                experiment: &prep.cfg.experiment,
+                replicas: &replicas,
+                first_curve: eval.replicas.first().map(|r| &r.curve),
+                sizes: size_metrics(&eval),
+            };
+            let mut m = Metrics::of(&run);
+            if let Some(section) = self.target.section(*kind) {
+                section.compare(&run, &mut m, &mut residuals)?;
             }
+            metrics.insert(m);
             if let Some(r) = eval.replicas.first() {
                 curves.push((*kind, r.curve.clone()));
             }
@@ -584,10 +290,11 @@ impl Objective {
     /// relative to the target value.
     fn scalar_residuals(
         &self,
-        kind: ExperimentKind,
+        prep: &Prepared,
         eval: &Evaluation,
         out: &mut Vec<Residual>,
     ) -> Result<(), String> {
+        let kind = prep.cfg.kind();
         for (property, q) in self.target.quantities() {
             let name = format!("{kind}.{}", property.key());
             if property.experiment() != kind
@@ -600,7 +307,10 @@ impl Objective {
                 return Err(format!(
                     "{kind}: the test gave no {} ({})",
                     property.key(),
-                    missing_hint(kind, property, eval)
+                    prep.cfg
+                        .experiment
+                        .test()
+                        .missing_hint(property, &measured(eval))
                 ));
             };
             out.push(Residual {
@@ -614,10 +324,19 @@ impl Objective {
     }
 }
 
-/// The drop height of the lowest point, mm, at which a body falling from rest meets the
-/// floor at `speed` m/s.
-fn drop_height_mm(speed: f64) -> f64 {
-    speed * speed / (2.0 * DROP_GRAVITY) * 1e3
+/// What every finished replica measured.
+fn measured(eval: &Evaluation) -> Vec<&crate::run::Measured> {
+    eval.replicas.iter().map(|r| &r.measured).collect()
+}
+
+/// Spheres and bonds of the first replica, and the steps of all.
+fn size_metrics(eval: &Evaluation) -> SizeMetrics {
+    let s = eval.sizes();
+    SizeMetrics {
+        particles: s.particles,
+        bonds: s.bonds,
+        steps: Some(s.steps),
+    }
 }
 
 /// `v` moved strictly inside the bounds of `p`, by a thousandth of the range measured on the
@@ -637,205 +356,13 @@ fn strictly_inside(v: f64, p: &super::study::Parameter) -> f64 {
     }
 }
 
-/// Why a test gave no value for a target quantity, or what to do about it. A tensile bar
-/// that broke outside the extensometer's marks has no A or Z, and the hint says where.
-fn missing_hint(kind: ExperimentKind, property: Property, eval: &Evaluation) -> String {
-    let outside_gauge = || {
-        eval.replicas.iter().find_map(|r| match &r.measured {
-            crate::run::Measured::Tensile(t) if t.properties.fracture_in_gauge == Some(false) => {
-                t.properties.fracture_position_m
-            }
-            _ => None,
-        })
-    };
-    if matches!(
-        property,
-        Property::StrainAtBreak | Property::ReductionOfArea
-    ) {
-        if let Some(z) = outside_gauge() {
-            return format!(
-                "the bar broke outside the extensometer's marks, {:.1} mm from its centre, so \
-                 it has no A or Z",
-                z.abs() * 1e3
-            );
-        }
-    }
-    match kind {
-        ExperimentKind::Tensile => "did the bar break? raise tensile.max_strain",
-        ExperimentKind::Shear => "did the block reach a peak? raise shear.max_strain",
-        ExperimentKind::Drop => "did the body bounce?",
-        ExperimentKind::Oblique => "did the sphere rebound?",
-    }
-    .to_string()
-}
-
-fn size_metrics(eval: &Evaluation) -> SizeMetrics {
-    let s = eval.sizes();
-    SizeMetrics {
-        particles: s.particles,
-        bonds: s.bonds,
-        steps: Some(s.steps),
-    }
-}
-
-fn tensile_metrics(eval: &Evaluation) -> TensileMetrics {
-    let mean = |p| eval.property(p).0;
-    let quasi_static = eval.replicas.first().and_then(|r| match &r.measured {
-        crate::run::Measured::Tensile(t) => Some(t.properties.quasi_static),
-        _ => None,
-    });
-    TensileMetrics {
-        youngs_modulus_pa: mean(Property::YoungsModulus),
-        youngs_modulus_pa_std: eval.property(Property::YoungsModulus).1,
-        youngs_modulus_clamp_pa: mean(Property::YoungsModulusClamp),
-        poisson_ratio: mean(Property::PoissonRatio),
-        initial_modulus_pa: mean(Property::InitialModulus),
-        initial_poisson_ratio: mean(Property::InitialPoissonRatio),
-        tensile_strength_pa: mean(Property::TensileStrength),
-        strain_at_peak: mean(Property::StrainAtPeak),
-        strain_at_break: mean(Property::StrainAtBreak),
-        rp02_pa: mean(Property::Rp02),
-        upper_yield_pa: mean(Property::UpperYield),
-        lower_yield_pa: mean(Property::LowerYield),
-        uniform_elongation: mean(Property::UniformElongation),
-        reduction_of_area: mean(Property::ReductionOfArea),
-        band_share: None,
-        sensor_disagreement: mean(Property::SensorDisagreement),
-        quasi_static,
-        sizes: size_metrics(eval),
-    }
-}
-
-fn shear_metrics(eval: &Evaluation) -> ShearMetrics {
-    let mean = |p| eval.property(p).0;
-    ShearMetrics {
-        shear_modulus_pa: mean(Property::ShearModulus),
-        shear_modulus_pa_std: eval.property(Property::ShearModulus).1,
-        shear_modulus_clamp_pa: mean(Property::ShearModulusClamp),
-        shear_strength_pa: mean(Property::ShearStrength),
-        strain_at_peak: mean(Property::ShearStrainAtPeak),
-        sizes: size_metrics(eval),
-    }
-}
-
-fn drop_metrics(eval: &Evaluation) -> DropMetrics {
-    let drop_height_m = {
-        let heights: Vec<Option<f64>> = eval
-            .drops()
-            .iter()
-            .map(|d| Some(d.drop_height_m).filter(|h| h.is_finite()))
-            .collect();
-        crate::run::measured::over_replicas(&heights).0
-    };
-    DropMetrics {
-        restitution: eval.drop_series(|d| &d.restitution),
-        impact_speeds_m_per_s: eval.drop_series(|d| &d.impact_speeds_m_per_s),
-        apex_heights_m: eval.drop_series(|d| &d.apex_heights_m),
-        drop_height_m,
-        sizes: size_metrics(eval),
-    }
-}
-
-/// The rebound residuals of a drop test that recorded `wanted` bounces and the height
-/// `curve` (time s, height m), in the target's form.
-fn rebound_residuals(
-    rb: &ReboundTarget,
-    m: &DropMetrics,
-    wanted: usize,
-    curve: Option<&crate::run::Curve>,
-    out: &mut Vec<Residual>,
-) -> Result<(), String> {
-    let (e, v, apex) = (&m.restitution, &m.impact_speeds_m_per_s, &m.apex_heights_m);
-    // A height curve is read at its sample times, whatever the bounces.
-    let by_time = matches!(rb.form(), Rebound::HeightCurve(..));
-    if !by_time && e.len() < wanted {
-        return Err(format!(
-            "drop: {} of {wanted} bounces recorded (the body came to rest?)",
-            e.len()
-        ));
-    }
-    let w = rb.weight;
-    match rb.form() {
-        Rebound::Constant(target) => {
-            for (i, ei) in e.iter().enumerate() {
-                out.push(Residual {
-                    name: format!("rebound.e[{}]@{:.3}m/s", i + 1, v[i]),
-                    value: w * (ei - target) / rb.tolerance,
-                    target,
-                    simulated: *ei,
-                });
-            }
-        }
-        Rebound::Curve(points) => {
-            let mut sim: Vec<(f64, f64)> = v.iter().copied().zip(e.iter().copied()).collect();
-            sim.sort_by(|a, b| a.0.total_cmp(&b.0));
-            for p in points {
-                let es = interpolate(&sim, p.impact_speed_m_per_s);
-                out.push(Residual {
-                    name: format!("rebound.e@{:.3}m/s", p.impact_speed_m_per_s),
-                    value: w * (es - p.restitution) / rb.tolerance,
-                    target: p.restitution,
-                    simulated: es,
-                });
-            }
-        }
-        Rebound::HeightCurve(h0, samples) => {
-            height_curve_residuals(rb, h0, samples, curve, out)?;
-        }
-        Rebound::Apexes(_, target) => {
-            for (i, (hs, ht)) in apex.iter().zip(target).enumerate() {
-                out.push(Residual {
-                    name: format!("rebound.apex[{}]", i + 1),
-                    value: w * (hs - ht) / (rb.tolerance * ht),
-                    target: *ht,
-                    simulated: *hs,
-                });
-            }
-        }
-    }
-    Ok(())
-}
-
-/// Residuals of a height curve: the simulated height of the lowest point (`curve`: time s,
-/// height m), interpolated at each sample's time since the release, against the sample,
-/// in units of the tolerance times the drop height `h0`.
-fn height_curve_residuals(
-    rb: &ReboundTarget,
-    h0: f64,
-    samples: &[[f64; 2]],
-    curve: Option<&crate::run::Curve>,
-    out: &mut Vec<Residual>,
-) -> Result<(), String> {
-    let rows = curve.map_or(&[][..], |c| &c.rows[..]);
-    let Some(t0) = rows.first().map(|r| r[0]) else {
-        return Err("drop: no height curve recorded".into());
-    };
-    let sim: Vec<(f64, f64)> = rows.iter().map(|r| (r[0] - t0, r[1])).collect();
-    let end = sim[sim.len() - 1].0;
-    for &[t, h] in samples {
-        if t > end {
-            return Err(format!(
-                "drop: the height curve ends at {end:.4} s, before the sample at {t} s"
-            ));
-        }
-        let hs = interpolate(&sim, t);
-        out.push(Residual {
-            name: format!("rebound.height@{t:.4}s"),
-            value: rb.weight * (hs - h) / (rb.tolerance * h0),
-            target: h,
-            simulated: hs,
-        });
-    }
-    Ok(())
-}
-
 #[cfg(test)]
 mod tests {
-    use super::interpolate;
+    use crate::experiment::fit::interpolate;
 
     #[test]
     fn band_points_past_the_simulated_fracture_are_outside_and_leave_the_fit_to_a() {
-        use crate::calibration::specimens::{Specimen, SpecimenColumns, SpecimenCurves};
+        use crate::experiment::tensile::specimens::{Specimen, SpecimenColumns, SpecimenCurves};
         use crate::run::Curve;
         // Two specimens of a linear-hardening metal, 400 and 440 MPa at 1 % strain.
         let specimen = |scale: f64| Specimen {

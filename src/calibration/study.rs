@@ -260,12 +260,24 @@ struct StudyJson {
     oblique: Option<ExperimentFile>,
 }
 
+impl StudyJson {
+    /// The stored slot of one kind's experiment file: every kind has one, and the match
+    /// keeps a new kind from being forgotten here.
+    fn slot(&mut self, kind: ExperimentKind) -> &mut Option<ExperimentFile> {
+        match kind {
+            ExperimentKind::Tensile => &mut self.tensile,
+            ExperimentKind::Drop => &mut self.drop,
+            ExperimentKind::Shear => &mut self.shear,
+            ExperimentKind::Oblique => &mut self.oblique,
+        }
+    }
+}
+
 impl From<StudyJson> for Study {
-    fn from(j: StudyJson) -> Self {
-        let experiments = [j.tensile, j.drop, j.shear, j.oblique]
+    fn from(mut j: StudyJson) -> Self {
+        let experiments = ExperimentKind::ALL
             .into_iter()
-            .flatten()
-            .map(|f| (f.kind(), f))
+            .filter_map(|kind| j.slot(kind).take().map(|f| (f.kind(), f)))
             .collect();
         Self {
             name: j.name,
@@ -277,17 +289,20 @@ impl From<StudyJson> for Study {
 }
 
 impl From<Study> for StudyJson {
-    fn from(mut s: Study) -> Self {
-        let mut take = |k| s.experiments.remove(&k);
-        Self {
-            tensile: take(ExperimentKind::Tensile),
-            drop: take(ExperimentKind::Drop),
-            shear: take(ExperimentKind::Shear),
-            oblique: take(ExperimentKind::Oblique),
+    fn from(s: Study) -> Self {
+        let mut j = Self {
             name: s.name,
             optimiser: s.optimiser,
             parameters: s.parameters,
+            tensile: None,
+            drop: None,
+            shear: None,
+            oblique: None,
+        };
+        for (kind, file) in s.experiments {
+            *j.slot(kind) = Some(file);
         }
+        j
     }
 }
 
@@ -320,229 +335,17 @@ impl Study {
     pub fn parse(text: &str, path: &Path, target: &Target) -> Result<Self, ConfigError> {
         let file: StudyFile = toml::from_str(text).map_err(|e| toml_error(path, text, &e))?;
         let base = path.parent().unwrap_or(Path::new(".")).to_path_buf();
-        let o = &file.optimiser;
-        if o.max_trials < 2 {
-            return Err(err(path, "optimiser.max_trials", "must be at least 2"));
-        }
-        for (field, v) in [
-            ("optimiser.stop_at", o.stop_at),
-            ("optimiser.step", o.step),
-            ("optimiser.stagnation", o.stagnation),
-        ] {
-            positive(field, v).map_err(|e| e.in_file(path, ""))?;
-        }
-        if o.step >= 0.5 {
-            return Err(err(path, "optimiser.step", "must be below 0.5"));
-        }
-        if let Some(n) = o.design_points {
-            if n < 1 || n + 1 > o.max_trials {
-                return Err(err(
-                    path,
-                    "optimiser.design_points",
-                    format!(
-                        "must be at least 1 and leave room in max_trials ({}) for the start \
-                         point, got {n}",
-                        o.max_trials
-                    ),
-                ));
-            }
-        }
-        if let Some(n) = o.starts {
-            if n < 1 || n > o.max_trials {
-                return Err(err(
-                    path,
-                    "optimiser.starts",
-                    format!("must be in [1, max_trials = {}], got {n}", o.max_trials),
-                ));
-            }
-        }
-        if o.workers == Some(0) {
-            return Err(err(path, "optimiser.workers", "must be at least 1"));
-        }
-        let mut experiments: BTreeMap<ExperimentKind, ExperimentFile> = BTreeMap::new();
-        for (key, value) in &file.experiments {
-            let field = format!("experiments.{key}");
-            let kind = ExperimentKind::from_name(key).ok_or_else(|| {
-                err(
-                    path,
-                    &field,
-                    format!("unknown experiment (expected {})", ExperimentKind::list()),
-                )
-            })?;
-            let cfg = match value {
-                toml::Value::String(p) => ExperimentFile::load(&base.join(p))?,
-                toml::Value::Table(_) => {
-                    let cfg: ExperimentFile = value
-                        .clone()
-                        .try_into()
-                        .map_err(|e: toml::de::Error| err(path, &field, e.message()))?;
-                    cfg.check(path, &format!("{field}."))?;
-                    cfg
-                }
-                _ => {
-                    return Err(err(
-                        path,
-                        field,
-                        "give an experiment file path or an inline experiment table",
-                    ))
-                }
-            };
-            if cfg.kind() != kind {
-                return Err(err(
-                    path,
-                    format!("{field}.experiment"),
-                    format!("is '{}', expected '{key}'", cfg.kind()),
-                ));
-            }
-            experiments.insert(kind, cfg);
-        }
-        // Only the experiments whose data the target has are run.
-        for kind in ExperimentKind::ALL {
-            if !target.needs(kind) {
-                experiments.remove(&kind);
-            } else if !experiments.contains_key(&kind) {
-                return Err(err(
-                    path,
-                    format!("experiments.{kind}"),
-                    format!("missing: the target has {kind} data"),
-                ));
-            }
-        }
-        let mut fixed = Vec::new();
-        for (key, value) in &file.fixed {
-            let field = format!("fixed.{key}");
-            let param = Param::from_key(key).ok_or_else(|| {
-                err(
-                    path,
-                    &field,
-                    format!("unknown parameter (known: {})", Param::known()),
-                )
-            })?;
-            if !param.admissible().contains(*value) {
-                return Err(err(
-                    path,
-                    field,
-                    format!("must be {}, got {value}", param.admissible()),
-                ));
-            }
-            fixed.push((param, *value));
-        }
+        check_optimiser(&file.optimiser, path)?;
+        let mut experiments = read_experiments(&file, &base, path, target)?;
+        let fixed = read_fixed(&file, path)?;
         for cfg in experiments.values_mut() {
-            // Relative module paths become absolute, so that a stored study runs from
-            // anywhere.
-            if let Some(m) = &cfg.specimen.module {
-                if m.is_relative() {
-                    let abs: PathBuf = std::path::absolute(base.join(m)).unwrap_or(base.join(m));
-                    cfg.specimen.module = Some(abs);
-                }
-            }
-            cfg.material.density_kg_per_m3 = target.density_kg_per_m3;
-            cfg.output.vtk_every = 0;
-            for (param, value) in &fixed {
-                param.apply(cfg, *value);
-            }
-            cfg.check(path, &format!("experiments.{}.", cfg.kind()))?;
+            settle(cfg, &base, &fixed, target, path)?;
         }
         let mut parameters: Vec<Parameter> = Vec::new();
         for (i, p) in file.parameters.iter().enumerate() {
-            let field = format!("parameter[{i}]");
-            let at = |f: &str, m: String| err(path, format!("{field}.{f}"), m);
-            let name = Param::from_key(&p.name).ok_or_else(|| {
-                at(
-                    "name",
-                    format!("unknown parameter '{}' (known: {})", p.name, Param::known()),
-                )
-            })?;
-            if !(p.min.is_finite() && p.max.is_finite()) || p.min >= p.max {
-                return Err(at(
-                    "max",
-                    format!(
-                        "bounds inverted or empty: min {:e} ≥ max {:e}",
-                        p.min, p.max
-                    ),
-                ));
+            if let Some(parameter) = read_parameter(i, p, &file, &parameters, path, target)? {
+                parameters.push(parameter);
             }
-            let range = name.admissible();
-            for (f, v) in [("min", p.min), ("max", p.max)] {
-                if !range.contains(v) {
-                    return Err(at(f, format!("must be {range} for {name}, got {v:e}")));
-                }
-            }
-            let scale = p.scale.unwrap_or(name.default_scale());
-            if scale == Scale::Log && p.min <= 0.0 {
-                return Err(at(
-                    "min",
-                    format!("must be positive on a log scale, got {:e}", p.min),
-                ));
-            }
-            // The optimiser maps the range onto the real line and takes difference steps of a
-            // small share of it: bounds closer than that share (relative to their size) have
-            // no representable point between them, and the transform would give NaN.
-            let relative_range = match scale {
-                Scale::Log => p.max.ln() - p.min.ln(),
-                Scale::Linear => (p.max - p.min) / p.min.abs().max(p.max.abs()),
-            };
-            // NaN (an overflowing range) is refused too.
-            if relative_range.is_nan() || relative_range <= MIN_RELATIVE_RANGE {
-                return Err(at(
-                    "max",
-                    format!(
-                        "bounds {:e} and {:e} are too close to vary between: they must differ by more than {MIN_RELATIVE_RANGE:e} of their size (fix the parameter instead)",
-                        p.min, p.max
-                    ),
-                ));
-            }
-            if let Some(s) = p.start {
-                if !(p.min < s && s < p.max) {
-                    return Err(at(
-                        "start",
-                        format!("{s:e} is not strictly inside [{:e}, {:e}]", p.min, p.max),
-                    ));
-                }
-            }
-            if parameters.iter().any(|q| q.name == name) {
-                return Err(at("name", "given twice".into()));
-            }
-            if file.fixed.contains_key(&p.name) {
-                return Err(err(
-                    path,
-                    format!("fixed.{}", p.name),
-                    "is also a varied parameter",
-                ));
-            }
-            let experiments = match &p.experiments {
-                Some(list) => Some(kinds(list).map_err(|m| at("experiments", m))?),
-                None => None,
-            };
-            if let Some(w) = &p.when {
-                let data = w
-                    .names()
-                    .into_iter()
-                    .map(TargetData::try_from)
-                    .collect::<Result<Vec<_>, _>>()
-                    .map_err(|m| at("when", m))?;
-                if data.is_empty() {
-                    return Err(at("when", "names no quantity".into()));
-                }
-                if !data.into_iter().any(|d| target.has(d)) {
-                    continue;
-                }
-            }
-            if let Some(step) = p.step {
-                if !(step > 0.0 && step < 0.5) {
-                    return Err(at("step", format!("must be in (0, 0.5), got {step}")));
-                }
-            }
-            parameters.push(Parameter {
-                name,
-                min: p.min,
-                max: p.max,
-                start: p.start,
-                scale: Some(scale),
-                when: None,
-                experiments,
-                step: p.step,
-            });
         }
         if parameters.is_empty() {
             return Err(err(
@@ -582,6 +385,268 @@ pub fn config_hash(study_json: &str, target_json: &str) -> String {
         h = h.wrapping_mul(0x0100_0000_01b3);
     }
     format!("{h:016x}")
+}
+
+/// Check the optimiser's settings.
+fn check_optimiser(o: &OptimiserConfig, path: &Path) -> Result<(), ConfigError> {
+    if o.max_trials < 2 {
+        return Err(err(path, "optimiser.max_trials", "must be at least 2"));
+    }
+    for (field, v) in [
+        ("optimiser.stop_at", o.stop_at),
+        ("optimiser.step", o.step),
+        ("optimiser.stagnation", o.stagnation),
+    ] {
+        positive(field, v).map_err(|e| e.in_file(path, ""))?;
+    }
+    if o.step >= 0.5 {
+        return Err(err(path, "optimiser.step", "must be below 0.5"));
+    }
+    if let Some(n) = o.design_points {
+        if n < 1 || n + 1 > o.max_trials {
+            return Err(err(
+                path,
+                "optimiser.design_points",
+                format!(
+                    "must be at least 1 and leave room in max_trials ({}) for the start \
+                 point, got {n}",
+                    o.max_trials
+                ),
+            ));
+        }
+    }
+    if let Some(n) = o.starts {
+        if n < 1 || n > o.max_trials {
+            return Err(err(
+                path,
+                "optimiser.starts",
+                format!("must be in [1, max_trials = {}], got {n}", o.max_trials),
+            ));
+        }
+    }
+    if o.workers == Some(0) {
+        return Err(err(path, "optimiser.workers", "must be at least 1"));
+    }
+    Ok(())
+}
+
+/// The study's experiments, read and checked, of the kinds the target has data for.
+fn read_experiments(
+    file: &StudyFile,
+    base: &Path,
+    path: &Path,
+    target: &Target,
+) -> Result<BTreeMap<ExperimentKind, ExperimentFile>, ConfigError> {
+    let mut experiments: BTreeMap<ExperimentKind, ExperimentFile> = BTreeMap::new();
+    for (key, value) in &file.experiments {
+        let field = format!("experiments.{key}");
+        let kind = ExperimentKind::from_name(key).ok_or_else(|| {
+            err(
+                path,
+                &field,
+                format!("unknown experiment (expected {})", ExperimentKind::list()),
+            )
+        })?;
+        let cfg = match value {
+            toml::Value::String(p) => ExperimentFile::load(&base.join(p))?,
+            toml::Value::Table(_) => {
+                let cfg: ExperimentFile = value
+                    .clone()
+                    .try_into()
+                    .map_err(|e: toml::de::Error| err(path, &field, e.message()))?;
+                cfg.check(path, &format!("{field}."))?;
+                cfg
+            }
+            _ => {
+                return Err(err(
+                    path,
+                    field,
+                    "give an experiment file path or an inline experiment table",
+                ))
+            }
+        };
+        if cfg.kind() != kind {
+            return Err(err(
+                path,
+                format!("{field}.experiment"),
+                format!("is '{}', expected '{key}'", cfg.kind()),
+            ));
+        }
+        experiments.insert(kind, cfg);
+    }
+    // Only the experiments whose data the target has are run.
+    for kind in ExperimentKind::ALL {
+        if !target.needs(kind) {
+            experiments.remove(&kind);
+        } else if !experiments.contains_key(&kind) {
+            return Err(err(
+                path,
+                format!("experiments.{kind}"),
+                format!("missing: the target has {kind} data"),
+            ));
+        }
+    }
+    Ok(experiments)
+}
+
+/// The fixed parameter values, checked.
+fn read_fixed(file: &StudyFile, path: &Path) -> Result<Vec<(Param, f64)>, ConfigError> {
+    let mut fixed = Vec::new();
+    for (key, value) in &file.fixed {
+        let field = format!("fixed.{key}");
+        let param = Param::from_key(key).ok_or_else(|| {
+            err(
+                path,
+                &field,
+                format!("unknown parameter (known: {})", Param::known()),
+            )
+        })?;
+        if !param.admissible().contains(*value) {
+            return Err(err(
+                path,
+                field,
+                format!("must be {}, got {value}", param.admissible()),
+            ));
+        }
+        fixed.push((param, *value));
+    }
+    Ok(fixed)
+}
+
+/// One experiment as the study runs it: module paths absolute, the target's density, no
+/// ParaView frames, the fixed values set; checked again.
+fn settle(
+    cfg: &mut ExperimentFile,
+    base: &Path,
+    fixed: &[(Param, f64)],
+    target: &Target,
+    path: &Path,
+) -> Result<(), ConfigError> {
+    // Relative module paths become absolute, so that a stored study runs from
+    // anywhere.
+    if let Some(m) = &cfg.specimen.module {
+        if m.is_relative() {
+            let abs: PathBuf = std::path::absolute(base.join(m)).unwrap_or(base.join(m));
+            cfg.specimen.module = Some(abs);
+        }
+    }
+    cfg.material.density_kg_per_m3 = target.density_kg_per_m3;
+    cfg.output.vtk_every = 0;
+    for (param, value) in fixed {
+        param.apply(cfg, *value);
+    }
+    cfg.check(path, &format!("experiments.{}.", cfg.kind()))?;
+    Ok(())
+}
+
+/// The `[[parameter]]` table `i`, checked against its bounds, the fixed values and the
+/// ones before it (`earlier`); None when its `when` names data the target lacks.
+fn read_parameter(
+    i: usize,
+    p: &ParameterFile,
+    file: &StudyFile,
+    earlier: &[Parameter],
+    path: &Path,
+    target: &Target,
+) -> Result<Option<Parameter>, ConfigError> {
+    let field = format!("parameter[{i}]");
+    let at = |f: &str, m: String| err(path, format!("{field}.{f}"), m);
+    let name = Param::from_key(&p.name).ok_or_else(|| {
+        at(
+            "name",
+            format!("unknown parameter '{}' (known: {})", p.name, Param::known()),
+        )
+    })?;
+    if !(p.min.is_finite() && p.max.is_finite()) || p.min >= p.max {
+        return Err(at(
+            "max",
+            format!(
+                "bounds inverted or empty: min {:e} ≥ max {:e}",
+                p.min, p.max
+            ),
+        ));
+    }
+    let range = name.admissible();
+    for (f, v) in [("min", p.min), ("max", p.max)] {
+        if !range.contains(v) {
+            return Err(at(f, format!("must be {range} for {name}, got {v:e}")));
+        }
+    }
+    let scale = p.scale.unwrap_or(name.default_scale());
+    if scale == Scale::Log && p.min <= 0.0 {
+        return Err(at(
+            "min",
+            format!("must be positive on a log scale, got {:e}", p.min),
+        ));
+    }
+    // The optimiser maps the range onto the real line and takes difference steps of a
+    // small share of it: bounds closer than that share (relative to their size) have
+    // no representable point between them, and the transform would give NaN.
+    let relative_range = match scale {
+        Scale::Log => p.max.ln() - p.min.ln(),
+        Scale::Linear => (p.max - p.min) / p.min.abs().max(p.max.abs()),
+    };
+    // NaN (an overflowing range) is refused too.
+    if relative_range.is_nan() || relative_range <= MIN_RELATIVE_RANGE {
+        return Err(at(
+        "max",
+        format!(
+            "bounds {:e} and {:e} are too close to vary between: they must differ by more than {MIN_RELATIVE_RANGE:e} of their size (fix the parameter instead)",
+            p.min, p.max
+        ),
+    ));
+    }
+    if let Some(s) = p.start {
+        if !(p.min < s && s < p.max) {
+            return Err(at(
+                "start",
+                format!("{s:e} is not strictly inside [{:e}, {:e}]", p.min, p.max),
+            ));
+        }
+    }
+    if earlier.iter().any(|q| q.name == name) {
+        return Err(at("name", "given twice".into()));
+    }
+    if file.fixed.contains_key(&p.name) {
+        return Err(err(
+            path,
+            format!("fixed.{}", p.name),
+            "is also a varied parameter",
+        ));
+    }
+    let experiments = match &p.experiments {
+        Some(list) => Some(kinds(list).map_err(|m| at("experiments", m))?),
+        None => None,
+    };
+    if let Some(w) = &p.when {
+        let data = w
+            .names()
+            .into_iter()
+            .map(TargetData::try_from)
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|m| at("when", m))?;
+        if data.is_empty() {
+            return Err(at("when", "names no quantity".into()));
+        }
+        if !data.into_iter().any(|d| target.has(d)) {
+            return Ok(None);
+        }
+    }
+    if let Some(step) = p.step {
+        if !(step > 0.0 && step < 0.5) {
+            return Err(at("step", format!("must be in (0, 0.5), got {step}")));
+        }
+    }
+    Ok(Some(Parameter {
+        name,
+        min: p.min,
+        max: p.max,
+        start: p.start,
+        scale: Some(scale),
+        when: None,
+        experiments,
+        step: p.step,
+    }))
 }
 
 #[cfg(test)]

@@ -1,11 +1,226 @@
-//! Virtual material tests on the engine: sensors; tensile, shear, drop and oblique impact
-//! tests; property extraction.
-//! This layer knows nothing of optimisers or databases.
+//! Virtual material tests, one module each (`tensile`, `drop`, `shear`, `oblique`): the test
+//! on the engine, its settings as an experiment file gives them and their checks, what one
+//! replica measures, and what a calibration compares with target data (`fit.rs` of each
+//! module). Shared machinery has its own modules that the tests compose: clamps, the rigid
+//! floor, force planes and displacement sensors, property extraction, curves, VTK frames.
+//!
+//! The closed set of tests is [`ExperimentKind`] with [`Experiment`] (the settings),
+//! [`Measured`] (one replica's results) and [`fit::Metrics`] (one trial's means): each has
+//! one variant per kind, and every `match` on them is exhaustive, so a new test that lacks
+//! one of its parts does not compile. The run layer drives a test through [`VirtualTest`];
+//! the objective compares it through [`fit::TargetSection`].
+//!
+//! This layer knows nothing of optimisers, databases or async.
 
+pub mod clamps;
+pub mod curve;
 pub mod drop;
+pub mod fit;
+pub mod floor;
 pub mod oblique;
 pub mod properties;
+pub mod property;
 pub mod sensors;
 pub mod shear;
 pub mod tensile;
 pub mod vtk;
+
+pub use curve::Curve;
+pub use property::Property;
+
+use crate::dem::Simulation;
+use crate::specimen::module::Module;
+use crate::specimen::shapes::Shape;
+use crate::util::check::FieldError;
+use serde::{Deserialize, Serialize};
+
+/// The kinds of virtual test, as named in files (`experiment = "tensile"`), study keys and
+/// parameter `experiments` lists.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ExperimentKind {
+    /// Tensile test of a bar (E, ν, Rm, Rp0.2, strain at break).
+    Tensile,
+    /// Drop of a sphere onto a rigid floor (restitution, apex heights).
+    Drop,
+    /// Shear test of a block between two clamps (G, shear strength).
+    Shear,
+    /// Oblique impacts of a sphere on a rigid floor at a list of angles (tangential
+    /// restitution, rebound angle, spin).
+    Oblique,
+}
+
+impl ExperimentKind {
+    /// Every kind, in the order studies run them.
+    pub const ALL: [ExperimentKind; 4] = [Self::Tensile, Self::Drop, Self::Shear, Self::Oblique];
+
+    /// The name used in files.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Tensile => "tensile",
+            Self::Drop => "drop",
+            Self::Shear => "shear",
+            Self::Oblique => "oblique",
+        }
+    }
+
+    /// The kind named `name`.
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|k| k.name() == name)
+    }
+
+    /// The names of every kind, for messages: `tensile, drop, shear or oblique`.
+    pub fn list() -> String {
+        let names: Vec<&str> = Self::ALL.iter().map(|k| k.name()).collect();
+        match names.split_last() {
+            Some((last, rest)) if !rest.is_empty() => format!("{} or {last}", rest.join(", ")),
+            _ => names.join(""),
+        }
+    }
+}
+
+impl std::fmt::Display for ExperimentKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// The test an experiment file asks for, with its own settings.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Experiment {
+    /// A tensile test.
+    Tensile(tensile::TensileConfig),
+    /// A drop (rebound) test.
+    Drop(drop::DropConfig),
+    /// A shear test.
+    Shear(shear::ShearConfig),
+    /// Oblique impacts.
+    Oblique(oblique::ObliqueConfig),
+}
+
+impl Experiment {
+    /// Which kind of test this is.
+    pub fn kind(&self) -> ExperimentKind {
+        self.test().kind()
+    }
+
+    /// The test, as the run layer drives it.
+    pub fn test(&self) -> &dyn VirtualTest {
+        match self {
+            Self::Tensile(t) => t,
+            Self::Drop(d) => d,
+            Self::Shear(s) => s,
+            Self::Oblique(o) => o,
+        }
+    }
+}
+
+/// What one replica measured (its JSON form is the replica's entry in `summary.json`).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[serde(untagged)]
+pub enum Measured {
+    /// A tensile test.
+    Tensile(tensile::TensileMeasured),
+    /// A drop test.
+    Drop(drop::DropMeasured),
+    /// A shear test.
+    Shear(shear::ShearMeasured),
+    /// Oblique impacts.
+    Oblique(oblique::ObliqueMeasured),
+}
+
+impl Measured {
+    /// Which experiment measured it.
+    pub fn kind(&self) -> ExperimentKind {
+        match self {
+            Measured::Tensile(_) => ExperimentKind::Tensile,
+            Measured::Drop(_) => ExperimentKind::Drop,
+            Measured::Shear(_) => ExperimentKind::Shear,
+            Measured::Oblique(_) => ExperimentKind::Oblique,
+        }
+    }
+
+    /// The value of a scalar property, when this experiment measured a finite one.
+    pub fn get(&self, property: Property) -> Option<f64> {
+        match self {
+            Measured::Tensile(t) => t.get(property),
+            Measured::Shear(s) => s.get(property),
+            Measured::Drop(_) | Measured::Oblique(_) => None,
+        }
+        .filter(|v| v.is_finite())
+    }
+}
+
+/// What a test needs of the simulation around the specimen.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Surroundings {
+    /// Gravity along −z, m/s² (0: none).
+    pub gravity: f64,
+    /// A rigid floor at z = 0 (wall 0 of the simulation).
+    pub floor: bool,
+}
+
+/// What one replica's run hands a test: the simulation of its cut body, a way to make fresh
+/// copies of it (for tests that run several bodies side by side), the worker's thread pool,
+/// the body and shape it was cut to, and ParaView frames when wanted.
+pub struct Bench<'a> {
+    /// The simulation of the body, laws and walls set up, at rest.
+    pub sim: Simulation,
+    /// A fresh copy of `sim` as it was before the test started.
+    pub fresh: &'a (dyn Fn() -> Simulation + Sync),
+    /// The worker's threads; tests step inside it.
+    pub pool: &'a rayon::ThreadPool,
+    /// The cut body, m.
+    pub body: &'a Module,
+    /// The shape it was cut to.
+    pub shape: &'a Shape,
+    /// ParaView frames, when the file asks for them.
+    pub frames: Option<vtk::Frames>,
+}
+
+/// What a test's run of one replica gives back.
+#[derive(Clone, Debug)]
+pub struct Outcome {
+    /// What it measured.
+    pub measured: Measured,
+    /// Steps integrated.
+    pub steps: u64,
+    /// The recorded curve.
+    pub curve: Curve,
+    /// Time step, s, when the test changed the engine's (a lone sphere's floor contact).
+    pub time_step: Option<f64>,
+}
+
+/// One kind of virtual test as the run layer drives it: its settings' checks, what it needs
+/// of the specimen and the simulation, and its run on one replica.
+pub trait VirtualTest: Sync {
+    /// Which kind it is.
+    fn kind(&self) -> ExperimentKind;
+
+    /// Check the settings (fields named under the test's table, e.g. `tensile.max_steps`).
+    fn validate(&self) -> Result<(), FieldError>;
+
+    /// Check the shape before any replica is cut (fields named in the file, e.g.
+    /// `specimen.shape`).
+    fn check_shape(&self, shape: &Shape) -> Result<(), FieldError>;
+
+    /// Check the cut bodies of every replica before any run (metres, centred, axis z).
+    fn check_bodies(&self, _shape: &Shape, _bodies: &[Module]) -> Result<(), FieldError> {
+        Ok(())
+    }
+
+    /// Gravity and floor.
+    fn surroundings(&self) -> Surroundings {
+        Surroundings {
+            gravity: 0.0,
+            floor: false,
+        }
+    }
+
+    /// Run the test on one replica.
+    fn run(&self, bench: Bench<'_>) -> Result<Outcome, String>;
+
+    /// Why a run of this test may have given no value for `property`, or what to do about
+    /// it, from what its replicas measured.
+    fn missing_hint(&self, property: Property, replicas: &[&Measured]) -> String;
+}

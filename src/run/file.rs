@@ -8,12 +8,20 @@
 //! private wire struct, so that every file written so far reads unchanged and a study's JSON
 //! (its identity hash) stays what it was.
 
-use super::check::{at_least, positive, within, FieldError};
+use crate::experiment::drop::DropConfig;
+use crate::experiment::oblique::ObliqueConfig;
+use crate::experiment::shear::ShearConfig;
+use crate::experiment::tensile::TensileConfig;
+use crate::util::check::{at_least, positive, within, FieldError};
 use serde::{Deserialize, Serialize};
+
+pub use crate::experiment::drop::{MAX_BOUNCES, MAX_DROP_DURATION_S, MAX_HEIGHTS, MAX_HEIGHT_MM};
+pub use crate::experiment::oblique::MAX_ANGLES;
+pub use crate::experiment::{Experiment, ExperimentKind};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-pub use super::check::ConfigError;
+pub use crate::util::check::ConfigError;
 
 /// A TOML parse error as a one-line [`ConfigError`] naming the line (the parser's message
 /// names the key).
@@ -23,82 +31,6 @@ pub fn toml_error(path: &Path, text: &str, e: &toml::de::Error) -> ConfigError {
         .map(|s| format!("line {}", text[..s.start].lines().count().max(1)))
         .unwrap_or_else(|| "file".into());
     ConfigError::new(path, field, e.message().trim())
-}
-
-/// The kinds of virtual test, as named in files (`experiment = "tensile"`), study keys and
-/// parameter `experiments` lists.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum ExperimentKind {
-    /// Tensile test of a bar (E, ν, Rm, Rp0.2, strain at break).
-    Tensile,
-    /// Drop of a sphere onto a rigid floor (restitution, apex heights).
-    Drop,
-    /// Shear test of a block between two clamps (G, shear strength).
-    Shear,
-    /// Oblique impacts of a sphere on a rigid floor at a list of angles (tangential
-    /// restitution, rebound angle, spin).
-    Oblique,
-}
-
-impl ExperimentKind {
-    /// Every kind, in the order studies run them.
-    pub const ALL: [ExperimentKind; 4] = [Self::Tensile, Self::Drop, Self::Shear, Self::Oblique];
-
-    /// The name used in files.
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Tensile => "tensile",
-            Self::Drop => "drop",
-            Self::Shear => "shear",
-            Self::Oblique => "oblique",
-        }
-    }
-
-    /// The kind named `name`.
-    pub fn from_name(name: &str) -> Option<Self> {
-        Self::ALL.into_iter().find(|k| k.name() == name)
-    }
-
-    /// The names of every kind, for messages: `tensile, drop, shear or oblique`.
-    pub fn list() -> String {
-        let names: Vec<&str> = Self::ALL.iter().map(|k| k.name()).collect();
-        match names.split_last() {
-            Some((last, rest)) if !rest.is_empty() => format!("{} or {last}", rest.join(", ")),
-            _ => names.join(""),
-        }
-    }
-}
-
-impl std::fmt::Display for ExperimentKind {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-/// The test an experiment file asks for, with its own settings.
-#[derive(Clone, Debug, PartialEq)]
-pub enum Experiment {
-    /// A tensile test.
-    Tensile(TensileConfig),
-    /// A drop (rebound) test.
-    Drop(DropConfig),
-    /// A shear test.
-    Shear(ShearConfig),
-    /// Oblique impacts.
-    Oblique(ObliqueConfig),
-}
-
-impl Experiment {
-    /// Which kind of test this is.
-    pub fn kind(&self) -> ExperimentKind {
-        match self {
-            Self::Tensile(_) => ExperimentKind::Tensile,
-            Self::Drop(_) => ExperimentKind::Drop,
-            Self::Shear(_) => ExperimentKind::Shear,
-            Self::Oblique(_) => ExperimentKind::Oblique,
-        }
-    }
 }
 
 /// An experiment file.
@@ -445,142 +377,6 @@ impl Default for EngineConfig {
     }
 }
 
-/// Tensile test settings.
-#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
-#[serde(deny_unknown_fields)]
-pub struct TensileConfig {
-    /// Top clamp velocity, m/s.
-    pub velocity_m_per_s: [f64; 3],
-    /// Velocity ramp, s.
-    #[serde(default)]
-    pub ramp_s: f64,
-    /// Clamp zone length, mm.
-    pub clamp_length_mm: f64,
-    /// Extensometer gauge length, mm (default 5 d for round bars, 0.75 of the narrow part
-    /// for dog-bones).
-    pub gauge_length_mm: Option<f64>,
-    /// Stop after the peak when the force falls below this fraction of it.
-    #[serde(default = "stop_fraction")]
-    pub stop_fraction: f64,
-    /// Stop at this clamp-path strain.
-    #[serde(default = "max_strain")]
-    pub max_strain: f64,
-    /// Sample every this many steps.
-    #[serde(default = "sample_every")]
-    pub sample_every: u64,
-    /// Upper limit on steps.
-    #[serde(default = "max_steps")]
-    pub max_steps: u64,
-    /// Clamp-path strain past which the clamp speeds up to `fast_velocity_m_per_s` (the
-    /// plastic range; ISO 6892-1 method A allows a higher rate there).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub fast_after_clamp_strain: Option<f64>,
-    /// Top clamp velocity past `fast_after_clamp_strain`, m/s.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub fast_velocity_m_per_s: Option<[f64; 3]>,
-}
-
-fn stop_fraction() -> f64 {
-    0.3
-}
-fn max_strain() -> f64 {
-    0.05
-}
-fn sample_every() -> u64 {
-    50
-}
-fn max_steps() -> u64 {
-    5_000_000
-}
-
-/// Shear test settings (the loading keys of [`TensileConfig`]: `serde(flatten)` does not
-/// combine with `deny_unknown_fields`, so the two structs declare them each).
-#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
-#[serde(deny_unknown_fields)]
-pub struct ShearConfig {
-    /// Top clamp velocity, m/s, parallel to the clamp faces (z component 0).
-    pub velocity_m_per_s: [f64; 3],
-    /// Velocity ramp, s.
-    #[serde(default)]
-    pub ramp_s: f64,
-    /// Clamp zone thickness, mm.
-    pub clamp_length_mm: f64,
-    /// Stop after the peak when the force falls below this fraction of it.
-    #[serde(default = "stop_fraction")]
-    pub stop_fraction: f64,
-    /// Stop at this clamp-path shear strain.
-    #[serde(default = "max_strain")]
-    pub max_strain: f64,
-    /// Sample every this many steps.
-    #[serde(default = "sample_every")]
-    pub sample_every: u64,
-    /// Upper limit on steps.
-    #[serde(default = "max_steps")]
-    pub max_steps: u64,
-}
-
-/// Drop test settings.
-#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
-#[serde(deny_unknown_fields)]
-pub struct DropConfig {
-    /// Drop height of the lowest point, mm (one drop; with `heights_mm`, leave it out).
-    #[serde(default)]
-    pub height_mm: f64,
-    /// Drop heights of the lowest point, mm, for restitution against impact speed: one fresh
-    /// body per height, the drops side by side on the worker's threads, their bounces
-    /// reported in the order of the heights.
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub heights_mm: Vec<f64>,
-    /// Bounces to record.
-    #[serde(default = "bounces")]
-    pub bounces: usize,
-    /// Advance free flight analytically.
-    #[serde(default = "yes")]
-    pub skip_flight: bool,
-    /// Stop once this much time has passed since the release, s, even before `bounces`.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub until_s: Option<f64>,
-}
-
-fn bounces() -> usize {
-    3
-}
-fn yes() -> bool {
-    true
-}
-
-/// Oblique impact settings: one impact per angle, all at one speed, without gravity.
-#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
-#[serde(deny_unknown_fields)]
-pub struct ObliqueConfig {
-    /// Impact speed of the centre of mass, m/s.
-    pub speed_m_per_s: f64,
-    /// Impact angles from the floor's normal, degrees: increasing, each in (0, 90).
-    pub angles_deg: Vec<f64>,
-    /// Hard limit on steps per impact.
-    #[serde(default = "oblique_max_steps")]
-    pub max_steps: u64,
-}
-
-fn oblique_max_steps() -> u64 {
-    10_000_000
-}
-
-/// The most angles an oblique impact file may list.
-pub const MAX_ANGLES: usize = 1000;
-
-/// The most drop heights a drop test file may list.
-pub const MAX_HEIGHTS: usize = 1000;
-
-/// The highest drop, mm (1 km: beyond it air, not the contact, decides the impact).
-pub const MAX_HEIGHT_MM: f64 = 1e6;
-
-/// The longest a drop test may run, s of simulated time.
-pub const MAX_DROP_DURATION_S: f64 = 1e3;
-
-/// The most bounces a drop test may record.
-pub const MAX_BOUNCES: usize = 1000;
-
 /// The most replicas a file may ask for.
 pub const MAX_REPLICAS: usize = 1000;
 
@@ -647,6 +443,23 @@ impl ExperimentFile {
     }
 
     fn validate(&self) -> Result<(), FieldError> {
+        self.validate_specimen()?;
+        let range = |field: &str, v: f64, (lo, hi): (f64, f64)| within(field, v, lo, hi);
+        range(
+            "material.density_kg_per_m3",
+            self.material.density_kg_per_m3,
+            limits::DENSITY,
+        )?;
+        self.bond.validate()?;
+        self.contact.validate()?;
+        let e = &self.engine;
+        within("engine.safety_factor", e.safety_factor, 1e-6, 1.0)?;
+        within("engine.local_damping", e.local_damping, 0.0, 0.99)?;
+        positive("engine.mass_scale", e.mass_scale)?;
+        self.experiment.test().validate()
+    }
+
+    fn validate_specimen(&self) -> Result<(), FieldError> {
         let s = &self.specimen;
         if s.module.is_none() {
             match (s.particles, s.mean_radius_mm) {
@@ -673,13 +486,15 @@ impl ExperimentFile {
                 format!("at most {MAX_REPLICAS}, got {}", s.replicas),
             ));
         }
+        Ok(())
+    }
+}
+
+impl BondConfig {
+    /// Check the bond law's keys (fields under `bond.`).
+    fn validate(&self) -> Result<(), FieldError> {
         let range = |field: &str, v: f64, (lo, hi): (f64, f64)| within(field, v, lo, hi);
-        range(
-            "material.density_kg_per_m3",
-            self.material.density_kg_per_m3,
-            limits::DENSITY,
-        )?;
-        let b = &self.bond;
+        let b = self;
         range("bond.search_radius", b.search_radius, limits::SEARCH_RADIUS)?;
         range("bond.micro_modulus_pa", b.micro_modulus_pa, limits::MODULUS)?;
         positive("bond.compression_ratio", b.compression_ratio)?;
@@ -753,7 +568,15 @@ impl ExperimentFile {
         if let Some(o) = b.rebond_overlap {
             within("bond.rebond_overlap", o, 1e-6, 0.5)?;
         }
-        let c = &self.contact;
+        Ok(())
+    }
+}
+
+impl ContactConfig {
+    /// Check the contact law's keys (fields under `contact.`).
+    fn validate(&self) -> Result<(), FieldError> {
+        let range = |field: &str, v: f64, (lo, hi): (f64, f64)| within(field, v, lo, hi);
+        let c = self;
         if let Some(m) = c.modulus_pa {
             range("contact.modulus_pa", m, limits::MODULUS)?;
         }
@@ -772,134 +595,6 @@ impl ExperimentFile {
             c.tangential_ratio,
             limits::TANGENTIAL_RATIO,
         )?;
-        let e = &self.engine;
-        within("engine.safety_factor", e.safety_factor, 1e-6, 1.0)?;
-        within("engine.local_damping", e.local_damping, 0.0, 0.99)?;
-        positive("engine.mass_scale", e.mass_scale)?;
-        match &self.experiment {
-            Experiment::Tensile(t) => {
-                let v = t.velocity_m_per_s;
-                if v[2] <= 0.0 || v.iter().any(|v| !v.is_finite()) {
-                    return Err(FieldError::new(
-                        "tensile.velocity_m_per_s",
-                        "needs a positive z component (pulling)",
-                    ));
-                }
-                positive("tensile.clamp_length_mm", t.clamp_length_mm)?;
-                match (t.fast_after_clamp_strain, t.fast_velocity_m_per_s) {
-                    (None, None) => {}
-                    (Some(e), Some(v)) => {
-                        within("tensile.fast_after_clamp_strain", e, 0.0, 10.0)?;
-                        if v[2] <= 0.0 || v.iter().any(|c| !c.is_finite() || c.abs() > 1e3) {
-                            return Err(FieldError::new(
-                                "tensile.fast_velocity_m_per_s",
-                                "needs a positive z component (pulling), each at most 1000 m/s",
-                            ));
-                        }
-                    }
-                    _ => return Err(FieldError::new(
-                        "tensile.fast_velocity_m_per_s",
-                        "give both fast_after_clamp_strain and fast_velocity_m_per_s, or neither",
-                    )),
-                }
-                if let Some(g) = t.gauge_length_mm {
-                    positive("tensile.gauge_length_mm", g)?;
-                }
-                within("tensile.stop_fraction", t.stop_fraction, 0.0, 1.0)?;
-                positive("tensile.max_strain", t.max_strain)?;
-                at_least("tensile.sample_every", t.sample_every, 1)?;
-                // Fewer steps than three samples give no curve to take properties from.
-                at_least(
-                    "tensile.max_steps",
-                    t.max_steps,
-                    t.sample_every.saturating_mul(3),
-                )?;
-            }
-            Experiment::Shear(t) => {
-                let v = t.velocity_m_per_s;
-                if v.iter().any(|x| !x.is_finite()) || v[2] != 0.0 || v[0] == 0.0 && v[1] == 0.0 {
-                    return Err(FieldError::new(
-                        "shear.velocity_m_per_s",
-                        "needs a nonzero x or y component and z = 0 (parallel to the clamps)",
-                    ));
-                }
-                positive("shear.clamp_length_mm", t.clamp_length_mm)?;
-                within("shear.stop_fraction", t.stop_fraction, 0.0, 1.0)?;
-                positive("shear.max_strain", t.max_strain)?;
-                at_least("shear.sample_every", t.sample_every, 1)?;
-                at_least(
-                    "shear.max_steps",
-                    t.max_steps,
-                    t.sample_every.saturating_mul(3),
-                )?;
-            }
-            Experiment::Drop(d) => {
-                if d.heights_mm.is_empty() {
-                    positive("drop.height_mm", d.height_mm)?;
-                    within("drop.height_mm", d.height_mm, 0.0, MAX_HEIGHT_MM)?;
-                } else {
-                    if d.height_mm != 0.0 {
-                        return Err(FieldError::new(
-                            "drop.height_mm",
-                            "give height_mm (one drop) or heights_mm (several), not both",
-                        ));
-                    }
-                    let field = "drop.heights_mm";
-                    if d.heights_mm.len() > MAX_HEIGHTS {
-                        return Err(FieldError::new(
-                            field,
-                            format!(
-                                "give 1 to {MAX_HEIGHTS} heights, got {}",
-                                d.heights_mm.len()
-                            ),
-                        ));
-                    }
-                    for &h in &d.heights_mm {
-                        positive(field, h)?;
-                        within(field, h, 0.0, MAX_HEIGHT_MM)?;
-                    }
-                }
-                within("drop.bounces", d.bounces as f64, 1.0, MAX_BOUNCES as f64)?;
-                if let Some(t) = d.until_s {
-                    positive("drop.until_s", t)?;
-                    within("drop.until_s", t, 0.0, MAX_DROP_DURATION_S)?;
-                }
-            }
-            Experiment::Oblique(o) => {
-                // Beyond the speed of sound in steel an impact is no longer a rebound.
-                within(
-                    "oblique.speed_m_per_s",
-                    o.speed_m_per_s,
-                    f64::MIN_POSITIVE,
-                    5e3,
-                )?;
-                let field = "oblique.angles_deg";
-                if o.angles_deg.is_empty() || o.angles_deg.len() > MAX_ANGLES {
-                    return Err(FieldError::new(
-                        field,
-                        format!("give 1 to {MAX_ANGLES} angles, got {}", o.angles_deg.len()),
-                    ));
-                }
-                for (k, &a) in o.angles_deg.iter().enumerate() {
-                    if !(a > 0.0 && a < 90.0) {
-                        return Err(FieldError::new(
-                            field,
-                            format!("angles lie in (0, 90) degrees from the normal, got {a}"),
-                        ));
-                    }
-                    if k > 0 && a <= o.angles_deg[k - 1] {
-                        return Err(FieldError::new(
-                            field,
-                            format!(
-                                "angles must increase, without repeats: {} then {a}",
-                                o.angles_deg[k - 1]
-                            ),
-                        ));
-                    }
-                }
-                at_least("oblique.max_steps", o.max_steps, 1)?;
-            }
-        }
         Ok(())
     }
 }

@@ -1,34 +1,27 @@
 //! The run layer: an experiment file → specimen → simulation → test → typed results, and
 //! `demcal run`'s run folder.
 
-pub mod check;
 pub mod file;
-pub mod measured;
 
+pub use crate::experiment::drop::{DROP_GRAVITY, MIN_DROP_HEIGHT_RADII};
+pub use crate::experiment::{Curve, Experiment, ExperimentKind, Measured, Property};
+pub use crate::util::check;
 pub use check::ConfigError;
-pub use file::{Experiment, ExperimentFile, ExperimentKind};
-pub use measured::{Measured, Property};
+pub use file::ExperimentFile;
 
 use crate::dem::{
     BondParams, Bonds, ContactLaw, ContactParams, Particles, SimParams, Simulation, Wall,
 };
-use crate::experiment::drop::{run_drop, DropResult, DropSpec};
-use crate::experiment::oblique::{run_oblique, ObliqueResult, ObliqueSpec};
-use crate::experiment::properties::MODULUS_WINDOW;
-use crate::experiment::shear::{run_shear, ShearSpec};
-use crate::experiment::tensile::{run_tensile, sensor_heights, Loading, TensileSpec};
-use crate::output::{next_run_dir, write_csv, Axis, Plot, Series, Unit};
+use crate::experiment::property::{mean_and_std, over_replicas, series_over_replicas};
+use crate::experiment::Bench;
+use crate::output::next_run_dir;
 use crate::specimen::module::Module;
 use crate::specimen::packing::PackSpec;
 use crate::specimen::recipe;
 use crate::specimen::shapes::{cut, Shape};
+use crate::util::check::FieldError;
 use file::ContactLawName;
 use glam::DVec3;
-use measured::{
-    over_replicas, series_over_replicas, DropMeasured, ObliqueMeasured, ShearMeasured,
-    TensileMeasured,
-};
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 use std::path::{Path, PathBuf};
@@ -113,49 +106,6 @@ fn replica_centres(module: &Module, shape: &Shape, n: usize) -> Vec<DVec3> {
         .collect()
 }
 
-/// A sampled curve of one replica: named columns of numbers, and what to plot.
-#[derive(Clone, Debug)]
-pub struct Curve {
-    /// Column names; the suffix gives the SI unit (`_pa`, `_s`, `_m`; strains by name).
-    pub columns: Vec<String>,
-    /// Rows of values, one per sample.
-    pub rows: Vec<Vec<f64>>,
-    /// Plot title.
-    pub title: String,
-    /// Plot axis quantities (the units follow from the first series' columns).
-    pub axes: (String, String),
-    /// Plotted series: name, x column, y column.
-    pub series: Vec<(String, usize, usize)>,
-}
-
-impl Curve {
-    /// The curve's plot.
-    pub fn plot(&self) -> Plot {
-        let unit = |c: usize| Unit::of_column(&self.columns[c]);
-        let (x_unit, y_unit) = self
-            .series
-            .first()
-            .map_or((Unit::Number, Unit::Number), |s| (unit(s.1), unit(s.2)));
-        let mut plot = Plot::new(
-            &self.title,
-            Axis::new(&self.axes.0, x_unit),
-            Axis::new(&self.axes.1, y_unit),
-        );
-        for (name, x, y) in &self.series {
-            let points = self.rows.iter().map(|r| (r[*x], r[*y])).collect();
-            plot = plot.with(Series::line(name, points));
-        }
-        plot
-    }
-
-    /// Write the curve as CSV and its plot as SVG.
-    pub fn write(&self, csv: &Path, svg: &Path) -> std::io::Result<()> {
-        let header: Vec<&str> = self.columns.iter().map(String::as_str).collect();
-        write_csv(csv, &header, &self.rows)?;
-        self.plot().write_svg(svg)
-    }
-}
-
 /// What one replica produced.
 #[derive(Clone, Debug)]
 pub struct Replica {
@@ -172,27 +122,6 @@ pub struct Replica {
     /// Time step, s.
     pub time_step: f64,
 }
-
-/// The [`Loading`] of a tensile or shear file section `$t` (`TensileConfig` and
-/// `ShearConfig` carry the same loading keys, kept flat in the file; `serde(flatten)` does not
-/// combine with `deny_unknown_fields`, so they stay two structs).
-macro_rules! loading_of {
-    ($t:expr, $frames:expr, $later:expr) => {
-        Loading {
-            later: $later,
-            velocity: DVec3::from($t.velocity_m_per_s),
-            ramp_time: $t.ramp_s,
-            sample_every: $t.sample_every,
-            max_steps: $t.max_steps,
-            stop_fraction: $t.stop_fraction,
-            max_strain: $t.max_strain,
-            frames: $frames,
-        }
-    };
-}
-
-/// Gravity of the drop test, m/s² (downwards along z).
-pub const DROP_GRAVITY: f64 = 9.81;
 
 /// The engine's bond and contact laws from the file's tables.
 fn interaction_laws(cfg: &ExperimentFile) -> (BondParams, ContactParams) {
@@ -239,35 +168,29 @@ fn run_replica(
     pool: &Arc<rayon::ThreadPool>,
     frames_dir: Option<PathBuf>,
 ) -> Result<Replica, String> {
+    let test = cfg.experiment.test();
     let particles =
         Particles::from_spheres(&body.positions, &body.radii, cfg.material.density_kg_per_m3);
     let (bond, contact) = interaction_laws(cfg);
     let bonds =
         pool.install(|| Bonds::within_search_radius(&particles, &bond, cfg.bond.search_radius));
-    // The drop test is the only one under gravity and with a floor.
-    let drop = matches!(cfg.experiment, Experiment::Drop(_));
+    let surroundings = test.surroundings();
     let params = SimParams {
         bond,
         contact: Some(contact),
-        gravity: if drop {
-            DVec3::new(0.0, 0.0, -DROP_GRAVITY)
-        } else {
-            DVec3::ZERO
-        },
+        gravity: DVec3::new(0.0, 0.0, -surroundings.gravity),
         local_damping: cfg.engine.local_damping,
         mass_scale: cfg.engine.mass_scale,
         safety_factor: cfg.engine.safety_factor,
         ..SimParams::default()
     };
-    // The drop and oblique impact tests have a floor.
-    let floor = drop || matches!(cfg.experiment, Experiment::Oblique(_));
-    let walls = if floor {
+    let walls = if surroundings.floor {
         vec![Wall::fixed(DVec3::ZERO, DVec3::Z)]
     } else {
         vec![]
     };
     let (n_particles, n_bonds) = (particles.len(), bonds.len());
-    let make_sim = || {
+    let fresh = || {
         Simulation::new(
             particles.clone(),
             bonds.clone(),
@@ -276,7 +199,8 @@ fn run_replica(
         )
         .with_pool(pool.clone())
     };
-    let mut sim = make_sim();
+    let sim = fresh();
+    let time_step = sim.dt();
     let frames =
         frames_dir
             .filter(|_| cfg.output.vtk_every > 0)
@@ -284,236 +208,30 @@ fn run_replica(
                 dir,
                 every: cfg.output.vtk_every,
             });
-    // Experiments step one at a time; running them inside the pool keeps each step from
-    // waking the pool's threads anew.
-    // The impact tests may refine the step of a lone sphere (its floor contact).
-    let mut time_step = sim.dt();
-    let (measured, steps, curve) = match &cfg.experiment {
-        Experiment::Drop(d) => {
-            let spec = DropSpec {
-                gravity: DROP_GRAVITY,
-                bounces: d.bounces,
-                skip_flight: d.skip_flight,
-                until_s: d.until_s,
-                ..DropSpec::default()
-            };
-            let r = if d.heights_mm.is_empty() {
-                let spec = DropSpec { frames, ..spec };
-                pool.install(|| run_drop(&mut sim, d.height_mm * 1e-3, &spec))
-            } else {
-                // One fresh body per height, side by side; ParaView frames would mix them.
-                pool.install(|| {
-                    d.heights_mm
-                        .par_iter()
-                        .map(|&h| run_drop(&mut make_sim(), h * 1e-3, &spec))
-                        .collect::<Result<Vec<_>, _>>()
-                })
-                .map(DropResult::joined)
-            }
-            .map_err(|e| e.to_string())?;
-            time_step = r.time_step_s;
-            let curve = Curve {
-                columns: vec!["time_s".into(), "height_m".into()],
-                rows: r.curve.iter().map(|(t, h)| vec![*t, *h]).collect(),
-                title: "Drop test: height of the lowest point".into(),
-                axes: ("time".into(), "height of the lowest point".into()),
-                series: vec![("height".into(), 0, 1)],
-            };
-            let m = Measured::Drop(DropMeasured {
-                apex_heights_m: r.apex_heights_m,
-                restitution: r.restitution,
-                impact_speeds_m_per_s: r.impact_speeds_m_per_s,
-                rebound_speeds_m_per_s: r.rebound_speeds_m_per_s,
-                ringing_below_limit: r
-                    .ringing_energy_share
-                    .iter()
-                    .all(|&s| s < crate::experiment::drop::RINGING_SHARE_LIMIT),
-                ringing_energy_share: r.ringing_energy_share,
-                drop_height_m: r.drop_height_m,
-                skipped_flight_s: r.skipped_s,
-            });
-            (m, r.steps, curve)
-        }
-        Experiment::Oblique(o) => {
-            // One fresh body per angle, the angles side by side on the worker's threads.
-            let impacts = pool
-                .install(|| {
-                    o.angles_deg
-                        .par_iter()
-                        .map(|&angle: &f64| {
-                            let spec = ObliqueSpec {
-                                max_steps: o.max_steps,
-                                ..ObliqueSpec::new(o.speed_m_per_s, angle)
-                            };
-                            run_oblique(&mut make_sim(), &spec)
-                        })
-                        .collect::<Result<Vec<_>, _>>()
-                })
-                .map_err(|e| e.to_string())?;
-            let steps = impacts.iter().map(|r| r.steps).sum();
-            time_step = impacts.first().map_or(time_step, |r| r.time_step_s);
-            let curve = Curve {
-                columns: [
-                    "angle_deg",
-                    "normal_restitution",
-                    "tangential_restitution",
-                    "rebound_angle_deg",
-                    "spin_rad_per_s",
-                ]
-                .map(String::from)
-                .to_vec(),
-                rows: impacts
-                    .iter()
-                    .map(|r| {
-                        vec![
-                            r.angle_deg,
-                            r.normal_restitution,
-                            r.tangential_restitution,
-                            r.rebound_angle_deg,
-                            r.spin_rad_per_s,
-                        ]
-                    })
-                    .collect(),
-                title: "Oblique impact".into(),
-                axes: ("impact angle from the normal".into(), "restitution".into()),
-                series: vec![("tangential".into(), 0, 2), ("normal".into(), 0, 1)],
-            };
-            let column = |f: fn(&ObliqueResult) -> f64| impacts.iter().map(f).collect();
-            let m = Measured::Oblique(ObliqueMeasured {
-                speed_m_per_s: o.speed_m_per_s,
-                angles_deg: column(|r| r.angle_deg),
-                normal_restitution: column(|r| r.normal_restitution),
-                tangential_restitution: column(|r| r.tangential_restitution),
-                rebound_angle_deg: column(|r| r.rebound_angle_deg),
-                spin_rad_per_s: column(|r| r.spin_rad_per_s),
-                contact_time_s: column(|r| r.contact_time_s),
-            });
-            (m, steps, curve)
-        }
-        Experiment::Shear(t) => {
-            let (area, _, _) = shape.gauge().expect("a block");
-            let spec = ShearSpec {
-                clamp_length: t.clamp_length_mm * 1e-3,
-                area,
-                modulus_window: (0.1, 1.0),
-                loading: loading_of!(t, frames, None),
-            };
-            let r = pool
-                .install(|| run_shear(&mut sim, &spec))
-                .map_err(|e| e.to_string())?;
-            let curve = Curve {
-                columns: [
-                    "time_s",
-                    "clamp_displacement_m",
-                    "clamp_strain",
-                    "shear_strain",
-                    "shear_stress_pa",
-                    "broken_bonds",
-                ]
-                .map(String::from)
-                .to_vec(),
-                rows: r
-                    .curve
-                    .iter()
-                    .map(|s| {
-                        vec![
-                            s.time_s,
-                            s.clamp_displacement_m,
-                            s.clamp_strain,
-                            s.strain,
-                            s.stress_pa,
-                            s.broken_bonds as f64,
-                        ]
-                    })
-                    .collect(),
-                title: "Shear test".into(),
-                axes: ("shear strain".into(), "shear stress".into()),
-                series: vec![("layers".into(), 3, 4), ("clamp path".into(), 2, 4)],
-            };
-            let m = Measured::Shear(ShearMeasured {
-                properties: r.properties,
-                fractured: r.fractured,
-            });
-            (m, r.steps, curve)
-        }
-        Experiment::Tensile(t) => {
-            let (area, gauge_default, parallel_half) = shape.gauge().expect("checked");
-            let clamp = t.clamp_length_mm * 1e-3;
-            let sensors = sensor_heights(parallel_half, free_half_length(body, clamp));
-            let spec = TensileSpec {
-                clamp_length: clamp,
-                gauge_length: t.gauge_length_mm.map_or(gauge_default, |g| g * 1e-3),
-                area,
-                sensors: sensors.clone(),
-                modulus_window: MODULUS_WINDOW,
-                loading: loading_of!(
-                    t,
-                    frames,
-                    t.fast_after_clamp_strain
-                        .zip(t.fast_velocity_m_per_s)
-                        .map(|(e, v)| (e, DVec3::from(v)))
-                ),
-            };
-            let r = pool
-                .install(|| run_tensile(&mut sim, &spec))
-                .map_err(|e| e.to_string())?;
-            let mut columns: Vec<String> = [
-                "time_s",
-                "clamp_displacement_m",
-                "clamp_strain",
-                "strain",
-                "lateral_strain",
-                "stress_pa",
-                "broken_bonds",
-            ]
-            .map(String::from)
-            .to_vec();
-            columns.extend(sensors.iter().map(|z| format!("force_n_at_z_{z:.4}")));
-            let rows: Vec<Vec<f64>> = r
-                .curve
-                .iter()
-                .map(|s| {
-                    let mut row = vec![
-                        s.time_s,
-                        s.clamp_displacement_m,
-                        s.clamp_strain,
-                        s.strain,
-                        s.lateral_strain,
-                        s.stress_pa,
-                        s.broken_bonds as f64,
-                    ];
-                    row.extend(&s.forces_n);
-                    row
-                })
-                .collect();
-            let curve = Curve {
-                columns,
-                rows,
-                title: "Tensile test".into(),
-                axes: ("strain".into(), "engineering stress".into()),
-                series: vec![("extensometer".into(), 3, 5), ("clamp path".into(), 2, 5)],
-            };
-            let m = Measured::Tensile(TensileMeasured {
-                properties: r.properties,
-                fractured: r.fractured,
-                sensor_positions_m: sensors,
-            });
-            (m, r.steps, curve)
-        }
-    };
+    // Tests step one at a time; running them inside the pool keeps each step from waking
+    // the pool's threads anew.
+    let outcome = test.run(Bench {
+        sim,
+        fresh: &fresh,
+        pool,
+        body,
+        shape,
+        frames,
+    })?;
     Ok(Replica {
-        measured,
-        curve,
-        steps,
+        measured: outcome.measured,
+        curve: outcome.curve,
+        steps: outcome.steps,
         particles: n_particles,
         bonds: n_bonds,
-        time_step,
+        // The impact tests may refine the step of a lone sphere (its floor contact).
+        time_step: outcome.time_step.unwrap_or(time_step),
     })
 }
 
 /// The summary entry of one property key over every replica's JSON: the mean and (sample)
 /// standard deviation of numbers, element by element for arrays, by the rule of
-/// [`measured::over_replicas`]; None for flags and nulls.
+/// [`over_replicas`]; None for flags and nulls.
 fn mean_and_spread(
     replicas: &[serde_json::Value],
     key: &str,
@@ -527,7 +245,7 @@ fn mean_and_spread(
         .map(|v| v.as_f64())
         .collect::<Option<Vec<f64>>>()
     {
-        let (m, s) = measured::mean_and_std(&xs);
+        let (m, s) = mean_and_std(&xs);
         return Some((json!(m), json!(s)));
     }
     let arrays: Vec<Vec<f64>> = values
@@ -543,76 +261,6 @@ fn mean_and_spread(
         return Some((json!(m), json!(s)));
     }
     None
-}
-
-/// Half the free length between the clamp zones of a body whose axis is z (centred at
-/// z = 0), less the largest radius, m: the reach of the part that neither clamp holds (see
-/// `clamp_ends`), with room for a force plane to cut free spheres only.
-fn free_half_length(body: &Module, clamp: f64) -> f64 {
-    let (low, high) = body
-        .positions
-        .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
-            (lo.min(p.z), hi.max(p.z))
-        });
-    let r_max = body.radii.iter().cloned().fold(0.0, f64::max);
-    high.min(-low) - clamp - r_max
-}
-
-/// A clamp-driven test needs a free length between its clamp zones, and a tensile test's
-/// extensometer marks must lie in it: otherwise a gauge layer is empty or held by a clamp.
-fn check_clamps(
-    cfg: &ExperimentFile,
-    file: &Path,
-    shape: &Shape,
-    bodies: &[Module],
-) -> Result<(), RunError> {
-    let (clamp_mm, gauge_mm, key) = match &cfg.experiment {
-        Experiment::Tensile(t) => (t.clamp_length_mm, t.gauge_length_mm, "tensile"),
-        Experiment::Shear(t) => (t.clamp_length_mm, None, "shear"),
-        Experiment::Drop(_) | Experiment::Oblique(_) => return Ok(()),
-    };
-    let free = bodies
-        .iter()
-        .map(|b| free_half_length(b, clamp_mm * 1e-3))
-        .fold(f64::INFINITY, f64::min);
-    let length_mm = 2e3 * shape.half_extents().z;
-    if free <= 0.0 {
-        return Err(bad(
-            file,
-            &format!("{key}.clamp_length_mm"),
-            format!(
-                "two clamp zones of {clamp_mm} mm leave no free length on a {length_mm:.3} mm specimen"
-            ),
-        ));
-    }
-    if let Experiment::Tensile(_) = cfg.experiment {
-        let gauge = gauge_mm.map_or_else(|| shape.gauge().map_or(0.0, |g| g.1), |g| g * 1e-3);
-        if 0.5 * gauge > free {
-            let field = if gauge_mm.is_some() {
-                "tensile.gauge_length_mm"
-            } else {
-                "tensile.clamp_length_mm"
-            };
-            return Err(bad(
-                file,
-                field,
-                format!(
-                    "the extensometer's marks ({:.3} mm apart) reach into the clamp zones: \
-                     the free length is {:.3} mm",
-                    gauge * 1e3,
-                    2e3 * free
-                ),
-            ));
-        }
-    }
-    Ok(())
-}
-
-/// The element-wise mean of one series over replicas' measurements.
-fn mean_series<T>(replicas: Vec<&T>, series: impl Fn(&T) -> &[f64]) -> Vec<f64> {
-    let all: Vec<&[f64]> = replicas.into_iter().map(series).collect();
-    series_over_replicas(&all).0
 }
 
 /// An experiment ready to run: its validated file, the shape, and the cut bodies of every
@@ -643,31 +291,8 @@ pub fn prepare(
         return single_sphere(cfg, file, start);
     }
     let (module, shape) = pool.install(|| module_and_shape(&cfg, file))?;
-    let kind = cfg.kind();
-    if kind == ExperimentKind::Oblique && shape.name() != "sphere" {
-        return Err(bad(
-            file,
-            "specimen.shape",
-            format!("an oblique impact needs a sphere, not {}", shape.name()),
-        ));
-    }
-    if kind == ExperimentKind::Shear && shape.name() != "shear-block" {
-        return Err(bad(
-            file,
-            "specimen.shape",
-            format!("a shear test needs a shear-block, not {}", shape.name()),
-        ));
-    }
-    if kind == ExperimentKind::Tensile && shape.gauge().is_none() {
-        return Err(bad(
-            file,
-            "specimen.shape",
-            format!(
-                "a tensile test needs a bar (din50125-b, iso527-*, shear-block), not {}",
-                shape.name()
-            ),
-        ));
-    }
+    let in_file = |e: FieldError| RunError::Config(e.in_file(file, ""));
+    cfg.experiment.test().check_shape(&shape).map_err(in_file)?;
     // Cut every replica first: a shape that does not fit is bad input, found before any run.
     let replicas = cfg.specimen.replicas;
     let mut bodies = Vec::with_capacity(replicas);
@@ -685,8 +310,10 @@ pub fn prepare(
         })?;
         bodies.push(body);
     }
-    check_clamps(&cfg, file, &shape, &bodies)?;
-    check_drop_heights(&cfg, file, &bodies)?;
+    cfg.experiment
+        .test()
+        .check_bodies(&shape, &bodies)
+        .map_err(in_file)?;
     Ok(Prepared {
         cfg,
         file: file.to_path_buf(),
@@ -698,43 +325,6 @@ pub fn prepare(
 
 /// `specimen.particles = 1`: the specimen is one sphere of the shape's radius (the classic
 /// case of impact theory), nothing packed or cut.
-/// The lowest drop height, in mean sphere radii of the body. Below it the body barely leaves
-/// the floor: a drop from next to nothing (1e-300 mm passed before) sits in its contact and
-/// never bounces, and ran towards the step cap for minutes. At this height the first flight
-/// clears the gap at which a skipped flight lands (0.05 r̄) twice over.
-pub const MIN_DROP_HEIGHT_RADII: f64 = 0.1;
-
-/// Refuse drop heights below [`MIN_DROP_HEIGHT_RADII`] of the bodies' mean radius.
-fn check_drop_heights(
-    cfg: &ExperimentFile,
-    file: &Path,
-    bodies: &[Module],
-) -> Result<(), RunError> {
-    let Experiment::Drop(d) = &cfg.experiment else {
-        return Ok(());
-    };
-    let Some(body) = bodies.first().filter(|b| !b.radii.is_empty()) else {
-        return Ok(());
-    };
-    let mean_radius_mm = body.mean_radius() * 1e3;
-    let lowest_mm = MIN_DROP_HEIGHT_RADII * mean_radius_mm;
-    let (field, heights) = if d.heights_mm.is_empty() {
-        ("drop.height_mm", std::slice::from_ref(&d.height_mm))
-    } else {
-        ("drop.heights_mm", &d.heights_mm[..])
-    };
-    if let Some(h) = heights.iter().find(|h| **h < lowest_mm) {
-        return Err(bad(
-            file,
-            field,
-            format!(
-                "{h:e} mm is below the lowest drop height, {MIN_DROP_HEIGHT_RADII} mean sphere radii ({lowest_mm:.3e} mm): the body would not leave the floor"
-            ),
-        ));
-    }
-    Ok(())
-}
-
 fn single_sphere(cfg: ExperimentFile, file: &Path, start: Instant) -> Result<Prepared, RunError> {
     let dims: Vec<(String, f64)> = cfg
         .specimen
@@ -761,7 +351,10 @@ fn single_sphere(cfg: ExperimentFile, file: &Path, start: Instant) -> Result<Pre
         serde_json::json!({ "single_sphere": { "radius_m": radius } }),
     );
     let bodies = vec![one; cfg.specimen.replicas];
-    check_drop_heights(&cfg, file, &bodies)?;
+    let test = cfg.experiment.test();
+    let in_file = |e: FieldError| RunError::Config(e.in_file(file, ""));
+    test.check_shape(&shape).map_err(in_file)?;
+    test.check_bodies(&shape, &bodies).map_err(in_file)?;
     Ok(Prepared {
         cfg,
         file: file.to_path_buf(),
@@ -794,41 +387,6 @@ impl Evaluation {
             .map(|r| r.measured.get(property))
             .collect();
         over_replicas(&values)
-    }
-
-    /// The drop tests' measurements, one per replica.
-    pub fn drops(&self) -> Vec<&DropMeasured> {
-        self.each(|m| match m {
-            Measured::Drop(d) => Some(d),
-            _ => None,
-        })
-    }
-
-    /// The element-wise mean over replicas of a series every drop replica measured.
-    pub fn drop_series(&self, series: impl Fn(&DropMeasured) -> &[f64]) -> Vec<f64> {
-        mean_series(self.drops(), series)
-    }
-
-    /// The oblique-impact measurement of every replica.
-    pub fn obliques(&self) -> Vec<&ObliqueMeasured> {
-        self.each(|m| match m {
-            Measured::Oblique(o) => Some(o),
-            _ => None,
-        })
-    }
-
-    /// The element-wise mean over replicas of a series every oblique-impact replica
-    /// measured.
-    pub fn oblique_series(&self, series: impl Fn(&ObliqueMeasured) -> &[f64]) -> Vec<f64> {
-        mean_series(self.obliques(), series)
-    }
-
-    /// What `pick` takes from every replica's measurement.
-    fn each<'a, T>(&'a self, pick: impl Fn(&'a Measured) -> Option<&'a T>) -> Vec<&'a T> {
-        self.replicas
-            .iter()
-            .filter_map(|r| pick(&r.measured))
-            .collect()
     }
 
     /// Spheres, bonds and time step of the first replica, and the steps of all.

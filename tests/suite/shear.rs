@@ -2,8 +2,8 @@
 
 use crate::util::{bonded, rel};
 use demcal::dem::BondParams;
+use demcal::experiment::clamps::Loading;
 use demcal::experiment::shear::{run_shear, ShearSpec};
-use demcal::experiment::tensile::Loading;
 use demcal::specimen::lattice::{lattice_positions, LatticeKind};
 use glam::DVec3;
 use std::f64::consts::PI;

@@ -2,8 +2,9 @@
 
 use crate::util::{bonded, rel};
 use demcal::dem::BondParams;
+use demcal::experiment::clamps::Loading;
 use demcal::experiment::sensors::ForcePlane;
-use demcal::experiment::tensile::{run_tensile, Loading, TensileSpec};
+use demcal::experiment::tensile::{run_tensile, TensileSpec};
 use demcal::specimen::lattice::{lattice_positions, LatticeKind};
 use demcal::specimen::packing::{pack, PackSpec};
 use glam::DVec3;

@@ -5,7 +5,8 @@
 
 use crate::util::{bonded, rel};
 use demcal::dem::{BondParams, BondPlasticity};
-use demcal::experiment::tensile::{run_tensile, Loading, TensileSpec};
+use demcal::experiment::clamps::Loading;
+use demcal::experiment::tensile::{run_tensile, TensileSpec};
 use demcal::specimen::packing::{pack, PackSpec};
 use demcal::util::Rng;
 use glam::DVec3;

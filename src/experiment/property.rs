@@ -1,89 +1,8 @@
-//! What a run measured, typed: each experiment's properties per replica, the scalar
-//! [`Property`] names that a target or a report can ask for, and the rule by which replicas
-//! are averaged. JSON is made from these only where results leave the program
-//! (`summary.json`, the trial store).
+//! The scalar properties that experiments measure, named as in `summary.json`, and the rule by
+//! which replicas are averaged.
 
-use super::file::ExperimentKind;
-use crate::experiment::properties::TensileProperties;
-use crate::experiment::shear::ShearProperties;
+use super::ExperimentKind;
 use serde::{Deserialize, Serialize};
-
-/// What one replica of a tensile test measured.
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct TensileMeasured {
-    /// The properties of its curve.
-    #[serde(flatten)]
-    pub properties: TensileProperties,
-    /// Whether it ended by fracture.
-    pub fractured: bool,
-    /// Force-plane positions along the bar axis from the centre, m.
-    pub sensor_positions_m: Vec<f64>,
-}
-
-/// What one replica of a shear test measured.
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct ShearMeasured {
-    /// The properties of its curve.
-    #[serde(flatten)]
-    pub properties: ShearProperties,
-    /// Whether it ended by fracture.
-    pub fractured: bool,
-}
-
-/// What one replica of a drop test measured.
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct DropMeasured {
-    /// Apex height of the lowest point after each bounce, m.
-    pub apex_heights_m: Vec<f64>,
-    /// Restitution of each bounce: rebound over impact speed of the centre of mass.
-    pub restitution: Vec<f64>,
-    /// Impact speed of the centre of mass in each bounce, m/s.
-    pub impact_speeds_m_per_s: Vec<f64>,
-    /// Rebound speed of the centre of mass in each bounce, m/s.
-    pub rebound_speeds_m_per_s: Vec<f64>,
-    /// Share of the energy in internal ringing when each bounce's contact ended.
-    pub ringing_energy_share: Vec<f64>,
-    /// Whether every bounce's ringing share is below the limit for which its restitution
-    /// is the floor contact's (`experiment::drop::RINGING_SHARE_LIMIT`).
-    pub ringing_below_limit: bool,
-    /// Drop height of the lowest point, m.
-    pub drop_height_m: f64,
-    /// Simulated time covered analytically, s.
-    pub skipped_flight_s: f64,
-}
-
-/// What one replica of an oblique impact test measured, angle by angle.
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct ObliqueMeasured {
-    /// Impact speed, m/s.
-    pub speed_m_per_s: f64,
-    /// Impact angles from the normal, degrees.
-    pub angles_deg: Vec<f64>,
-    /// Normal restitution of the centre of mass at each angle.
-    pub normal_restitution: Vec<f64>,
-    /// Tangential restitution of the centre of mass at each angle.
-    pub tangential_restitution: Vec<f64>,
-    /// Rebound angle from the normal at each angle, degrees.
-    pub rebound_angle_deg: Vec<f64>,
-    /// Spin after impact at each angle, rad/s (positive: rolling forward).
-    pub spin_rad_per_s: Vec<f64>,
-    /// Contact time at each angle, s.
-    pub contact_time_s: Vec<f64>,
-}
-
-/// What one replica measured (its JSON form is the replica's entry in `summary.json`).
-#[derive(Clone, Debug, PartialEq, Serialize)]
-#[serde(untagged)]
-pub enum Measured {
-    /// A tensile test.
-    Tensile(TensileMeasured),
-    /// A drop test.
-    Drop(DropMeasured),
-    /// A shear test.
-    Shear(ShearMeasured),
-    /// Oblique impacts.
-    Oblique(ObliqueMeasured),
-}
 
 /// A scalar property that an experiment measures, named by its key in `summary.json`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
@@ -228,57 +147,6 @@ impl TryFrom<String> for Property {
 
     fn try_from(name: String) -> Result<Self, String> {
         Self::from_name(&name).ok_or_else(|| format!("unknown property '{name}'"))
-    }
-}
-
-impl Measured {
-    /// Which experiment measured it.
-    pub fn kind(&self) -> ExperimentKind {
-        match self {
-            Measured::Tensile(_) => ExperimentKind::Tensile,
-            Measured::Drop(_) => ExperimentKind::Drop,
-            Measured::Shear(_) => ExperimentKind::Shear,
-            Measured::Oblique(_) => ExperimentKind::Oblique,
-        }
-    }
-
-    /// The value of a scalar property, when this experiment measured a finite one.
-    pub fn get(&self, property: Property) -> Option<f64> {
-        use Property::*;
-        let v = match self {
-            Measured::Tensile(t) => {
-                let p = &t.properties;
-                match property {
-                    YoungsModulus => Some(p.youngs_modulus_pa),
-                    YoungsModulusClamp => Some(p.youngs_modulus_clamp_pa),
-                    PoissonRatio => Some(p.poisson_ratio),
-                    InitialModulus => Some(p.initial_modulus_pa),
-                    InitialPoissonRatio => Some(p.initial_poisson_ratio),
-                    TensileStrength => Some(p.tensile_strength_pa),
-                    StrainAtPeak => Some(p.strain_at_peak),
-                    StrainAtBreak => p.strain_at_break,
-                    Rp02 => p.rp02_pa,
-                    UpperYield => p.upper_yield_pa,
-                    LowerYield => p.lower_yield_pa,
-                    UniformElongation => Some(p.uniform_elongation),
-                    ReductionOfArea => p.reduction_of_area,
-                    SensorDisagreement => Some(p.sensor_disagreement),
-                    _ => None,
-                }
-            }
-            Measured::Shear(s) => {
-                let p = &s.properties;
-                match property {
-                    ShearModulus => Some(p.shear_modulus_pa),
-                    ShearModulusClamp => Some(p.shear_modulus_clamp_pa),
-                    ShearStrength => Some(p.shear_strength_pa),
-                    ShearStrainAtPeak => Some(p.strain_at_peak),
-                    _ => None,
-                }
-            }
-            Measured::Drop(_) | Measured::Oblique(_) => None,
-        };
-        v.filter(|v| v.is_finite())
     }
 }
 

@@ -2,6 +2,8 @@
 //! reductions whose result does not depend on the number of threads, Morton ordering, and
 //! the memory check that refuses sizes the machine cannot hold.
 
+pub mod check;
+
 use glam::DVec3;
 use rayon::prelude::*;
 

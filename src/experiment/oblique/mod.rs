@@ -8,8 +8,12 @@
 //! The impact lies in the x–z plane: the body moves along +x and −z; the floor is z = 0
 //! (wall 0 of the simulation). Spin is positive in the sense of rolling along +x (+y).
 
-use super::drop::{lowest_gap, resolve_lone_contact};
+pub mod fit;
+mod settings;
+pub use settings::*;
+
 use crate::dem::{Diverged, Simulation};
+use crate::experiment::floor::{lowest_gap, resolve_lone_contact};
 use glam::DVec3;
 use serde::Serialize;
 

@@ -5,10 +5,14 @@
 //! the clamp path. Shear modulus G by regression on the rising branch, shear strength as the
 //! peak shear stress.
 
-use super::properties::{peak_index, window_slope};
-use super::sensors::ForcePlane;
-use super::tensile::{clamp_ends, clamp_probe, drive, layer_pair, Loading, Reading};
+pub mod fit;
+mod settings;
+pub use settings::*;
+
 use crate::dem::{Diverged, Simulation};
+use crate::experiment::clamps::{clamp_ends, clamp_probe, drive, layer_pair, Loading, Reading};
+use crate::experiment::properties::{peak_index, window_slope};
+use crate::experiment::sensors::ForcePlane;
 use serde::Serialize;
 
 /// Settings of a shear test. The block spans z, centred at z = 0.

@@ -6,7 +6,7 @@ use crate::experiment::properties::{
     at_first_crossing, initial_transient, peak_index, rp02, window_slope, yield_point,
     MODULUS_WINDOW,
 };
-use crate::run::check::FieldError;
+use crate::util::check::FieldError;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -144,13 +144,13 @@ impl SpecimenCurves {
                 format!("give 1 to 100 files, got {}", self.files.len()),
             ));
         }
-        crate::run::check::within(
+        crate::util::check::within(
             &format!("{f}.columns.load_unit_n"),
             self.columns.load_unit_n,
             1e-9,
             1e9,
         )?;
-        crate::run::check::within(&format!("{f}.tolerance"), self.tolerance, 1e-6, 10.0)?;
+        crate::util::check::within(&format!("{f}.tolerance"), self.tolerance, 1e-6, 10.0)?;
         if !(self.weight >= 0.0 && self.weight.is_finite()) {
             return Err(FieldError::new(
                 format!("{f}.weight"),
@@ -307,39 +307,51 @@ impl Specimen {
 /// dimensions in the first data row.
 fn read_specimen(path: &Path, file: &str, c: &SpecimenColumns) -> Result<Specimen, String> {
     let text = crate::util::read_text_file(path).map_err(|e| format!("{file}: {e}"))?;
-    let mut lines = text.lines().filter(|l| !l.trim().is_empty());
-    let header: Vec<&str> = lines
-        .next()
-        .ok_or_else(|| format!("{file}: empty"))?
-        .split(',')
-        .map(str::trim)
+    let mut reader = csv::ReaderBuilder::new()
+        .trim(csv::Trim::All)
+        .flexible(true)
+        .from_reader(text.as_bytes());
+    let header: Vec<String> = reader
+        .headers()
+        .map_err(|e| format!("{file}: {e}"))?
+        .iter()
+        .map(String::from)
         .collect();
+    if header.iter().all(|h| h.is_empty()) {
+        return Err(format!("{file}: empty"));
+    }
     let column = |name: &str| {
         header
             .iter()
-            .position(|h| *h == name)
+            .position(|h| h == name)
             .ok_or_else(|| format!("{file}: no column '{name}'"))
     };
     let (strain_col, load_col) = (column(&c.strain)?, column(&c.load)?);
     let (d0_col, l0_col) = (column(&c.diameter_mm)?, column(&c.gauge_length_mm)?);
     let lu_col = c.final_length_mm.as_deref().map(column).transpose()?;
     let du_col = c.final_diameter_mm.as_deref().map(column).transpose()?;
-    let mut rows: Vec<Vec<&str>> = Vec::new();
-    for line in lines {
+    // Each data row with the line it stands on, for messages; blank rows are skipped.
+    let mut rows: Vec<(u64, csv::StringRecord)> = Vec::new();
+    for record in reader.records() {
+        let record = record.map_err(|e| format!("{file}: {e}"))?;
+        if record.iter().all(str::is_empty) {
+            continue;
+        }
         if rows.len() >= MAX_ROWS {
             return Err(format!("{file}: more than {MAX_ROWS} rows"));
         }
-        rows.push(line.split(',').map(str::trim).collect());
+        let line = record.position().map_or(0, |p| p.line());
+        rows.push((line, record));
     }
     let number = |row: usize, col: usize| -> Result<f64, String> {
-        let cell = rows[row].get(col).copied().unwrap_or("");
+        let (line, record) = &rows[row];
+        let cell = record.get(col).unwrap_or("");
         cell.parse::<f64>()
             .ok()
             .filter(|v| v.is_finite() && v.abs() < 1e12)
             .ok_or_else(|| {
                 format!(
-                    "{file}: row {}, column '{}': not a finite number: '{cell}'",
-                    row + 2,
+                    "{file}: row {line}, column '{}': not a finite number: '{cell}'",
                     header[col]
                 )
             })

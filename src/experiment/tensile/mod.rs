@@ -9,11 +9,17 @@
 //! elongation after fracture A is A_t less its elastic part (stress at fracture / E), and
 //! either is valid only when the fracture lies between the extensometer's marks.
 
-use super::properties::{
+pub mod fit;
+mod settings;
+pub mod specimens;
+pub use settings::*;
+
+use crate::dem::{Diverged, Simulation};
+use crate::experiment::clamps::{clamp_ends, clamp_probe, drive, layer_pair, Loading, Reading};
+use crate::experiment::properties::{
     peak_index, rp02, window_slope, yield_point, TensileProperties, INITIAL_WINDOW,
 };
-use super::sensors::{DisplacementSensor, ForcePlane};
-use crate::dem::{Diverged, Simulation};
+use crate::experiment::sensors::{DisplacementSensor, ForcePlane};
 use glam::DVec3;
 use serde::Serialize;
 
@@ -71,152 +77,6 @@ pub struct TensileResult {
     pub fractured: bool,
     /// Reference height of the fracture from the specimen centre, m (None: no fracture).
     pub fracture_position_m: Option<f64>,
-}
-
-/// Group ids of the clamp zones (tensile and shear tests).
-pub(crate) const BOTTOM: u16 = 1;
-pub(crate) const TOP: u16 = 2;
-
-/// Make the spheres within `clamp_length` of the lowest and highest z the BOTTOM and TOP
-/// clamp groups; returns the z of every sphere and the free length between the clamps.
-pub(crate) fn clamp_ends(sim: &mut Simulation, clamp_length: f64) -> (Vec<f64>, f64) {
-    let z: Vec<f64> = sim.particles.position.iter().map(|p| p.z).collect();
-    let zmin = z.iter().cloned().fold(f64::INFINITY, f64::min);
-    let zmax = z.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
-    for (i, &zi) in z.iter().enumerate() {
-        if zi < zmin + clamp_length {
-            sim.set_group(i, BOTTOM);
-        } else if zi > zmax - clamp_length {
-            sim.set_group(i, TOP);
-        }
-    }
-    sim.recompute_time_step();
-    // Per-bond forces are needed only in the sampled steps.
-    sim.set_record_forces(false);
-    let free_length = (zmax - clamp_length) - (zmin + clamp_length);
-    (z, free_length)
-}
-
-/// Half-cosine ramp from 0 to 1 over `ramp_time`, s.
-pub(crate) fn ramp(t: f64, ramp_time: f64) -> f64 {
-    if ramp_time > 0.0 && t < ramp_time {
-        0.5 * (1.0 - (std::f64::consts::PI * t / ramp_time).cos())
-    } else {
-        1.0
-    }
-}
-
-/// Two layers of free particles (one mean radius thick) at `z = ∓offset` and the distance
-/// between their mean reference heights, m: the gauge of an extensometer or a shear-strain
-/// sensor. `z` holds the particles' heights relative to the specimen centre.
-pub(crate) fn layer_pair(
-    sim: &Simulation,
-    z: &[f64],
-    offset: f64,
-) -> (DisplacementSensor, DisplacementSensor, f64) {
-    let r_mean = sim.particles.mean_radius();
-    let band = |centre: f64| -> Vec<usize> {
-        (0..z.len())
-            .filter(|&i| (z[i] - centre).abs() < r_mean && sim.particles.group[i] == 0)
-            .collect()
-    };
-    let lower = DisplacementSensor::new(sim, band(-offset));
-    let upper = DisplacementSensor::new(sim, band(offset));
-    let mean_z = |s: &DisplacementSensor| {
-        s.reference.iter().map(|p| p.z).sum::<f64>() / s.reference.len().max(1) as f64
-    };
-    let span = mean_z(&upper) - mean_z(&lower);
-    (lower, upper, span)
-}
-
-/// A sensor on one particle of the moving clamp: the clamp path.
-pub(crate) fn clamp_probe(sim: &Simulation) -> DisplacementSensor {
-    let one = (0..sim.particles.len())
-        .filter(|&i| sim.particles.group[i] == TOP)
-        .take(1)
-        .collect();
-    DisplacementSensor::new(sim, one)
-}
-
-/// How a clamp-driven test (tensile or shear) moves its top clamp, samples and stops.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Loading {
-    /// Velocity of the top clamp after the ramp, m/s.
-    pub velocity: DVec3,
-    /// Duration of the half-cosine velocity ramp, s.
-    pub ramp_time: f64,
-    /// Record a sample every this many steps.
-    pub sample_every: u64,
-    /// Hard limit on steps.
-    pub max_steps: u64,
-    /// After the peak, stop when the test's load falls below this fraction of it (once a
-    /// bond has broken).
-    pub stop_fraction: f64,
-    /// Stop when the clamp-path strain exceeds this.
-    pub max_strain: f64,
-    /// ParaView frames, if wanted.
-    pub frames: Option<super::vtk::Frames>,
-    /// A second, faster pace for the plastic range (ISO 6892-1 method A allows a higher
-    /// strain rate there than in the elastic range): `(clamp strain, velocity m/s)`, reached
-    /// through a half-cosine ramp of `ramp_time` once the clamp path passes that strain.
-    pub later: Option<(f64, DVec3)>,
-}
-
-/// What one sample of a clamp-driven test reports to the loop.
-pub(crate) struct Reading {
-    /// The load the stop rule follows, N.
-    pub force: f64,
-    /// Clamp-path strain.
-    pub clamp_strain: f64,
-}
-
-/// Drive the top clamp through its ramp, step, and every `sample_every` steps call `sample`
-/// (with the bonds broken so far). Stops at fracture (the load fell below `stop_fraction` of
-/// its peak after a bond broke), at `max_strain` of the clamp path or after `max_steps`.
-/// Returns the steps run and whether it ended by fracture.
-pub(crate) fn drive(
-    sim: &mut Simulation,
-    loading: &Loading,
-    mut sample: impl FnMut(&mut Simulation, usize) -> Reading,
-) -> Result<(u64, bool), Diverged> {
-    let mut peak = 0.0f64;
-    let mut broken_total = 0usize;
-    let mut step = 0u64;
-    // When the clamp path passed the strain of the faster pace (None: not yet).
-    let mut faster_since: Option<f64> = None;
-    while step < loading.max_steps {
-        let mut velocity = loading.velocity * ramp(sim.time(), loading.ramp_time);
-        if let (Some(since), Some((_, fast))) = (faster_since, loading.later) {
-            let t = ramp(sim.time() - since, loading.ramp_time);
-            velocity = velocity * (1.0 - t) + fast * t;
-        }
-        sim.set_group_velocity(TOP, velocity);
-        if (step + 1) % loading.sample_every == 0
-            || loading.frames.as_ref().is_some_and(|f| f.due_next(step))
-        {
-            sim.record_next_step();
-        }
-        broken_total += sim.step()?.bonds_broken;
-        step += 1;
-        super::vtk::write_if_due(loading.frames.as_ref(), sim, step);
-        if step % loading.sample_every != 0 {
-            continue;
-        }
-        let reading = sample(sim, broken_total);
-        if let Some((switch, _)) = loading.later {
-            if faster_since.is_none() && reading.clamp_strain > switch {
-                faster_since = Some(sim.time());
-            }
-        }
-        peak = peak.max(reading.force);
-        if peak > 0.0 && reading.force < loading.stop_fraction * peak && broken_total > 0 {
-            return Ok((step, true));
-        }
-        if reading.clamp_strain > loading.max_strain {
-            break;
-        }
-    }
-    Ok((step, false))
 }
 
 /// Run a tensile test on `sim` (particles, bonds and laws already set up).

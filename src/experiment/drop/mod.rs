@@ -14,7 +14,12 @@
 //! down, the body is moved along its parabola analytically to just above the floor instead
 //! of being integrated for millions of steps.
 
+pub mod fit;
+mod settings;
+pub use settings::*;
+
 use crate::dem::{Diverged, Simulation};
+use crate::experiment::floor::{lowest_gap, resolve_lone_contact};
 use glam::DVec3;
 use serde::Serialize;
 
@@ -41,7 +46,7 @@ pub struct DropSpec {
     /// Stop once this much time has passed since the release, s (also before `bounces`).
     pub until_s: Option<f64>,
     /// ParaView frames (integrated steps only), if wanted.
-    pub frames: Option<super::vtk::Frames>,
+    pub frames: Option<crate::experiment::vtk::Frames>,
 }
 
 impl Default for DropSpec {
@@ -105,23 +110,6 @@ impl DropResult {
     }
 }
 
-/// Steps over the half period of a lone sphere's floor contact.
-const CONTACT_STEPS: f64 = 100.0;
-
-/// The stability bound leaves a lone sphere's floor contact about four steps; its
-/// restitution then depends on where in a step the contact begins. ω_max bounds that
-/// contact's frequency: shorten the step of a one-sphere simulation so that the contact's
-/// half period takes `CONTACT_STEPS`. (A bonded body's contact lasts thousands of steps
-/// already.)
-pub(crate) fn resolve_lone_contact(sim: &mut Simulation) {
-    if sim.particles.len() == 1 {
-        let resolved = std::f64::consts::PI / sim.time_step().omega_max / CONTACT_STEPS;
-        if resolved < sim.dt() {
-            sim.set_time_step(resolved);
-        }
-    }
-}
-
 /// Samples of the height on each skipped flight's parabola.
 const FLIGHT_SAMPLES: usize = 64;
 
@@ -164,16 +152,6 @@ fn internal_kinetic_energy(sim: &Simulation) -> f64 {
             0.5 * p.mass[i] * rel.length_squared() + 0.5 * p.inertia[i] * spin.length_squared()
         })
         .sum()
-}
-
-/// Lowest gap between a sphere and the floor z = 0, m.
-pub(crate) fn lowest_gap(sim: &Simulation) -> f64 {
-    sim.particles
-        .position
-        .iter()
-        .zip(&sim.particles.radius)
-        .map(|(x, r)| x.z - r)
-        .fold(f64::INFINITY, f64::min)
 }
 
 /// Run a drop test: `sim` holds the body (at rest, its lowest point `height` above the
@@ -289,7 +267,7 @@ pub fn run_drop(
         let v_before = v;
         sim.step()?;
         result.steps += 1;
-        super::vtk::write_if_due(spec.frames.as_ref(), sim, result.steps);
+        crate::experiment::vtk::write_if_due(spec.frames.as_ref(), sim, result.steps);
         let touching = sim.wall_load(0) != DVec3::ZERO;
         if touching && !in_contact && impact_speed.is_none() {
             impact_speed = Some(-v_before.z);
