@@ -443,28 +443,7 @@ fn assess(
             mark(k, &mut unidentified);
         }
     }
-    // For each residual: is it moved by a parameter inside its bounds, only by ones at a
-    // bound, or by none?
-    let reach = (0..jr.nrows())
-        .map(|i| {
-            // At a bound the logit is flat, so the Jacobian's column there is zero whether or
-            // not the parameter moves the quantity: such parameters are named as the only
-            // ones that could.
-            let moves = |k: usize| jr[(i, k)].abs() >= floor && !difference_failed[k];
-            if (0..p).any(|k| moves(k) && !at_bound[k]) {
-                Reach::Free
-            } else if at_bound.iter().any(|b| *b) {
-                Reach::OnlyAtBound(
-                    (0..p)
-                        .filter(|&k| at_bound[k])
-                        .map(|k| parameters[k].name.clone())
-                        .collect(),
-                )
-            } else {
-                Reach::Flat
-            }
-        })
-        .collect();
+    let reach = reach_of(&jr, floor, &names(parameters), difference_failed, at_bound);
     // Covariance in the optimiser's bounded space u: (JᵀJ)⁺ with the residuals in units of
     // their tolerance. Intervals u ± 1.96 σ_u mapped back stay inside the bounds; the
     // standard deviation is the linearised σ_u · dx/du. The pseudo-inverse gives a null
@@ -511,22 +490,7 @@ fn assess(
                 par.ci95 = Some([lo, hi]);
             }
         }
-        correlation = Some(
-            (0..p)
-                .map(|a| {
-                    (0..p)
-                        .map(|c| {
-                            let d = std[a] * std[c];
-                            if d > 0.0 {
-                                cov[(a, c)] / d
-                            } else {
-                                f64::NAN
-                            }
-                        })
-                        .collect()
-                })
-                .collect(),
-        );
+        correlation = Some(correlation_of(&cov, &std));
     }
     Assessment {
         correlation,
@@ -535,6 +499,65 @@ fn assess(
         unidentified,
         reach,
     }
+}
+
+/// The names of the parameters, in order.
+fn names(parameters: &[ParameterResult]) -> Vec<String> {
+    parameters.iter().map(|p| p.name.clone()).collect()
+}
+
+/// For each residual (a row of the relative Jacobian `jr`): is it moved by a parameter
+/// inside its bounds, only by ones at a bound, or by none? Columns below `floor` move
+/// nothing.
+fn reach_of(
+    jr: &DMatrix<f64>,
+    floor: f64,
+    names: &[String],
+    difference_failed: &[bool],
+    at_bound: &[bool],
+) -> Vec<Reach> {
+    // For each residual: is it moved by a parameter inside its bounds, only by ones at a
+    // bound, or by none?
+    (0..jr.nrows())
+        .map(|i| {
+            // At a bound the logit is flat, so the Jacobian's column there is zero whether or
+            // not the parameter moves the quantity: such parameters are named as the only
+            // ones that could.
+            let moves = |k: usize| jr[(i, k)].abs() >= floor && !difference_failed[k];
+            if (0..names.len()).any(|k| moves(k) && !at_bound[k]) {
+                Reach::Free
+            } else if at_bound.iter().any(|b| *b) {
+                Reach::OnlyAtBound(
+                    (0..names.len())
+                        .filter(|&k| at_bound[k])
+                        .map(|k| names[k].clone())
+                        .collect(),
+                )
+            } else {
+                Reach::Flat
+            }
+        })
+        .collect()
+}
+
+/// The correlation matrix of a covariance with these standard deviations (NaN where one
+/// of the pair has none).
+fn correlation_of(cov: &DMatrix<f64>, std: &[f64]) -> Vec<Vec<f64>> {
+    let p = std.len();
+    (0..p)
+        .map(|a| {
+            (0..p)
+                .map(|c| {
+                    let d = std[a] * std[c];
+                    if d > 0.0 {
+                        cov[(a, c)] / d
+                    } else {
+                        f64::NAN
+                    }
+                })
+                .collect()
+        })
+        .collect()
 }
 
 /// The quantities outside their tolerance, by the tolerance: the stored residual over its
@@ -568,6 +591,37 @@ fn missed_quantities(
         .collect()
 }
 
+/// The best trial's stored residuals, quantity by quantity.
+fn quantity_results(stored: &StoredResiduals) -> Vec<QuantityResult> {
+    stored
+        .names
+        .iter()
+        .enumerate()
+        .map(|(i, n)| QuantityResult {
+            name: n.clone(),
+            target: stored.target.get(i).copied().unwrap_or(f64::NAN),
+            simulated: stored.simulated.get(i).copied().unwrap_or(f64::NAN),
+            residual: stored.values[i],
+        })
+        .collect()
+}
+
+/// The parameters at the best trial `b`, with their starts; not assessed yet.
+fn parameter_results(objective: &Objective, space: &Space, b: &Seen) -> Vec<ParameterResult> {
+    let start = objective.start();
+    (0..space.len())
+        .map(|k| ParameterResult {
+            name: space.parameters[k].name.key().to_string(),
+            value: b.x[k],
+            start: start[k],
+            std: None,
+            ci95: None,
+            identified: false,
+            status: ParameterStatus::NotAssessed,
+        })
+        .collect()
+}
+
 /// Build the report from what the run saw and the best trial's stored data.
 #[allow(clippy::too_many_arguments)]
 pub async fn build(
@@ -591,30 +645,9 @@ pub async fn build(
         .as_deref()
         .and_then(StoredResiduals::parse)
         .unwrap_or_default();
-    let quantities: Vec<QuantityResult> = stored
-        .names
-        .iter()
-        .enumerate()
-        .map(|(i, n)| QuantityResult {
-            name: n.clone(),
-            target: stored.target.get(i).copied().unwrap_or(f64::NAN),
-            simulated: stored.simulated.get(i).copied().unwrap_or(f64::NAN),
-            residual: stored.values[i],
-        })
-        .collect();
+    let quantities = quantity_results(&stored);
     let p = space.len();
-    let start = objective.start();
-    let mut parameters: Vec<ParameterResult> = (0..p)
-        .map(|k| ParameterResult {
-            name: space.parameters[k].name.key().to_string(),
-            value: b.x[k],
-            start: start[k],
-            std: None,
-            ci95: None,
-            identified: false,
-            status: ParameterStatus::NotAssessed,
-        })
-        .collect();
+    let mut parameters = parameter_results(objective, space, b);
     let difference_failed = failed_differences(seen, best);
     let at_bound: Vec<bool> = (0..p)
         .map(|k| {
@@ -839,66 +872,7 @@ impl Report {
                 }
             }
         }
-        // The footer says what the table says, parameter by parameter.
-        let with = |status: ParameterStatus| -> Vec<&str> {
-            self.parameters
-                .iter()
-                .filter(|p| p.status == status)
-                .map(|p| p.name.as_str())
-                .collect()
-        };
-        if self.parameters.iter().all(|p| p.identified) {
-            let _ = writeln!(
-                t,
-                "every parameter is identified by the targets (95 % interval within a factor \
-                 {IDENTIFIED_FACTOR} of its value)"
-            );
-        }
-        for d in &self.weak_directions {
-            let _ = writeln!(
-                t,
-                "the targets do not see {} (singular value {:.2e}): no finite interval for the \
-                 parameters in it",
-                d.text(),
-                d.singular_value
-            );
-        }
-        for pair in &self.correlated {
-            let _ = writeln!(
-                t,
-                "{} and {} correlate {:+.3}: the targets fix a combination of the two far \
-                 better than either",
-                pair.first, pair.second, pair.correlation
-            );
-        }
-        let weak = format!(
-            "weakly identified (95 % interval beyond a factor {IDENTIFIED_FACTOR} of the value)"
-        );
-        for (status, says) in [
-            (ParameterStatus::Weak, weak.as_str()),
-            (
-                ParameterStatus::NotIdentified,
-                "not identified by these targets (no finite interval)",
-            ),
-            (
-                ParameterStatus::AtBound,
-                "at a bound of the study (the fit wants it beyond; widen the bound or check the \
-                 target)",
-            ),
-            (
-                ParameterStatus::NotAssessed,
-                "not assessed (no Jacobian at the best point)",
-            ),
-            (
-                ParameterStatus::DifferenceFailed,
-                "not assessed (its difference trial at the best point failed)",
-            ),
-        ] {
-            let names = with(status);
-            if !names.is_empty() {
-                let _ = writeln!(t, "{says}: {}", names.join(", "));
-            }
-        }
+        self.write_identification(&mut t);
         if let (Some(q), Some(d)) = (self.quasi_static, self.sensor_disagreement) {
             let _ = writeln!(
                 t,
@@ -931,6 +905,71 @@ impl Report {
         t
     }
 
+    /// The footer's identification lines: what the table says, parameter by parameter,
+    /// the directions the targets do not see and the strongly correlated pairs.
+    fn write_identification(&self, t: &mut String) {
+        // The footer says what the table says, parameter by parameter.
+        let with = |status: ParameterStatus| -> Vec<&str> {
+            self.parameters
+                .iter()
+                .filter(|p| p.status == status)
+                .map(|p| p.name.as_str())
+                .collect()
+        };
+        if self.parameters.iter().all(|p| p.identified) {
+            let _ = writeln!(
+                *t,
+                "every parameter is identified by the targets (95 % interval within a factor \
+                 {IDENTIFIED_FACTOR} of its value)"
+            );
+        }
+        for d in &self.weak_directions {
+            let _ = writeln!(
+                *t,
+                "the targets do not see {} (singular value {:.2e}): no finite interval for the \
+                 parameters in it",
+                d.text(),
+                d.singular_value
+            );
+        }
+        for pair in &self.correlated {
+            let _ = writeln!(
+                *t,
+                "{} and {} correlate {:+.3}: the targets fix a combination of the two far \
+                 better than either",
+                pair.first, pair.second, pair.correlation
+            );
+        }
+        let weak = format!(
+            "weakly identified (95 % interval beyond a factor {IDENTIFIED_FACTOR} of the value)"
+        );
+        for (status, says) in [
+            (ParameterStatus::Weak, weak.as_str()),
+            (
+                ParameterStatus::NotIdentified,
+                "not identified by these targets (no finite interval)",
+            ),
+            (
+                ParameterStatus::AtBound,
+                "at a bound of the study (the fit wants it beyond; widen the bound or check the \
+                 target)",
+            ),
+            (
+                ParameterStatus::NotAssessed,
+                "not assessed (no Jacobian at the best point)",
+            ),
+            (
+                ParameterStatus::DifferenceFailed,
+                "not assessed (its difference trial at the best point failed)",
+            ),
+        ] {
+            let names = with(status);
+            if !names.is_empty() {
+                let _ = writeln!(*t, "{says}: {}", names.join(", "));
+            }
+        }
+    }
+
     /// Write `report.json`, `report.txt` and the plots into `dir`.
     pub fn write(&self, dir: &Path, seen: &[Seen]) -> Result<(), String> {
         let io = |e: std::io::Error| format!("{}: {e}", dir.display());
@@ -940,6 +979,15 @@ impl Report {
         )
         .map_err(io)?;
         std::fs::write(dir.join("report.txt"), self.table()).map_err(io)?;
+        self.plot_cost_and_parameters(dir, seen).map_err(io)?;
+        self.plot_residuals(dir, seen).map_err(io)?;
+        self.plot_curves(dir).map_err(io)?;
+        self.plot_rebound(dir).map_err(io)
+    }
+
+    /// The cost over the trials, and one panel per parameter: the value each trial ran at,
+    /// with the calibrated value.
+    fn plot_cost_and_parameters(&self, dir: &Path, seen: &[Seen]) -> std::io::Result<()> {
         let trial_axis = || Axis::count("trial (in order of request)");
         let cost: Vec<(f64, f64)> = seen
             .iter()
@@ -955,8 +1003,7 @@ impl Report {
             Axis::log("cost Σ r² (residuals in tolerances)", Unit::Number),
         )
         .with(Series::points("finished trial", cost))
-        .write_svg(&dir.join("cost.svg"))
-        .map_err(io)?;
+        .write_svg(&dir.join("cost.svg"))?;
         // One panel per parameter: the value each trial ran at, with the calibrated value.
         let panels: Vec<Plot> = self
             .parameters
@@ -987,7 +1034,11 @@ impl Report {
                 ))
             })
             .collect();
-        write_panels(&dir.join("parameters.svg"), &panels).map_err(io)?;
+        write_panels(&dir.join("parameters.svg"), &panels)
+    }
+
+    /// The best trial's residual at every target point, with the ±1 tolerance band.
+    fn plot_residuals(&self, dir: &Path, seen: &[Seen]) -> std::io::Result<()> {
         // The best trial's residual at every target point, with the ±1 tolerance band.
         let n = self.quantities.len() as f64;
         let residuals: Vec<(f64, f64)> = self
@@ -1020,7 +1071,10 @@ impl Report {
             vec![(0.5, -1.0), (n + 0.5, -1.0)],
         ))
         .write_svg(&dir.join("residuals.svg"))
-        .map_err(io)?;
+    }
+
+    /// The best trial's curve of each test, over the measured specimens where there are.
+    fn plot_curves(&self, dir: &Path) -> std::io::Result<()> {
         let column = |cols: &[String], name: &str| cols.iter().position(|c| c == name);
         for (name, cols, rows) in &self.curves {
             let series = |x: usize, y: usize| -> Vec<(f64, f64)> {
@@ -1053,8 +1107,7 @@ impl Report {
                         vec![(0.0, 0.0), (peak / e, peak)],
                     ));
                 }
-                plot.write_svg(&dir.join(format!("{name}.svg")))
-                    .map_err(io)?;
+                plot.write_svg(&dir.join(format!("{name}.svg")))?;
             } else if let (Some(x), Some(y)) = (column(cols, "time_s"), column(cols, "height_m")) {
                 Plot::new(
                     "Drop test: calibrated height of the lowest point",
@@ -1062,8 +1115,7 @@ impl Report {
                     Axis::new("height", Unit::Metre),
                 )
                 .with(Series::line("calibrated", series(x, y)))
-                .write_svg(&dir.join(format!("{name}.svg")))
-                .map_err(io)?;
+                .write_svg(&dir.join(format!("{name}.svg")))?;
             } else if let (Some(x), Some(y)) = (
                 column(cols, "shear_strain"),
                 column(cols, "shear_stress_pa"),
@@ -1074,10 +1126,14 @@ impl Report {
                     Axis::new("shear stress", Unit::Pascal),
                 )
                 .with(Series::line("calibrated", series(x, y)))
-                .write_svg(&dir.join(format!("{name}.svg")))
-                .map_err(io)?;
+                .write_svg(&dir.join(format!("{name}.svg")))?;
             }
         }
+        Ok(())
+    }
+
+    /// The rebound target and the calibrated values, against impact speed, time or bounce.
+    fn plot_rebound(&self, dir: &Path) -> std::io::Result<()> {
         let rebound: Vec<&QuantityResult> = self
             .quantities
             .iter()
@@ -1119,8 +1175,7 @@ impl Report {
             Plot::new("Rebound: target and calibrated", x, y)
                 .with(Series::points("target", pick(|q| q.target)))
                 .with(Series::points("calibrated", pick(|q| q.simulated)))
-                .write_svg(&dir.join("rebound.svg"))
-                .map_err(io)?;
+                .write_svg(&dir.join("rebound.svg"))?;
         }
         Ok(())
     }

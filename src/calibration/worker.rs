@@ -171,55 +171,74 @@ pub async fn serve(
         };
         renewal.abort();
         let seconds = start.elapsed().as_secs_f64();
-        let (kept, line) = match &outcome {
-            Ok(t) => {
-                let (metrics, residuals, curves) = stored_parts(t);
-                let kept = store
-                    .finish_queued(
-                        trial.id,
-                        &opts.name,
-                        &Finished {
-                            metrics_json: &metrics,
-                            residuals_json: &residuals,
-                            cost: t.cost,
-                            seconds,
-                            curves,
-                        },
-                    )
-                    .await
-                    .map_err(fault)?;
-                (kept, format!("cost {:.4e}", t.cost))
-            }
-            Err(why) => {
-                let kept = store
-                    .fail_queued(trial.id, &opts.name, why, seconds)
-                    .await
-                    .map_err(fault)?;
-                (kept, format!("failed ({why})"))
-            }
-        };
+        let (kept, line) = keep_outcome(&store, &trial, &opts.name, &outcome, seconds).await?;
         if kept {
             served.stored += 1;
         } else {
             served.discarded += 1;
         }
-        if let Some(report) = &opts.report {
-            let attempt = if trial.attempts > 1 {
-                format!(", attempt {}", trial.attempts)
-            } else {
-                String::new()
-            };
-            let note = if kept {
-                ""
-            } else {
-                " — not stored: the lease ran out and another worker holds the trial"
-            };
-            report(format!(
-                "trial {} (study {}, #{}) → {line} ({seconds:.1} s{attempt}){note}",
-                trial.id, trial.study_id, trial.sequence
-            ));
-        }
+        report_trial(&opts, &trial, kept, &line, seconds);
         idle_since = Instant::now();
+    }
+}
+
+/// Store a trial's outcome as `worker`: finished with its results, or failed with its
+/// error. Returns whether the store kept it (the lease may have gone to another worker) and
+/// the line that says how it ended.
+async fn keep_outcome(
+    store: &Store,
+    trial: &QueuedTrial,
+    worker: &str,
+    outcome: &Result<super::objective::TrialResult, String>,
+    seconds: f64,
+) -> Result<(bool, String), String> {
+    let fault = |e: StoreError| e.to_string();
+    Ok(match outcome {
+        Ok(t) => {
+            let (metrics, residuals, curves) = stored_parts(t);
+            let kept = store
+                .finish_queued(
+                    trial.id,
+                    worker,
+                    &Finished {
+                        metrics_json: &metrics,
+                        residuals_json: &residuals,
+                        cost: t.cost,
+                        seconds,
+                        curves,
+                    },
+                )
+                .await
+                .map_err(fault)?;
+            (kept, format!("cost {:.4e}", t.cost))
+        }
+        Err(why) => {
+            let kept = store
+                .fail_queued(trial.id, worker, why, seconds)
+                .await
+                .map_err(fault)?;
+            (kept, format!("failed ({why})"))
+        }
+    })
+}
+
+/// Say how a trial ended, when the worker reports.
+fn report_trial(opts: &WorkerOptions, trial: &QueuedTrial, kept: bool, line: &str, seconds: f64) {
+    if let Some(report) = &opts.report {
+        let attempt = if trial.attempts > 1 {
+            format!(", attempt {}", trial.attempts)
+        } else {
+            String::new()
+        };
+        let note = if kept {
+            ""
+        } else {
+            " — not stored: the lease ran out and another worker holds the trial"
+        };
+        report(format!(
+            "trial {} (study {}, #{}) → {line} ({seconds:.1} s{attempt}){note}",
+            trial.id, trial.study_id, trial.sequence
+        ));
     }
 }
 

@@ -11,7 +11,7 @@
 use super::bonds::{bond_area, Bonds};
 use super::contacts::{linear_pair_stiffness, ContactLawConsts, Contacts};
 use super::incidence::{INDEX, SECOND};
-use super::params::{ContactLaw, SimParams};
+use super::params::{ContactLaw, ContactParams, SimParams};
 use super::particles::{Particles, FREE};
 use super::walls::Wall;
 use glam::{DMat3, DVec3};
@@ -154,6 +154,95 @@ fn volumetric_rows(particles: &Particles, bonds: &Bonds, modulus: f64) -> Vec<f6
         .collect()
 }
 
+/// Normal and tangential stiffness of a contact between spheres of radii `ri` and `rj`, N/m,
+/// at the Hertz law's reference overlap (`reference`, of the effective radius).
+fn pair_stiffness(
+    contact: Option<&ContactParams>,
+    law: Option<&ContactLawConsts>,
+    reference: f64,
+    ri: f64,
+    rj: f64,
+) -> (f64, f64) {
+    match (contact.map(|c| &c.law), law) {
+        (
+            Some(ContactLaw::Linear {
+                modulus,
+                tangential_ratio,
+            }),
+            _,
+        ) => {
+            let k = linear_pair_stiffness(*modulus, ri, rj);
+            (k, k * tangential_ratio)
+        }
+        (Some(ContactLaw::Hertz { .. }), Some(l)) => {
+            let r_eff = ri * rj / (ri + rj);
+            l.stiffness(reference * r_eff, r_eff, 0.0, 0.0)
+        }
+        _ => (0.0, 0.0),
+    }
+}
+
+/// Normal and tangential stiffness of a sphere of radius `r` on a wall, N/m.
+fn wall_stiffness(
+    contact: Option<&ContactParams>,
+    law: Option<&ContactLawConsts>,
+    reference: f64,
+    r: f64,
+) -> (f64, f64) {
+    match (contact.map(|c| &c.law), law) {
+        (
+            Some(ContactLaw::Linear {
+                modulus,
+                tangential_ratio,
+            }),
+            _,
+        ) => {
+            let k = modulus * std::f64::consts::PI * r;
+            (k, k * tangential_ratio)
+        }
+        (Some(ContactLaw::Hertz { .. }), Some(l)) => {
+            l.for_wall().stiffness(reference * r, r, 0.0, 0.0)
+        }
+        _ => (0.0, 0.0),
+    }
+}
+
+/// The critical step, s, of the highest frequency `omega_max` (rad/s) at damping ratio
+/// `zeta`, and the damping ratio it was taken at. With a viscoelastic dashpot (`A` s) the
+/// contact modes, up to `√contact_omega2`, are damped more and bound the step too.
+fn critical_step(
+    omega_max: f64,
+    contact_omega2: f64,
+    mut zeta: f64,
+    viscoelastic: Option<f64>,
+) -> (f64, f64) {
+    let bound = |omega: f64, zeta: f64| {
+        if omega > 0.0 {
+            2.0 / omega * ((1.0 + zeta * zeta).sqrt() - zeta)
+        } else {
+            f64::INFINITY
+        }
+    };
+    let mut critical;
+    if let Some(a) = viscoelastic {
+        // γ = A k damps a mode of frequency ω by at most ζ = A ω_c² / (2ω), ω_c bounding
+        // the contact springs alone: the stiffest mode (mostly bonds) is damped little, the
+        // contact modes (up to ω_c) by up to A ω_c / 2. The step must suit both.
+        let omega_c = contact_omega2.sqrt();
+        let zeta_max_mode = if omega_max > 0.0 {
+            0.5 * a * contact_omega2 / omega_max
+        } else {
+            0.0
+        };
+        critical = bound(omega_max, zeta.max(zeta_max_mode));
+        critical = critical.min(bound(omega_c, zeta.max(0.5 * a * omega_c)));
+        zeta = zeta.max(zeta_max_mode);
+    } else {
+        critical = bound(omega_max, zeta);
+    }
+    (critical, zeta)
+}
+
 /// Bound ω_max over bonds, contact candidates (as if all touching) and walls, and derive the
 /// step.
 pub fn compute(
@@ -172,44 +261,10 @@ pub fn compute(
     }
     let law = contact.map(|cp| ContactLawConsts::new(cp, 0.0));
     let viscoelastic = contact.and_then(|c| c.viscoelastic_time);
-    let pair_stiffness = |ri: f64, rj: f64| -> (f64, f64) {
-        match (contact.map(|c| &c.law), &law) {
-            (
-                Some(ContactLaw::Linear {
-                    modulus,
-                    tangential_ratio,
-                }),
-                _,
-            ) => {
-                let k = linear_pair_stiffness(*modulus, ri, rj);
-                (k, k * tangential_ratio)
-            }
-            (Some(ContactLaw::Hertz { .. }), Some(l)) => {
-                let r_eff = ri * rj / (ri + rj);
-                l.stiffness(params.hertz_reference_overlap * r_eff, r_eff, 0.0, 0.0)
-            }
-            _ => (0.0, 0.0),
-        }
-    };
-    let wall_stiffness = |r: f64| -> (f64, f64) {
-        match (contact.map(|c| &c.law), &law) {
-            (
-                Some(ContactLaw::Linear {
-                    modulus,
-                    tangential_ratio,
-                }),
-                _,
-            ) => {
-                let k = modulus * std::f64::consts::PI * r;
-                (k, k * tangential_ratio)
-            }
-            (Some(ContactLaw::Hertz { .. }), Some(l)) => {
-                l.for_wall()
-                    .stiffness(params.hertz_reference_overlap * r, r, 0.0, 0.0)
-            }
-            _ => (0.0, 0.0),
-        }
-    };
+    let reference = params.hertz_reference_overlap;
+    let pair_stiffness =
+        |ri: f64, rj: f64| pair_stiffness(contact, law.as_ref(), reference, ri, rj);
+    let wall_stiffness = |r: f64| wall_stiffness(contact, law.as_ref(), reference, r);
     let x = &particles.position;
     let volumetric = volumetric_rows(particles, bonds, bp.volumetric_modulus);
     let (omega2, rotational, contact_omega2) = (0..particles.len())
@@ -296,30 +351,7 @@ pub fn compute(
             },
         );
     let omega_max = omega2.sqrt();
-    let bound = |omega: f64, zeta: f64| {
-        if omega > 0.0 {
-            2.0 / omega * ((1.0 + zeta * zeta).sqrt() - zeta)
-        } else {
-            f64::INFINITY
-        }
-    };
-    let mut critical;
-    if let Some(a) = viscoelastic {
-        // γ = A k damps a mode of frequency ω by at most ζ = A ω_c² / (2ω), ω_c bounding
-        // the contact springs alone: the stiffest mode (mostly bonds) is damped little, the
-        // contact modes (up to ω_c) by up to A ω_c / 2. The step must suit both.
-        let omega_c = contact_omega2.sqrt();
-        let zeta_max_mode = if omega_max > 0.0 {
-            0.5 * a * contact_omega2 / omega_max
-        } else {
-            0.0
-        };
-        critical = bound(omega_max, zeta.max(zeta_max_mode));
-        critical = critical.min(bound(omega_c, zeta.max(0.5 * a * omega_c)));
-        zeta = zeta.max(zeta_max_mode);
-    } else {
-        critical = bound(omega_max, zeta);
-    }
+    let (critical, zeta) = critical_step(omega_max, contact_omega2, zeta, viscoelastic);
     let time_step = params.time_step.unwrap_or(params.safety_factor * critical);
     TimeStepReport {
         omega_max,

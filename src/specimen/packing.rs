@@ -435,6 +435,91 @@ pub fn pack(spec: &PackSpec) -> Result<Packing, PackError> {
     })
 }
 
+/// FIRE's time step at the start of a stage and its largest, its mixing at a restart, and
+/// the steps of rising power after which the step grows.
+const FIRE_DT_START: f64 = 0.05;
+const FIRE_DT_MAX: f64 = 0.25;
+const FIRE_ALPHA_START: f64 = 0.1;
+const FIRE_DELAY: usize = 5;
+
+/// The state of FIRE relaxation (Bitzek et al. 2006) within one stage.
+struct Fire {
+    dt: f64,
+    alpha: f64,
+    since_negative: usize,
+}
+
+impl Fire {
+    fn new() -> Self {
+        Self {
+            dt: FIRE_DT_START,
+            alpha: FIRE_ALPHA_START,
+            since_negative: 0,
+        }
+    }
+
+    /// One step: mix the velocities towards the forces while the power is positive (and
+    /// grow the step), or stop and restart with a smaller step when it turns negative;
+    /// then move.
+    fn step(&mut self, x: &mut [DVec3], v: &mut [DVec3], f: &[DVec3], sums: &PassSums) {
+        let (power, f_norm, v_norm) = (sums.power, sums.f2.sqrt(), sums.v2.sqrt());
+        if power > 0.0 {
+            let mix = if f_norm > 0.0 {
+                self.alpha * v_norm / f_norm
+            } else {
+                0.0
+            };
+            v.par_iter_mut()
+                .with_min_len(REDUCTION_CHUNK)
+                .zip(f.par_iter())
+                .for_each(|(vi, fi)| {
+                    *vi = (1.0 - self.alpha) * *vi + mix * *fi;
+                });
+            self.since_negative += 1;
+            if self.since_negative > FIRE_DELAY {
+                self.dt = (self.dt * 1.1f64).min(FIRE_DT_MAX);
+                self.alpha *= 0.99;
+            }
+        } else {
+            self.since_negative = 0;
+            self.dt *= 0.5;
+            self.alpha = FIRE_ALPHA_START;
+            v.iter_mut().for_each(|vi| *vi = DVec3::ZERO);
+        }
+        x.par_iter_mut()
+            .with_min_len(REDUCTION_CHUNK)
+            .zip(v.par_iter_mut())
+            .zip(f.par_iter())
+            .for_each(|((xi, vi), fi)| {
+                *vi += self.dt * *fi;
+                *xi += self.dt * *vi;
+            });
+    }
+}
+
+/// The radius growth of the next stage: faster after a quick stage, slower after a long
+/// one, capped by the fraction `phi` reached, since near jamming large jumps lock the
+/// spheres into overlapping networks.
+fn next_growth(growth: f64, phi: f64, stage_iters: usize) -> f64 {
+    // Near jamming, large jumps lock the spheres into overlapping networks: cap the
+    // radius growth per stage by the fraction reached.
+    let cap = if phi < 0.55 {
+        0.02
+    } else if phi < 0.6 {
+        0.005
+    } else {
+        0.0015
+    };
+    if stage_iters < 60 {
+        growth * 1.5f64
+    } else if stage_iters > 300 {
+        growth * 0.5f64
+    } else {
+        growth
+    }
+    .clamp(2e-4, cap)
+}
+
 /// One packing from the random start of `seed`.
 fn pack_from(spec: &PackSpec, seed: u64) -> Result<Packing, PackError> {
     let n = spec.particles;
@@ -473,8 +558,7 @@ fn pack_from(spec: &PackSpec, seed: u64) -> Result<Packing, PackError> {
     let shrink = loop {
         // Relax loosely at each stage; the final shrink below removes what is left.
         let tol = STAGE_OVERLAP * scale;
-        let (mut dt, mut alpha, mut since_negative) = (0.05, 0.1, 0usize);
-        let (dt_max, alpha_start, n_delay) = (0.25, 0.1, 5);
+        let mut fire = Fire::new();
         v.iter_mut().for_each(|vi| *vi = DVec3::ZERO);
         let mut stage_iters = 0usize;
         let mut window_start = f64::INFINITY;
@@ -505,38 +589,7 @@ fn pack_from(spec: &PackSpec, seed: u64) -> Result<Packing, PackError> {
                     iterations,
                 });
             }
-            let (power, f_norm, v_norm) = (sums.power, sums.f2.sqrt(), sums.v2.sqrt());
-            if power > 0.0 {
-                let mix = if f_norm > 0.0 {
-                    alpha * v_norm / f_norm
-                } else {
-                    0.0
-                };
-                v.par_iter_mut()
-                    .with_min_len(REDUCTION_CHUNK)
-                    .zip(f.par_iter())
-                    .for_each(|(vi, fi)| {
-                        *vi = (1.0 - alpha) * *vi + mix * *fi;
-                    });
-                since_negative += 1;
-                if since_negative > n_delay {
-                    dt = (dt * 1.1f64).min(dt_max);
-                    alpha *= 0.99;
-                }
-            } else {
-                since_negative = 0;
-                dt *= 0.5;
-                alpha = alpha_start;
-                v.iter_mut().for_each(|vi| *vi = DVec3::ZERO);
-            }
-            x.par_iter_mut()
-                .with_min_len(REDUCTION_CHUNK)
-                .zip(v.par_iter_mut())
-                .zip(f.par_iter())
-                .for_each(|((xi, vi), fi)| {
-                    *vi += dt * *fi;
-                    *xi += dt * *vi;
-                });
+            fire.step(&mut x, &mut v, &f, &sums);
         }
         stages += 1;
         // Shrinking all radii by a common factor removes overlaps without moving anything:
@@ -563,24 +616,7 @@ fn pack_from(spec: &PackSpec, seed: u64) -> Result<Packing, PackError> {
                 iterations,
             });
         }
-        // Near jamming, large jumps lock the spheres into overlapping networks: cap the
-        // radius growth per stage by the fraction reached.
-        let phi = BOX_FRACTION * scale.powi(3);
-        let cap = if phi < 0.55 {
-            0.02
-        } else if phi < 0.6 {
-            0.005
-        } else {
-            0.0015
-        };
-        growth = if stage_iters < 60 {
-            growth * 1.5f64
-        } else if stage_iters > 300 {
-            growth * 0.5f64
-        } else {
-            growth
-        }
-        .clamp(2e-4, cap);
+        growth = next_growth(growth, BOX_FRACTION * scale.powi(3), stage_iters);
         scale = (scale * (1.0 + growth)).min(1.0);
     };
     // Final radii are r_i·shrink in box units; rescale the box so radii are as drawn.
