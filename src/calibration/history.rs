@@ -1,6 +1,7 @@
 //! `demcal history` and `demcal show`: read-only queries of the store, safe while a study
 //! runs (WAL: readers do not block the writer).
 
+use super::objective::TrialMetrics;
 use crate::store::{Location, Store, TrialRow, TrialStatus};
 use serde_json::{json, Value};
 use std::fmt::Write as _;
@@ -110,11 +111,12 @@ pub fn studies(db: &Location, format: Format) -> Result<String, String> {
 
 fn trial_value(t: &TrialRow) -> Value {
     let params: Value = serde_json::from_str(&t.params_json).unwrap_or(Value::Null);
-    let metrics: Value = t
+    let metrics: TrialMetrics = t
         .metrics_json
         .as_deref()
         .and_then(|m| serde_json::from_str(m).ok())
-        .unwrap_or(Value::Null);
+        .unwrap_or_default();
+    let tensile = metrics.tensile.as_ref();
     let mut v = json!({
         "id": t.id,
         "sequence": t.sequence,
@@ -127,15 +129,15 @@ fn trial_value(t: &TrialRow) -> Value {
         "claimed_by": t.claimed_by,
         "attempts": t.attempts,
         "error": t.error,
-        "youngs_modulus_pa": metrics["tensile"]["youngs_modulus_pa"],
-        "tensile_strength_pa": metrics["tensile"]["tensile_strength_pa"],
+        "youngs_modulus_pa": tensile.and_then(|m| m.youngs_modulus_pa),
+        "tensile_strength_pa": tensile.and_then(|m| m.tensile_strength_pa),
         "largest_residual": t
             .residuals_json
             .as_deref()
             .and_then(super::orchestrator::StoredResiduals::parse)
             .map(|r| r.values.iter().fold(0.0f64, |m, v| m.max(v.abs()))),
-        "restitution": metrics["drop"]["restitution"].as_array().map(|a| {
-            a.iter().filter_map(Value::as_f64).map(|e| format!("{e:.4}")).collect::<Vec<_>>().join(" ")
+        "restitution": metrics.drop.as_ref().map(|d| {
+            d.restitution.iter().map(|e| format!("{e:.4}")).collect::<Vec<_>>().join(" ")
         }),
     });
     if let Value::Object(p) = params {

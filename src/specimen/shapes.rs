@@ -143,7 +143,7 @@ impl Shape {
         const MM: f64 = 1e-3;
         let shape = match name {
             "din50125-b" => {
-                // Seed app. C / §3.1.
+                // Thesis §3.1 (eq. 3.2) and the dimensions of its test-bench file, app. C.
                 let v = parse_dims(
                     name,
                     dims,
@@ -219,7 +219,7 @@ impl Shape {
                 Shape::Sphere { radius: v[0] }
             }
             "shear-block" => {
-                // Seed app. C: 70 × 30 × 10 mm, long side along z.
+                // Thesis ch. 3 and app. C: 70 × 30 × 10 mm, long side along z.
                 let v = parse_dims(
                     name,
                     dims,

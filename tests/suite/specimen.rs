@@ -207,7 +207,8 @@ fn cut_shapes_hold_exactly_the_spheres_inside_their_contours() {
     assert!(max_q(0.0, lc / 2.0) > d / 2.0 - 2.5e-4 * 2.0);
     assert!(max_q(lc / 2.0 + 3e-3, lc / 2.0 + 6e-3) > b / 2.0 - 5e-4);
 
-    // Seed's ISO 527 type 5 dog-bone, scaled to fit: the half width follows eq. 3.3–3.7.
+    // The thesis's ISO 527 type 5 dog-bone (ch. 3), scaled to fit: the half width follows
+    // eq. 3.3–3.7.
     let dog = Shape::from_name("iso527-5", &[]).unwrap();
     for (z, w) in [(0.0, 3e-3), (16.5e-3, 3e-3), (50e-3, 12.5e-3)] {
         assert!(
