@@ -1,6 +1,5 @@
 //! Tests of the bond store, the laws and the kernel.
 
-use super::kernel::*;
 use super::law::*;
 use super::*;
 use crate::util::Rng;
