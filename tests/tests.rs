@@ -26,6 +26,8 @@ mod lattice;
 mod oblique;
 #[path = "suite/plasticity.rs"]
 mod plasticity;
+#[path = "suite/rock.rs"]
+mod rock;
 #[path = "suite/run.rs"]
 mod run;
 #[path = "suite/shear.rs"]

@@ -25,6 +25,8 @@ pub struct Objective {
     prepared: BTreeMap<ExperimentKind, Prepared>,
 }
 
+pub use crate::experiment::brazilian::fit::BrazilianMetrics;
+pub use crate::experiment::compression::fit::CompressionMetrics;
 pub use crate::experiment::drop::fit::DropMetrics;
 pub use crate::experiment::fit::{Residual, SizeMetrics};
 pub use crate::experiment::oblique::fit::{oblique_residuals, ObliqueMetrics};
@@ -47,6 +49,12 @@ pub struct TrialMetrics {
     /// The oblique impacts, when the study ran them.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub oblique: Option<ObliqueMetrics>,
+    /// The compression test, when the study ran one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub compression: Option<CompressionMetrics>,
+    /// The Brazilian test, when the study ran one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub brazilian: Option<BrazilianMetrics>,
 }
 
 /// What one trial measured and how far it is from the target.
@@ -70,6 +78,8 @@ impl TrialMetrics {
             Metrics::Drop(m) => self.drop = Some(m),
             Metrics::Shear(m) => self.shear = Some(m),
             Metrics::Oblique(m) => self.oblique = Some(m),
+            Metrics::Compression(m) => self.compression = Some(m),
+            Metrics::Brazilian(m) => self.brazilian = Some(m),
         }
     }
 
@@ -80,6 +90,8 @@ impl TrialMetrics {
             ExperimentKind::Drop => self.drop.clone().map(Metrics::Drop),
             ExperimentKind::Shear => self.shear.clone().map(Metrics::Shear),
             ExperimentKind::Oblique => self.oblique.clone().map(Metrics::Oblique),
+            ExperimentKind::Compression => self.compression.clone().map(Metrics::Compression),
+            ExperimentKind::Brazilian => self.brazilian.clone().map(Metrics::Brazilian),
         }
     }
 }
@@ -110,10 +122,10 @@ impl Objective {
             .parameters
             .iter()
             .any(|p| p.name == super::param::Param::BondVolumetricRatio)
-            || study
-                .experiments
-                .get(&ExperimentKind::Tensile)
-                .is_some_and(|c| c.bond.volumetric_ratio > 0.0);
+            || [ExperimentKind::Tensile, ExperimentKind::Compression]
+                .iter()
+                .filter_map(|k| study.experiments.get(k))
+                .any(|c| c.bond.volumetric_ratio > 0.0);
         let mut prepared = BTreeMap::new();
         for (kind, cfg) in &study.experiments {
             let mut cfg = cfg.clone();

@@ -16,6 +16,7 @@ pub enum Scale {
     Linear,
 }
 
+crate::util::closed_set! {
 /// A micro-parameter, named in files by its experiment-file key (`bond.micro_modulus_pa`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(try_from = "String", into = "&'static str")]
@@ -55,32 +56,9 @@ pub enum Param {
     /// Viscoelastic contact damping time A, s.
     ContactViscoelasticTime,
 }
+}
 
 impl Param {
-    /// Every parameter, in the order of `calibration/README.md`.
-    pub const ALL: [Param; 17] = {
-        use Param::*;
-        [
-            BondMicroModulus,
-            BondCompressionRatio,
-            BondShearRatio,
-            BondDampingRatio,
-            BondMaxStrain,
-            BondSearchRadius,
-            BondYieldStrain,
-            BondTangentRatio,
-            BondSaturationStrain,
-            BondSaturationScale,
-            BondSofteningFrom,
-            BondVolumetricRatio,
-            ContactModulus,
-            ContactDampingRatio,
-            ContactFriction,
-            ContactTangentialRatio,
-            ContactViscoelasticTime,
-        ]
-    };
-
     /// The key in study and experiment files.
     pub fn key(self) -> &'static str {
         use Param::*;

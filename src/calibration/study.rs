@@ -258,6 +258,10 @@ struct StudyJson {
     shear: Option<ExperimentFile>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     oblique: Option<ExperimentFile>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    compression: Option<ExperimentFile>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    brazilian: Option<ExperimentFile>,
 }
 
 impl StudyJson {
@@ -269,6 +273,8 @@ impl StudyJson {
             ExperimentKind::Drop => &mut self.drop,
             ExperimentKind::Shear => &mut self.shear,
             ExperimentKind::Oblique => &mut self.oblique,
+            ExperimentKind::Compression => &mut self.compression,
+            ExperimentKind::Brazilian => &mut self.brazilian,
         }
     }
 }
@@ -298,6 +304,8 @@ impl From<Study> for StudyJson {
             drop: None,
             shear: None,
             oblique: None,
+            compression: None,
+            brazilian: None,
         };
         for (kind, file) in s.experiments {
             *j.slot(kind) = Some(file);

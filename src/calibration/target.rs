@@ -7,6 +7,8 @@ use crate::run::{ConfigError, ExperimentKind, Property};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
+pub use crate::experiment::brazilian::fit::BrazilianTarget;
+pub use crate::experiment::compression::fit::CompressionTarget;
 pub use crate::experiment::drop::fit::{first_rebound_apex, Rebound, ReboundPoint, ReboundTarget};
 pub use crate::experiment::fit::Quantity;
 pub use crate::experiment::oblique::fit::{AngleCurve, ObliqueQuantity, ObliqueTarget};
@@ -40,6 +42,12 @@ pub struct Target {
     /// Oblique-impact curves (left out of the stored JSON when absent).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub oblique: Option<ObliqueTarget>,
+    /// Uniaxial compression quantities (left out of the stored JSON when absent).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub compression: Option<CompressionTarget>,
+    /// Brazilian-test quantities (left out of the stored JSON when absent).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub brazilian: Option<BrazilianTarget>,
     /// The study `demcal calibrate` runs for this target when given no `--config`, relative
     /// to the target file (absent: the built-in default study).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -100,7 +108,7 @@ impl TryFrom<String> for TargetData {
 }
 
 /// The scalar properties a target may give.
-pub const TARGET_PROPERTIES: [Property; 10] = [
+pub const TARGET_PROPERTIES: [Property; 14] = [
     Property::YoungsModulus,
     Property::PoissonRatio,
     Property::TensileStrength,
@@ -111,6 +119,10 @@ pub const TARGET_PROPERTIES: [Property; 10] = [
     Property::ReductionOfArea,
     Property::ShearModulus,
     Property::ShearStrength,
+    Property::CompressionModulus,
+    Property::CompressionPoissonRatio,
+    Property::CompressiveStrength,
+    Property::SplittingStrength,
 ];
 
 /// A target quantity the model cannot reach, and why.
@@ -139,7 +151,7 @@ impl Target {
             .into_iter()
             .filter(|(_, q)| q.weight > 0.0)
             .filter_map(|(p, q)| match p {
-                Property::PoissonRatio if q.value > PAIRWISE_POISSON_LIMIT && !many_body => {
+                p if p.is_poisson_ratio() && q.value > PAIRWISE_POISSON_LIMIT && !many_body => {
                     Some(Unreachable {
                         name: format!("{}.{}", p.experiment(), p.key()),
                         target: q.value,
@@ -161,6 +173,10 @@ impl Target {
             ExperimentKind::Drop => self.rebound.as_ref().map(|s| s as &dyn TargetSection),
             ExperimentKind::Shear => self.shear.as_ref().map(|s| s as &dyn TargetSection),
             ExperimentKind::Oblique => self.oblique.as_ref().map(|s| s as &dyn TargetSection),
+            ExperimentKind::Compression => {
+                self.compression.as_ref().map(|s| s as &dyn TargetSection)
+            }
+            ExperimentKind::Brazilian => self.brazilian.as_ref().map(|s| s as &dyn TargetSection),
         }
     }
 
@@ -256,7 +272,7 @@ impl Target {
         if sections.is_empty() {
             return Err(FieldError::new(
                 "tensile",
-                "a target needs tensile, shear, rebound or oblique data",
+                "a target needs tensile, shear, rebound, oblique, compression or brazilian data",
             ));
         }
         for section in &sections {

@@ -109,6 +109,14 @@ pub(crate) struct ContactLawConsts {
 }
 
 impl ContactLawConsts {
+    /// The same law with Coulomb friction `mu` (static = dynamic): a wall of its own
+    /// friction, such as a lubricated platen.
+    pub fn with_friction(mut self, mu: f64) -> Self {
+        self.mu_s = mu;
+        self.mu_d = mu;
+        self
+    }
+
     pub fn new(p: &ContactParams, dt: f64) -> Self {
         let (hertz, linear_modulus_pi, tangential_ratio, e_star, g_star) = match p.law {
             ContactLaw::Linear {

@@ -15,6 +15,9 @@ pub struct Wall {
     pub normal: DVec3,
     /// Translational velocity of the plane, m/s.
     pub velocity: DVec3,
+    /// Coulomb friction of the particles on this wall, when not the contact law's (a
+    /// lubricated or a rough platen).
+    pub friction: Option<f64>,
 }
 
 impl Wall {
@@ -24,6 +27,15 @@ impl Wall {
             point,
             normal: normal.normalize(),
             velocity: DVec3::ZERO,
+            friction: None,
+        }
+    }
+
+    /// The wall with Coulomb friction `mu` of its own.
+    pub fn with_friction(self, mu: f64) -> Self {
+        Self {
+            friction: Some(mu),
+            ..self
         }
     }
 }
@@ -55,6 +67,10 @@ pub(crate) fn wall_pass(
     energy: bool,
 ) -> f64 {
     let nw = walls.len();
+    let laws: Vec<ContactLawConsts> = walls
+        .iter()
+        .map(|w| w.friction.map_or(*law, |mu| law.with_friction(mu)))
+        .collect();
     let partial: Vec<f64> = state
         .par_chunks_mut(WALL_CHUNK * nw)
         .zip(wall_force.par_chunks_mut(WALL_CHUNK))
@@ -80,7 +96,7 @@ pub(crate) fn wall_pass(
                         - r * particles.angular_velocity[p].cross(n)
                         - wall.velocity;
                     let f = contact_force(
-                        law,
+                        &laws[w],
                         n,
                         delta,
                         v_rel,

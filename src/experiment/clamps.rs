@@ -155,7 +155,7 @@ pub(crate) fn drive(
 
 /// Half the free length between the clamp zones of a body whose axis is z (centred at
 /// z = 0), less the largest radius, m: the reach of the part that neither clamp holds (see
-/// [`clamp_ends`]), with room for a force plane to cut free spheres only.
+/// `clamp_ends`), with room for a force plane to cut free spheres only.
 pub fn free_half_length(body: &crate::specimen::module::Module, clamp: f64) -> f64 {
     let (low, high) = body
         .positions

@@ -4,7 +4,7 @@
 //! module holds what they share and the trait the objective compares through.
 
 use super::property::{over_replicas, series_over_replicas};
-use super::{drop, oblique, shear, tensile};
+use super::{brazilian, compression, drop, oblique, shear, tensile};
 use super::{Curve, Experiment, ExperimentKind, Measured, Property};
 use crate::util::check::{positive, within, FieldError};
 use serde::{Deserialize, Serialize};
@@ -133,7 +133,7 @@ pub fn check_quantity(field: &str, property: Property, q: &Quantity) -> Result<(
             "missing: give the value, or measured specimens that have it",
         ));
     }
-    if property == Property::PoissonRatio {
+    if property.is_poisson_ratio() {
         if !(q.value > -1.0 && q.value < 0.5) {
             return Err(FieldError::new(
                 format!("{field}.value"),
@@ -209,6 +209,10 @@ pub enum Metrics {
     Shear(shear::fit::ShearMetrics),
     /// Oblique impacts'.
     Oblique(oblique::fit::ObliqueMetrics),
+    /// A compression test's.
+    Compression(compression::fit::CompressionMetrics),
+    /// A Brazilian test's.
+    Brazilian(brazilian::fit::BrazilianMetrics),
 }
 
 impl Metrics {
@@ -219,6 +223,12 @@ impl Metrics {
             ExperimentKind::Drop => Metrics::Drop(drop::fit::DropMetrics::of(run)),
             ExperimentKind::Shear => Metrics::Shear(shear::fit::ShearMetrics::of(run)),
             ExperimentKind::Oblique => Metrics::Oblique(oblique::fit::ObliqueMetrics::of(run)),
+            ExperimentKind::Compression => {
+                Metrics::Compression(compression::fit::CompressionMetrics::of(run))
+            }
+            ExperimentKind::Brazilian => {
+                Metrics::Brazilian(brazilian::fit::BrazilianMetrics::of(run))
+            }
         }
     }
 
@@ -229,6 +239,8 @@ impl Metrics {
             Metrics::Drop(_) => ExperimentKind::Drop,
             Metrics::Shear(_) => ExperimentKind::Shear,
             Metrics::Oblique(_) => ExperimentKind::Oblique,
+            Metrics::Compression(_) => ExperimentKind::Compression,
+            Metrics::Brazilian(_) => ExperimentKind::Brazilian,
         }
     }
 }
@@ -242,8 +254,11 @@ pub trait TargetSection: std::fmt::Debug + Sync {
     /// Check the data (fields named from the target's top, e.g. `rebound.curve[0]`).
     fn validate(&self) -> Result<(), FieldError>;
 
-    /// Whether anything in it is fitted (weight above zero).
-    fn fitted(&self) -> bool;
+    /// Whether anything in it is fitted (weight above zero); by default, whether a scalar
+    /// quantity is.
+    fn fitted(&self) -> bool {
+        self.quantities().iter().any(|(_, q)| q.weight > 0.0)
+    }
 
     /// The scalar quantities it gives, as (property, quantity).
     fn quantities(&self) -> Vec<(Property, &Quantity)> {
@@ -259,11 +274,16 @@ pub trait TargetSection: std::fmt::Debug + Sync {
     /// objective for every test alike.
     fn compare(
         &self,
-        run: &TrialRun<'_>,
-        metrics: &mut Metrics,
-        out: &mut Vec<Residual>,
-    ) -> Result<(), String>;
+        _run: &TrialRun<'_>,
+        _metrics: &mut Metrics,
+        _out: &mut Vec<Residual>,
+    ) -> Result<(), String> {
+        Ok(())
+    }
 
-    /// The weight of the residual named `name`, when this section made it.
-    fn residual_weight(&self, name: &str) -> Option<f64>;
+    /// The weight of the residual named `name`, when this section made it (scalar
+    /// quantities' weights are the objective's to find).
+    fn residual_weight(&self, _name: &str) -> Option<f64> {
+        None
+    }
 }

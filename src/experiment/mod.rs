@@ -12,7 +12,9 @@
 //!
 //! This layer knows nothing of optimisers, databases or async.
 
+pub mod brazilian;
 pub mod clamps;
+pub mod compression;
 pub mod curve;
 pub mod drop;
 pub mod fit;
@@ -28,12 +30,13 @@ pub mod vtk;
 pub use curve::Curve;
 pub use property::Property;
 
-use crate::dem::Simulation;
+use crate::dem::{Simulation, Wall};
 use crate::specimen::module::Module;
 use crate::specimen::shapes::Shape;
 use crate::util::check::FieldError;
 use serde::{Deserialize, Serialize};
 
+crate::util::closed_set! {
 /// The kinds of virtual test, as named in files (`experiment = "tensile"`), study keys and
 /// parameter `experiments` lists.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
@@ -48,12 +51,14 @@ pub enum ExperimentKind {
     /// Oblique impacts of a sphere on a rigid floor at a list of angles (tangential
     /// restitution, rebound angle, spin).
     Oblique,
+    /// Uniaxial compression of a rock cylinder between platens (UCS, E, ν).
+    Compression,
+    /// Brazilian test: a rock disc split between platens (splitting tensile strength).
+    Brazilian,
+}
 }
 
 impl ExperimentKind {
-    /// Every kind, in the order studies run them.
-    pub const ALL: [ExperimentKind; 4] = [Self::Tensile, Self::Drop, Self::Shear, Self::Oblique];
-
     /// The name used in files.
     pub fn name(self) -> &'static str {
         match self {
@@ -61,6 +66,8 @@ impl ExperimentKind {
             Self::Drop => "drop",
             Self::Shear => "shear",
             Self::Oblique => "oblique",
+            Self::Compression => "compression",
+            Self::Brazilian => "brazilian",
         }
     }
 
@@ -96,6 +103,10 @@ pub enum Experiment {
     Shear(shear::ShearConfig),
     /// Oblique impacts.
     Oblique(oblique::ObliqueConfig),
+    /// A compression test.
+    Compression(compression::CompressionConfig),
+    /// A Brazilian test.
+    Brazilian(brazilian::BrazilianConfig),
 }
 
 impl Experiment {
@@ -111,6 +122,8 @@ impl Experiment {
             Self::Drop(d) => d,
             Self::Shear(s) => s,
             Self::Oblique(o) => o,
+            Self::Compression(c) => c,
+            Self::Brazilian(b) => b,
         }
     }
 }
@@ -127,6 +140,10 @@ pub enum Measured {
     Shear(shear::ShearMeasured),
     /// Oblique impacts.
     Oblique(oblique::ObliqueMeasured),
+    /// A compression test.
+    Compression(compression::CompressionMeasured),
+    /// A Brazilian test.
+    Brazilian(brazilian::BrazilianMeasured),
 }
 
 impl Measured {
@@ -137,6 +154,8 @@ impl Measured {
             Measured::Drop(_) => ExperimentKind::Drop,
             Measured::Shear(_) => ExperimentKind::Shear,
             Measured::Oblique(_) => ExperimentKind::Oblique,
+            Measured::Compression(_) => ExperimentKind::Compression,
+            Measured::Brazilian(_) => ExperimentKind::Brazilian,
         }
     }
 
@@ -145,6 +164,8 @@ impl Measured {
         match self {
             Measured::Tensile(t) => t.get(property),
             Measured::Shear(s) => s.get(property),
+            Measured::Compression(c) => c.get(property),
+            Measured::Brazilian(b) => b.get(property),
             Measured::Drop(_) | Measured::Oblique(_) => None,
         }
         .filter(|v| v.is_finite())
@@ -152,12 +173,30 @@ impl Measured {
 }
 
 /// What a test needs of the simulation around the specimen.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct Surroundings {
     /// Gravity along −z, m/s² (0: none).
     pub gravity: f64,
-    /// A rigid floor at z = 0 (wall 0 of the simulation).
-    pub floor: bool,
+    /// Rigid walls, in the order the test addresses them (a floor, platens).
+    pub walls: Vec<Wall>,
+}
+
+impl Surroundings {
+    /// No gravity, no walls.
+    pub fn none() -> Self {
+        Self {
+            gravity: 0.0,
+            walls: Vec::new(),
+        }
+    }
+
+    /// A rigid floor at z = 0 (wall 0), under `gravity` m/s².
+    pub fn floor(gravity: f64) -> Self {
+        Self {
+            gravity,
+            walls: vec![Wall::fixed(glam::DVec3::ZERO, glam::DVec3::Z)],
+        }
+    }
 }
 
 /// What one replica's run hands a test: the simulation of its cut body, a way to make fresh
@@ -209,12 +248,9 @@ pub trait VirtualTest: Sync {
         Ok(())
     }
 
-    /// Gravity and floor.
-    fn surroundings(&self) -> Surroundings {
-        Surroundings {
-            gravity: 0.0,
-            floor: false,
-        }
+    /// Gravity and walls around the cut `body` (m, centred, axis z).
+    fn surroundings(&self, _body: &Module) -> Surroundings {
+        Surroundings::none()
     }
 
     /// Run the test on one replica.

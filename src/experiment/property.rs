@@ -4,6 +4,7 @@
 use super::ExperimentKind;
 use serde::{Deserialize, Serialize};
 
+crate::util::closed_set! {
 /// A scalar property that an experiment measures, named by its key in `summary.json`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(try_from = "String", into = "&'static str")]
@@ -44,34 +45,20 @@ pub enum Property {
     ShearStrength,
     /// Layer shear strain at the peak.
     ShearStrainAtPeak,
+    /// Uniaxial compressive strength (UCS), Pa.
+    CompressiveStrength,
+    /// Young's modulus of the compression test (tangent at 50 % of the UCS), Pa.
+    CompressionModulus,
+    /// Poisson's ratio of the compression test (at 50 % of the UCS).
+    CompressionPoissonRatio,
+    /// Axial strain at the UCS.
+    CompressionStrainAtPeak,
+    /// Splitting tensile strength of the Brazilian test, Pa.
+    SplittingStrength,
+}
 }
 
 impl Property {
-    /// Every property.
-    pub const ALL: [Property; 18] = {
-        use Property::*;
-        [
-            YoungsModulus,
-            YoungsModulusClamp,
-            PoissonRatio,
-            InitialModulus,
-            InitialPoissonRatio,
-            TensileStrength,
-            StrainAtPeak,
-            StrainAtBreak,
-            Rp02,
-            UpperYield,
-            LowerYield,
-            UniformElongation,
-            ReductionOfArea,
-            SensorDisagreement,
-            ShearModulus,
-            ShearModulusClamp,
-            ShearStrength,
-            ShearStrainAtPeak,
-        ]
-    };
-
     /// Which experiment measures it.
     pub fn experiment(self) -> ExperimentKind {
         use Property::*;
@@ -83,6 +70,11 @@ impl Property {
             ShearModulus | ShearModulusClamp | ShearStrength | ShearStrainAtPeak => {
                 ExperimentKind::Shear
             }
+            CompressiveStrength
+            | CompressionModulus
+            | CompressionPoissonRatio
+            | CompressionStrainAtPeak => ExperimentKind::Compression,
+            SplittingStrength => ExperimentKind::Brazilian,
         }
     }
 
@@ -90,13 +82,13 @@ impl Property {
     pub fn key(self) -> &'static str {
         use Property::*;
         match self {
-            YoungsModulus => "youngs_modulus_pa",
+            YoungsModulus | CompressionModulus => "youngs_modulus_pa",
             YoungsModulusClamp => "youngs_modulus_clamp_pa",
-            PoissonRatio => "poisson_ratio",
+            PoissonRatio | CompressionPoissonRatio => "poisson_ratio",
             InitialModulus => "initial_modulus_pa",
             InitialPoissonRatio => "initial_poisson_ratio",
-            TensileStrength => "tensile_strength_pa",
-            StrainAtPeak | ShearStrainAtPeak => "strain_at_peak",
+            TensileStrength | SplittingStrength => "tensile_strength_pa",
+            StrainAtPeak | ShearStrainAtPeak | CompressionStrainAtPeak => "strain_at_peak",
             StrainAtBreak => "strain_at_break",
             Rp02 => "rp02_pa",
             UpperYield => "upper_yield_pa",
@@ -107,16 +99,32 @@ impl Property {
             ShearModulus => "shear_modulus_pa",
             ShearModulusClamp => "shear_modulus_clamp_pa",
             ShearStrength => "shear_strength_pa",
+            CompressiveStrength => "strength_pa",
         }
     }
 
-    /// Its name across experiments: the key, prefixed with `shear.` where a tensile
-    /// property has the same key.
+    /// Its name across experiments: the key, prefixed with its experiment where a tensile
+    /// property has the same key (and for every rock test's, whose keys are the tensile
+    /// test's words).
     pub fn name(self) -> &'static str {
+        use Property::*;
         match self {
-            Property::ShearStrainAtPeak => "shear.strain_at_peak",
+            ShearStrainAtPeak => "shear.strain_at_peak",
+            CompressiveStrength => "compression.strength_pa",
+            CompressionModulus => "compression.youngs_modulus_pa",
+            CompressionPoissonRatio => "compression.poisson_ratio",
+            CompressionStrainAtPeak => "compression.strain_at_peak",
+            SplittingStrength => "brazilian.tensile_strength_pa",
             other => other.key(),
         }
+    }
+
+    /// Whether it is a Poisson's ratio (in (−1, 0.5), and limited by pairwise bonds).
+    pub fn is_poisson_ratio(self) -> bool {
+        matches!(
+            self,
+            Property::PoissonRatio | Property::CompressionPoissonRatio
+        )
     }
 
     /// The property called `name` (see [`Property::name`]).
@@ -129,9 +137,18 @@ impl Property {
         use Property::*;
         match self {
             YoungsModulus | YoungsModulusClamp | InitialModulus | TensileStrength | Rp02
-            | UpperYield | LowerYield | ShearModulus | ShearModulusClamp | ShearStrength => "Pa",
-            PoissonRatio | InitialPoissonRatio | StrainAtPeak | StrainAtBreak
-            | UniformElongation | ReductionOfArea | SensorDisagreement | ShearStrainAtPeak => "",
+            | UpperYield | LowerYield | ShearModulus | ShearModulusClamp | ShearStrength
+            | CompressiveStrength | CompressionModulus | SplittingStrength => "Pa",
+            PoissonRatio
+            | InitialPoissonRatio
+            | StrainAtPeak
+            | StrainAtBreak
+            | UniformElongation
+            | ReductionOfArea
+            | SensorDisagreement
+            | ShearStrainAtPeak
+            | CompressionPoissonRatio
+            | CompressionStrainAtPeak => "",
         }
     }
 }

@@ -18,6 +18,14 @@ pub struct ForcePlane {
 }
 
 impl ForcePlane {
+    /// Plane normal to y at `y`, m.
+    pub fn y(y: f64) -> Self {
+        Self {
+            axis: 1,
+            position: y,
+        }
+    }
+
     /// Plane normal to z at `z`, m.
     pub fn z(z: f64) -> Self {
         Self {
@@ -29,6 +37,12 @@ impl ForcePlane {
     /// Force the part above the plane exerts on the part below, N. Needs the per-bond forces
     /// of the last step (`Simulation::record_next_step` before it, or recording always on).
     pub fn read(&self, sim: &Simulation) -> DVec3 {
+        self.read_where(sim, |_| true)
+    }
+
+    /// As [`ForcePlane::read`], over the bonds and contacts whose midpoint `keep` takes
+    /// only: a window of the plane (the middle of a Brazilian disc's loaded diameter).
+    pub fn read_where(&self, sim: &Simulation, keep: impl Fn(DVec3) -> bool) -> DVec3 {
         debug_assert!(
             sim.bond_forces_current() || sim.step_count() == 0,
             "per-bond forces of the last step were not recorded"
@@ -38,7 +52,7 @@ impl ForcePlane {
         let mut total = DVec3::ZERO;
         let mut add = |i: usize, j: usize, force_on_i: DVec3| {
             let (si, sj) = (x[i][a] < self.position, x[j][a] < self.position);
-            if si != sj {
+            if si != sj && keep(0.5 * (x[i] + x[j])) {
                 total += if si { force_on_i } else { -force_on_i };
             }
         };

@@ -8,6 +8,8 @@
 //! private wire struct, so that every file written so far reads unchanged and a study's JSON
 //! (its identity hash) stays what it was.
 
+use crate::experiment::brazilian::BrazilianConfig;
+use crate::experiment::compression::CompressionConfig;
 use crate::experiment::drop::DropConfig;
 use crate::experiment::oblique::ObliqueConfig;
 use crate::experiment::shear::ShearConfig;
@@ -73,6 +75,10 @@ struct FileShape {
     // holding them) keep their hash.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     oblique: Option<ObliqueConfig>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    compression: Option<CompressionConfig>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    brazilian: Option<BrazilianConfig>,
     #[serde(default)]
     output: OutputConfig,
 }
@@ -99,6 +105,12 @@ impl TryFrom<FileShape> for ExperimentFile {
             ExperimentKind::Drop => Experiment::Drop(f.drop.ok_or_else(|| missing(kind))?),
             ExperimentKind::Shear => Experiment::Shear(f.shear.ok_or_else(|| missing(kind))?),
             ExperimentKind::Oblique => Experiment::Oblique(f.oblique.ok_or_else(|| missing(kind))?),
+            ExperimentKind::Compression => {
+                Experiment::Compression(f.compression.ok_or_else(|| missing(kind))?)
+            }
+            ExperimentKind::Brazilian => {
+                Experiment::Brazilian(f.brazilian.ok_or_else(|| missing(kind))?)
+            }
         };
         Ok(Self {
             experiment,
@@ -116,11 +128,14 @@ impl From<ExperimentFile> for FileShape {
     fn from(f: ExperimentFile) -> Self {
         let kind = f.experiment.kind();
         let (mut tensile, mut drop, mut shear, mut oblique) = (None, None, None, None);
+        let (mut compression, mut brazilian) = (None, None);
         match f.experiment {
             Experiment::Tensile(t) => tensile = Some(t),
             Experiment::Drop(d) => drop = Some(d),
             Experiment::Shear(s) => shear = Some(s),
             Experiment::Oblique(o) => oblique = Some(o),
+            Experiment::Compression(c) => compression = Some(c),
+            Experiment::Brazilian(b) => brazilian = Some(b),
         }
         Self {
             experiment: kind.name().into(),
@@ -133,6 +148,8 @@ impl From<ExperimentFile> for FileShape {
             drop,
             shear,
             oblique,
+            compression,
+            brazilian,
             output: f.output,
         }
     }
@@ -662,7 +679,10 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("unknown experiment 'charpy'"), "{e}");
-        assert!(e.contains("tensile, drop, shear or oblique"), "{e}");
+        assert!(
+            e.contains("tensile, drop, shear, oblique, compression or brazilian"),
+            "{e}"
+        );
         let e = parse(&MINIMAL.replace("search_radius = 1.1", "search_radius = 0.5"))
             .unwrap_err()
             .to_string();
@@ -680,6 +700,9 @@ mod tests {
             assert_eq!(ExperimentKind::from_name(k.name()), Some(k));
             assert_eq!(serde_json::to_value(k).unwrap(), k.name());
         }
-        assert_eq!(ExperimentKind::list(), "tensile, drop, shear or oblique");
+        assert_eq!(
+            ExperimentKind::list(),
+            "tensile, drop, shear, oblique, compression or brazilian"
+        );
     }
 }

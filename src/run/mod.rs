@@ -9,9 +9,7 @@ pub use crate::util::check;
 pub use check::ConfigError;
 pub use file::ExperimentFile;
 
-use crate::dem::{
-    BondParams, Bonds, ContactLaw, ContactParams, Particles, SimParams, Simulation, Wall,
-};
+use crate::dem::{BondParams, Bonds, ContactLaw, ContactParams, Particles, SimParams, Simulation};
 use crate::experiment::property::{mean_and_std, over_replicas, series_over_replicas};
 use crate::experiment::Bench;
 use crate::output::next_run_dir;
@@ -174,7 +172,7 @@ fn run_replica(
     let (bond, contact) = interaction_laws(cfg);
     let bonds =
         pool.install(|| Bonds::within_search_radius(&particles, &bond, cfg.bond.search_radius));
-    let surroundings = test.surroundings();
+    let surroundings = test.surroundings(body);
     let params = SimParams {
         bond,
         contact: Some(contact),
@@ -184,11 +182,7 @@ fn run_replica(
         safety_factor: cfg.engine.safety_factor,
         ..SimParams::default()
     };
-    let walls = if surroundings.floor {
-        vec![Wall::fixed(DVec3::ZERO, DVec3::Z)]
-    } else {
-        vec![]
-    };
+    let walls = surroundings.walls;
     let (n_particles, n_bonds) = (particles.len(), bonds.len());
     let fresh = || {
         Simulation::new(
@@ -310,10 +304,21 @@ pub fn prepare(
         })?;
         bodies.push(body);
     }
+    ready(cfg, file, shape, bodies, start)
+}
+
+/// The prepared experiment, once its test has checked the cut bodies.
+fn ready(
+    cfg: ExperimentFile,
+    file: &Path,
+    shape: Shape,
+    bodies: Vec<Module>,
+    start: Instant,
+) -> Result<Prepared, RunError> {
     cfg.experiment
         .test()
         .check_bodies(&shape, &bodies)
-        .map_err(in_file)?;
+        .map_err(|e| RunError::Config(e.in_file(file, "")))?;
     Ok(Prepared {
         cfg,
         file: file.to_path_buf(),
@@ -351,17 +356,11 @@ fn single_sphere(cfg: ExperimentFile, file: &Path, start: Instant) -> Result<Pre
         serde_json::json!({ "single_sphere": { "radius_m": radius } }),
     );
     let bodies = vec![one; cfg.specimen.replicas];
-    let test = cfg.experiment.test();
-    let in_file = |e: FieldError| RunError::Config(e.in_file(file, ""));
-    test.check_shape(&shape).map_err(in_file)?;
-    test.check_bodies(&shape, &bodies).map_err(in_file)?;
-    Ok(Prepared {
-        cfg,
-        file: file.to_path_buf(),
-        shape,
-        bodies: Arc::new(bodies),
-        setup_seconds: start.elapsed().as_secs_f64(),
-    })
+    cfg.experiment
+        .test()
+        .check_shape(&shape)
+        .map_err(|e: FieldError| RunError::Config(e.in_file(file, "")))?;
+    ready(cfg, file, shape, bodies, start)
 }
 
 /// The result of running every replica of a prepared experiment.

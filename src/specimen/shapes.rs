@@ -82,6 +82,22 @@ pub enum Shape {
         /// Edge along z, m.
         z: f64,
     },
+    /// Rock cylinder for the uniaxial compression test: diameter `diameter`, length `length`
+    /// along z (ISRM: length 2.5–3 diameters; ASTM D7012: 2–2.5).
+    Cylinder {
+        /// Diameter, m.
+        diameter: f64,
+        /// Length, m.
+        length: f64,
+    },
+    /// Disc for the Brazilian test: diameter `diameter` in the y–z plane, thickness
+    /// `thickness` along x (ISRM: thickness about half the diameter); loaded along z.
+    Disc {
+        /// Diameter, m.
+        diameter: f64,
+        /// Thickness, m.
+        thickness: f64,
+    },
     /// Charpy bar: length along z, height along x, width along y, notch in the +x face.
     Charpy {
         /// Length, m.
@@ -103,6 +119,8 @@ pub const SHAPE_NAMES: &[&str] = &[
     "dogbone",
     "sphere",
     "shear-block",
+    "rock-cylinder",
+    "rock-disc",
     "charpy",
     "charpy-u",
 ];
@@ -231,6 +249,30 @@ impl Shape {
                     z: v[2],
                 }
             }
+            "rock-cylinder" => {
+                // ISRM suggested method: length 2.5 diameters.
+                let v = parse_dims(
+                    name,
+                    dims,
+                    &[("diameter", 20.0 * MM), ("length", 50.0 * MM)],
+                )?;
+                Shape::Cylinder {
+                    diameter: v[0],
+                    length: v[1],
+                }
+            }
+            "rock-disc" => {
+                // ISRM suggested method: thickness half the diameter.
+                let v = parse_dims(
+                    name,
+                    dims,
+                    &[("diameter", 40.0 * MM), ("thickness", 20.0 * MM)],
+                )?;
+                Shape::Disc {
+                    diameter: v[0],
+                    thickness: v[1],
+                }
+            }
             "charpy" => {
                 // ISO 148-1: 55 × 10 × 10 mm, V-notch 2 mm deep, 45°, root radius 0.25 mm.
                 let v = parse_dims(
@@ -329,6 +371,18 @@ impl Shape {
                     return Err("dims: block edges must be positive".into());
                 }
             }
+            Shape::Cylinder { diameter, length }
+            | Shape::Disc {
+                diameter,
+                thickness: length,
+            } => {
+                if !(diameter > 0.0 && length > 0.0) {
+                    return Err(format!(
+                        "dims: {} needs a positive diameter and length or thickness (got {diameter} and {length})",
+                        self.name()
+                    ));
+                }
+            }
             Shape::Charpy {
                 length,
                 height,
@@ -355,6 +409,13 @@ impl Shape {
             Shape::Dogbone { l3, b2, a, .. } => DVec3::new(0.5 * a, 0.5 * b2, 0.5 * l3),
             Shape::Sphere { radius } => DVec3::splat(radius),
             Shape::Block { x, y, z } => DVec3::new(0.5 * x, 0.5 * y, 0.5 * z),
+            Shape::Cylinder { diameter, length } => {
+                DVec3::new(0.5 * diameter, 0.5 * diameter, 0.5 * length)
+            }
+            Shape::Disc {
+                diameter,
+                thickness,
+            } => DVec3::new(0.5 * thickness, 0.5 * diameter, 0.5 * diameter),
             Shape::Charpy {
                 length,
                 height,
@@ -464,6 +525,8 @@ impl Shape {
             Shape::Dogbone { .. } => self.dogbone_half_width(p.z).is_some_and(|w| p.y.abs() <= w),
             Shape::Sphere { radius } => p.length_squared() <= radius * radius,
             Shape::Block { .. } => true,
+            Shape::Cylinder { diameter, .. } => p.x * p.x + p.y * p.y <= 0.25 * diameter * diameter,
+            Shape::Disc { diameter, .. } => p.y * p.y + p.z * p.z <= 0.25 * diameter * diameter,
             Shape::Charpy {
                 height, ref notch, ..
             } => !in_notch(p, 0.5 * height, notch),
@@ -480,7 +543,12 @@ impl Shape {
             }
             Shape::Dogbone { l1, b1, a, .. } => Some((b1 * a, 0.75 * l1, 0.5 * l1)),
             Shape::Block { x, y, z } => Some((x * y, 0.5 * z, 0.5 * z)),
-            Shape::Sphere { .. } | Shape::Charpy { .. } => None,
+            Shape::Cylinder { diameter, length } => Some((
+                std::f64::consts::PI * diameter * diameter / 4.0,
+                0.5 * length,
+                0.5 * length,
+            )),
+            Shape::Sphere { .. } | Shape::Disc { .. } | Shape::Charpy { .. } => None,
         }
     }
 
@@ -491,6 +559,8 @@ impl Shape {
             Shape::Dogbone { .. } => "dogbone",
             Shape::Sphere { .. } => "sphere",
             Shape::Block { .. } => "shear-block",
+            Shape::Cylinder { .. } => "rock-cylinder",
+            Shape::Disc { .. } => "rock-disc",
             Shape::Charpy { .. } => "charpy",
         }
     }

@@ -4,6 +4,29 @@
 
 pub mod check;
 
+/// Declare an enum of plain variants together with `ALL`, every variant in declaration
+/// order, so that the list is written once: `closed_set! { /// doc #[derive(..)] pub enum
+/// Name { /// doc A, /// doc B } }`.
+macro_rules! closed_set {
+    (
+        $(#[$meta:meta])*
+        $vis:vis enum $name:ident {
+            $($(#[$variant_meta:meta])* $variant:ident,)*
+        }
+    ) => {
+        $(#[$meta])*
+        $vis enum $name {
+            $($(#[$variant_meta])* $variant,)*
+        }
+
+        impl $name {
+            /// Every variant, in declaration order.
+            pub const ALL: [$name; [$(stringify!($variant)),*].len()] = [$($name::$variant),*];
+        }
+    };
+}
+pub(crate) use closed_set;
+
 use glam::DVec3;
 use rayon::prelude::*;
 

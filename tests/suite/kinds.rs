@@ -15,10 +15,20 @@ fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
-/// The example experiment file of a kind.
+/// The example experiment file of a kind (`examples/<kind>-<material>.toml`).
 fn example(kind: ExperimentKind) -> ExperimentFile {
-    let path = root().join(format!("examples/{kind}-steel.toml"));
-    ExperimentFile::load(&path).unwrap_or_else(|e| panic!("{kind}: no example file: {e}"))
+    let prefix = format!("{kind}-");
+    let mut names: Vec<String> = std::fs::read_dir(root().join("examples"))
+        .expect("examples/")
+        .filter_map(|e| e.ok()?.file_name().into_string().ok())
+        .filter(|n| n.starts_with(&prefix) && n.ends_with(".toml"))
+        .collect();
+    names.sort();
+    let name = names
+        .first()
+        .unwrap_or_else(|| panic!("{kind}: no examples/{kind}-*.toml"));
+    ExperimentFile::load(&root().join("examples").join(name))
+        .unwrap_or_else(|e| panic!("{kind}: {name}: {e}"))
 }
 
 /// A small target with data for this kind only.
@@ -31,6 +41,8 @@ fn target_for(kind: ExperimentKind) -> Target {
             r#""oblique":{"source":"s","speed_m_per_s":3.9,
                 "tangential_restitution":{"points":[[20,0.9],[40,0.6]],"tolerance":0.05}}"#
         }
+        ExperimentKind::Compression => r#""compression":{"strength_pa":{"value":2e8}}"#,
+        ExperimentKind::Brazilian => r#""brazilian":{"tensile_strength_pa":{"value":9.3e6}}"#,
     };
     let json = format!(r#"{{"material":"m","source":"s","density_kg_per_m3":7850,{section}}}"#);
     Target::parse(&json, Path::new("t.json")).unwrap_or_else(|e| panic!("{kind}: {e}"))

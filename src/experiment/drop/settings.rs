@@ -158,11 +158,8 @@ impl VirtualTest for DropConfig {
         Ok(())
     }
 
-    fn surroundings(&self) -> Surroundings {
-        Surroundings {
-            gravity: DROP_GRAVITY,
-            floor: true,
-        }
+    fn surroundings(&self, _body: &crate::specimen::module::Module) -> Surroundings {
+        Surroundings::floor(DROP_GRAVITY)
     }
 
     fn run(&self, bench: Bench<'_>) -> Result<Outcome, String> {

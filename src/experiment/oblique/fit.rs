@@ -52,6 +52,7 @@ pub struct AngleCurve {
     pub fit_from_deg: f64,
 }
 
+crate::util::closed_set! {
 /// The quantities an oblique-impact target may give, with their keys.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ObliqueQuantity {
@@ -62,12 +63,9 @@ pub enum ObliqueQuantity {
     /// Spin, rad/s.
     Spin,
 }
+}
 
 impl ObliqueQuantity {
-    /// Every quantity.
-    pub const ALL: [ObliqueQuantity; 3] =
-        [Self::TangentialRestitution, Self::ReboundAngle, Self::Spin];
-
     /// Its key in targets and in `summary.json`.
     pub fn key(self) -> &'static str {
         match self {

@@ -109,11 +109,8 @@ impl VirtualTest for ObliqueConfig {
         Ok(())
     }
 
-    fn surroundings(&self) -> Surroundings {
-        Surroundings {
-            gravity: 0.0,
-            floor: true,
-        }
+    fn surroundings(&self, _body: &crate::specimen::module::Module) -> Surroundings {
+        Surroundings::floor(0.0)
     }
 
     fn run(&self, bench: Bench<'_>) -> Result<Outcome, String> {

@@ -1,9 +1,7 @@
 //! What a calibration compares a shear test with: G and the shear strength (the target's
 //! `shear` section) and the trial's means over replicas.
 
-use crate::experiment::fit::{
-    check_quantity, Metrics, Quantity, Residual, SizeMetrics, TargetSection, TrialRun,
-};
+use crate::experiment::fit::{check_quantity, Quantity, SizeMetrics, TargetSection, TrialRun};
 use crate::experiment::{ExperimentKind, Property};
 use crate::util::check::FieldError;
 use serde::{Deserialize, Serialize};
@@ -84,25 +82,7 @@ impl TargetSection for ShearTarget {
         Ok(())
     }
 
-    fn fitted(&self) -> bool {
-        self.given().iter().any(|(_, q)| q.weight > 0.0)
-    }
-
     fn quantities(&self) -> Vec<(Property, &Quantity)> {
         self.given()
-    }
-
-    fn compare(
-        &self,
-        _run: &TrialRun<'_>,
-        _metrics: &mut Metrics,
-        _out: &mut Vec<Residual>,
-    ) -> Result<(), String> {
-        // Scalar properties only: the objective compares those.
-        Ok(())
-    }
-
-    fn residual_weight(&self, _name: &str) -> Option<f64> {
-        None
     }
 }

@@ -239,10 +239,6 @@ impl TargetSection for TensileTarget {
         Ok(())
     }
 
-    fn fitted(&self) -> bool {
-        self.given().iter().any(|(_, q)| q.weight > 0.0)
-    }
-
     fn quantities(&self) -> Vec<(Property, &Quantity)> {
         self.given()
     }

@@ -1,0 +1,226 @@
+//! The Brazilian (splitting tensile) test of rock (ISRM suggested method; ASTM D3967): a disc,
+//! axis x, between two rigid platens that load it along the diameter z (walls 0 and 1 of the
+//! simulation; the top one moves down through a smooth ramp). The load P is read by a force
+//! plane across the loaded diameter's middle; the tensile strength is `σ_t = 2P / (π D t)`
+//! at the peak load, the elastic solution for a disc under two line loads (Hondros 1959),
+//! whose stress across the loaded diameter is that tension, uniform away from the platens.
+//! A force plane normal to y, windowed to the middle half of the loaded diameter, reads that
+//! stress in the specimen; and where the broken bonds lie says whether the disc split along
+//! its loaded diameter or was crushed at the platens.
+
+pub mod fit;
+mod settings;
+pub use settings::*;
+
+use crate::dem::{Diverged, Simulation};
+use crate::experiment::clamps::ramp;
+use crate::experiment::properties::peak_index;
+use crate::experiment::sensors::ForcePlane;
+use crate::experiment::vtk::Frames;
+use glam::DVec3;
+use serde::Serialize;
+
+/// Settings of a Brazilian test. The disc's axis is x, centred at the origin; wall 0 is the
+/// bottom platen, wall 1 the top one.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BrazilianSpec {
+    /// Diameter, m.
+    pub diameter: f64,
+    /// Thickness, m.
+    pub thickness: f64,
+    /// Speed of the top platen after the ramp, m/s (downwards).
+    pub speed: f64,
+    /// Duration of the half-cosine velocity ramp, s.
+    pub ramp_time: f64,
+    /// Record a sample every this many steps.
+    pub sample_every: u64,
+    /// Hard limit on steps.
+    pub max_steps: u64,
+    /// After the peak, stop when the load falls below this fraction of it.
+    pub stop_fraction: f64,
+    /// Stop when the platens' approach over the diameter exceeds this.
+    pub max_strain: f64,
+    /// ParaView frames, if wanted.
+    pub frames: Option<Frames>,
+}
+
+/// One recorded point.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct BrazilianSample {
+    /// Time, s.
+    pub time_s: f64,
+    /// Approach of the platens, m.
+    pub platen_displacement_m: f64,
+    /// Approach of the platens over the diameter.
+    pub platen_strain: f64,
+    /// Load across the loaded diameter's middle, N (compression positive).
+    pub load_n: f64,
+    /// `2P / (π D t)`, Pa.
+    pub splitting_stress_pa: f64,
+    /// Mean tension across the middle half of the loaded diameter, Pa.
+    pub centre_stress_pa: f64,
+    /// Bonds broken so far.
+    pub broken_bonds: usize,
+}
+
+/// How a disc failed.
+#[derive(Clone, Copy, Debug, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "kebab-case")]
+pub enum DiscFailure {
+    /// No bond broke.
+    Intact,
+    /// Most broken bonds lie in the band of a fifth of the diameter about the loaded one.
+    Split,
+    /// Most lie within a tenth of the diameter of the platens.
+    Crushed,
+    /// Neither: scattered damage.
+    Scattered,
+}
+
+/// Properties of a Brazilian test.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct BrazilianProperties {
+    /// Splitting tensile strength `2 P_max / (π D t)`, Pa.
+    pub tensile_strength_pa: f64,
+    /// Peak load, N.
+    pub peak_load_n: f64,
+    /// The tension across the middle of the loaded diameter over `2P / (π D t)`, at half the
+    /// peak load (1 for the elastic solution).
+    pub centre_stress_ratio: f64,
+    /// Share of the broken bonds in the band about the loaded diameter.
+    pub split_share: f64,
+    /// How it failed.
+    pub failure: DiscFailure,
+}
+
+/// Curve and properties of one Brazilian test.
+#[derive(Clone, Debug, Serialize)]
+pub struct BrazilianResult {
+    /// Samples.
+    pub curve: Vec<BrazilianSample>,
+    /// Properties.
+    pub properties: BrazilianProperties,
+    /// Steps run.
+    pub steps: u64,
+    /// Whether the run ended past the peak.
+    pub failed: bool,
+}
+
+/// Run a Brazilian test on `sim` (particles, bonds, laws and the two platens set up).
+pub fn run_brazilian(
+    sim: &mut Simulation,
+    spec: &BrazilianSpec,
+) -> Result<BrazilianResult, Diverged> {
+    let radius = 0.5 * spec.diameter;
+    let load_plane = ForcePlane::z(0.0);
+    let across = ForcePlane::y(0.0);
+    let top_start = sim.walls()[1].point.z;
+    let reference: Vec<DVec3> = sim.particles.position.clone();
+    sim.set_record_forces(false);
+    let splitting = |p: f64| 2.0 * p / (std::f64::consts::PI * spec.diameter * spec.thickness);
+    let (mut curve, mut peak, mut broken_total, mut step, mut failed) =
+        (Vec::new(), 0.0f64, 0usize, 0u64, false);
+    while step < spec.max_steps {
+        let v = spec.speed * ramp(sim.time(), spec.ramp_time);
+        sim.set_wall_velocity(1, DVec3::new(0.0, 0.0, -v));
+        if (step + 1) % spec.sample_every == 0
+            || spec.frames.as_ref().is_some_and(|f| f.due_next(step))
+        {
+            sim.record_next_step();
+        }
+        broken_total += sim.step()?.bonds_broken;
+        step += 1;
+        crate::experiment::vtk::write_if_due(spec.frames.as_ref(), sim, step);
+        if step % spec.sample_every != 0 {
+            continue;
+        }
+        let load = -load_plane.read(sim).z;
+        // Tension across y = 0 pulls the part below (y < 0) towards +y.
+        let window = 0.5 * radius;
+        let tension = across.read_where(sim, |m| m.z.abs() < window).y;
+        let approach = top_start - sim.walls()[1].point.z;
+        curve.push(BrazilianSample {
+            time_s: sim.time(),
+            platen_displacement_m: approach,
+            platen_strain: approach / spec.diameter,
+            load_n: load,
+            splitting_stress_pa: splitting(load),
+            centre_stress_pa: tension / (2.0 * window * spec.thickness),
+            broken_bonds: broken_total,
+        });
+        peak = peak.max(load);
+        if peak > 0.0 && load < spec.stop_fraction * peak && broken_total > 0 {
+            failed = true;
+            break;
+        }
+        if approach / spec.diameter > spec.max_strain {
+            break;
+        }
+    }
+    let (split_share, failure) = disc_failure(sim, &reference, spec.diameter);
+    let properties = extract(&curve, split_share, failure);
+    Ok(BrazilianResult {
+        curve,
+        properties,
+        steps: step,
+        failed,
+    })
+}
+
+/// The share of the broken bonds in the band `|y| < D/10` about the loaded diameter, and
+/// how the disc failed; `reference` holds the positions at the start.
+pub fn disc_failure(sim: &Simulation, reference: &[DVec3], diameter: f64) -> (f64, DiscFailure) {
+    let (mut broken, mut band, mut platens) = (0usize, 0usize, 0usize);
+    for b in 0..sim.bonds.len() {
+        if sim.bonds.is_intact(b) {
+            continue;
+        }
+        let [i, j] = sim.bonds.pair(b);
+        let mid = 0.5 * (reference[i] + reference[j]);
+        broken += 1;
+        band += (mid.y.abs() < 0.1 * diameter) as usize;
+        platens += (0.5 * diameter - mid.z.abs() < 0.1 * diameter) as usize;
+    }
+    if broken == 0 {
+        return (0.0, DiscFailure::Intact);
+    }
+    let share = band as f64 / broken as f64;
+    let failure = if 2 * platens > broken {
+        DiscFailure::Crushed
+    } else if 2 * band > broken {
+        DiscFailure::Split
+    } else {
+        DiscFailure::Scattered
+    };
+    (share, failure)
+}
+
+/// Properties of a recorded curve.
+pub fn extract(
+    curve: &[BrazilianSample],
+    split_share: f64,
+    failure: DiscFailure,
+) -> BrazilianProperties {
+    let loads: Vec<f64> = curve.iter().map(|s| s.load_n).collect();
+    let peak = peak_index(&loads);
+    let peak_load = loads.get(peak).copied().unwrap_or(0.0);
+    // The rising sample nearest half the peak load.
+    let half = curve[..(peak + 1).min(curve.len())].iter().min_by(|a, b| {
+        (a.load_n - 0.5 * peak_load)
+            .abs()
+            .total_cmp(&(b.load_n - 0.5 * peak_load).abs())
+    });
+    BrazilianProperties {
+        tensile_strength_pa: curve.get(peak).map_or(0.0, |s| s.splitting_stress_pa),
+        peak_load_n: peak_load,
+        centre_stress_ratio: half.map_or(f64::NAN, |s| {
+            if s.splitting_stress_pa > 0.0 {
+                s.centre_stress_pa / s.splitting_stress_pa
+            } else {
+                f64::NAN
+            }
+        }),
+        split_share,
+        failure,
+    }
+}
