@@ -107,6 +107,35 @@ impl DisplacementSensor {
         sum / self.particles.len() as f64
     }
 
+    /// Uniform lateral strain of the set about its own axis: as
+    /// [`DisplacementSensor::lateral_strain`], with positions taken from the set's centroid in
+    /// x–y and displacements less their mean, so that a body that drifts sideways (between
+    /// frictionless platens) is not read as one that widens or narrows.
+    pub fn lateral_strain_of_the_set(&self, sim: &Simulation) -> f64 {
+        let n = self.particles.len().max(1) as f64;
+        let c0 = self.reference.iter().fold(DVec3::ZERO, |s, r| s + *r) / n;
+        let u = self
+            .particles
+            .iter()
+            .zip(&self.reference)
+            .fold(DVec3::ZERO, |s, (&i, r)| {
+                s + (sim.particles.position[i] - *r)
+            })
+            / n;
+        let (mut num, mut den) = (0.0, 0.0);
+        for (&i, r) in self.particles.iter().zip(&self.reference) {
+            let r0 = *r - c0;
+            let d = sim.particles.position[i] - *r - u;
+            num += r0.x * d.x + r0.y * d.y;
+            den += r0.x * r0.x + r0.y * r0.y;
+        }
+        if den > 0.0 {
+            num / den
+        } else {
+            0.0
+        }
+    }
+
     /// Uniform lateral strain of the set about the z axis through `centre` (least-squares fit
     /// of `Δr = ε r` to the x–y displacements).
     pub fn lateral_strain(&self, sim: &Simulation, centre: DVec3) -> f64 {

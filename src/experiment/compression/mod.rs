@@ -156,7 +156,7 @@ pub fn run_compression(
             platen_displacement_m: approach,
             platen_strain: approach / spec.length,
             axial_strain: axial,
-            lateral_strain: middle.lateral_strain(sim, DVec3::ZERO),
+            lateral_strain: middle.lateral_strain_of_the_set(sim),
             stress_pa: stresses[1],
             plane_stresses_pa: stresses,
             broken_bonds: broken_total,
