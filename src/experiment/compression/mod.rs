@@ -118,9 +118,16 @@ pub fn run_compression(
     let z: Vec<f64> = sim.particles.position.iter().map(|p| p.z).collect();
     let quarter = 0.25 * spec.length;
     let (lower, upper, span) = layer_pair(sim, &z, quarter);
+    // The core of the middle half: the spheres of the cut surface, bonded on one side only,
+    // do not follow the body's lateral strain (they dominate a fit weighted by r²).
+    let core =
+        0.5 * (4.0 * spec.area / std::f64::consts::PI).sqrt() - 2.0 * sim.particles.mean_radius();
+    let x0 = &sim.particles.position;
     let middle = DisplacementSensor::new(
         sim,
-        (0..z.len()).filter(|&i| z[i].abs() < quarter).collect(),
+        (0..z.len())
+            .filter(|&i| z[i].abs() < quarter && x0[i].truncate().length() < core)
+            .collect(),
     );
     let planes = [-quarter, 0.0, quarter].map(ForcePlane::z);
     let top_start = sim.walls()[1].point.z;
