@@ -20,6 +20,7 @@ pub mod drop;
 pub mod fit;
 pub mod floor;
 pub mod oblique;
+pub mod platens;
 pub mod properties;
 pub mod property;
 pub mod sensors;

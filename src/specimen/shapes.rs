@@ -249,78 +249,7 @@ impl Shape {
                     z: v[2],
                 }
             }
-            "rock-cylinder" => {
-                // ISRM suggested method: length 2.5 diameters.
-                let v = parse_dims(
-                    name,
-                    dims,
-                    &[("diameter", 20.0 * MM), ("length", 50.0 * MM)],
-                )?;
-                Shape::Cylinder {
-                    diameter: v[0],
-                    length: v[1],
-                }
-            }
-            "rock-disc" => {
-                // ISRM suggested method: thickness half the diameter.
-                let v = parse_dims(
-                    name,
-                    dims,
-                    &[("diameter", 40.0 * MM), ("thickness", 20.0 * MM)],
-                )?;
-                Shape::Disc {
-                    diameter: v[0],
-                    thickness: v[1],
-                }
-            }
-            "charpy" => {
-                // ISO 148-1: 55 × 10 × 10 mm, V-notch 2 mm deep, 45°, root radius 0.25 mm.
-                let v = parse_dims(
-                    name,
-                    dims,
-                    &[
-                        ("length", 55.0 * MM),
-                        ("height", 10.0 * MM),
-                        ("width", 10.0 * MM),
-                        ("depth", 2.0 * MM),
-                        ("angle", 45.0),
-                        ("root_radius", 0.25 * MM),
-                    ],
-                )?;
-                Shape::Charpy {
-                    length: v[0],
-                    height: v[1],
-                    width: v[2],
-                    notch: Notch::V {
-                        depth: v[3],
-                        angle_deg: v[4],
-                        root_radius: v[5],
-                    },
-                }
-            }
-            "charpy-u" => {
-                // ISO 148-1 U-notch: 5 mm deep, root radius 1 mm.
-                let v = parse_dims(
-                    name,
-                    dims,
-                    &[
-                        ("length", 55.0 * MM),
-                        ("height", 10.0 * MM),
-                        ("width", 10.0 * MM),
-                        ("depth", 5.0 * MM),
-                        ("root_radius", 1.0 * MM),
-                    ],
-                )?;
-                Shape::Charpy {
-                    length: v[0],
-                    height: v[1],
-                    width: v[2],
-                    notch: Notch::U {
-                        depth: v[3],
-                        root_radius: v[4],
-                    },
-                }
-            }
+            "rock-cylinder" | "rock-disc" | "charpy" | "charpy-u" => rock_or_charpy(name, dims)?,
             other => {
                 return Err(format!(
                     "shape: unknown shape '{other}' (known: {})",
@@ -564,6 +493,87 @@ impl Shape {
             Shape::Charpy { .. } => "charpy",
         }
     }
+}
+
+/// The rock shapes (ISRM's cylinder and disc) and the Charpy bars (ISO 148-1), with their
+/// standard dimensions overridden by `dims`.
+fn rock_or_charpy(name: &str, dims: &[(String, f64)]) -> Result<Shape, String> {
+    const MM: f64 = 1e-3;
+    Ok(match name {
+        "rock-cylinder" => {
+            // ISRM suggested method: length 2.5 diameters.
+            let v = parse_dims(
+                name,
+                dims,
+                &[("diameter", 20.0 * MM), ("length", 50.0 * MM)],
+            )?;
+            Shape::Cylinder {
+                diameter: v[0],
+                length: v[1],
+            }
+        }
+        "rock-disc" => {
+            // ISRM suggested method: thickness half the diameter.
+            let v = parse_dims(
+                name,
+                dims,
+                &[("diameter", 40.0 * MM), ("thickness", 20.0 * MM)],
+            )?;
+            Shape::Disc {
+                diameter: v[0],
+                thickness: v[1],
+            }
+        }
+        "charpy" => {
+            // ISO 148-1: 55 × 10 × 10 mm, V-notch 2 mm deep, 45°, root radius 0.25 mm.
+            let v = parse_dims(
+                name,
+                dims,
+                &[
+                    ("length", 55.0 * MM),
+                    ("height", 10.0 * MM),
+                    ("width", 10.0 * MM),
+                    ("depth", 2.0 * MM),
+                    ("angle", 45.0),
+                    ("root_radius", 0.25 * MM),
+                ],
+            )?;
+            Shape::Charpy {
+                length: v[0],
+                height: v[1],
+                width: v[2],
+                notch: Notch::V {
+                    depth: v[3],
+                    angle_deg: v[4],
+                    root_radius: v[5],
+                },
+            }
+        }
+        "charpy-u" => {
+            // ISO 148-1 U-notch: 5 mm deep, root radius 1 mm.
+            let v = parse_dims(
+                name,
+                dims,
+                &[
+                    ("length", 55.0 * MM),
+                    ("height", 10.0 * MM),
+                    ("width", 10.0 * MM),
+                    ("depth", 5.0 * MM),
+                    ("root_radius", 1.0 * MM),
+                ],
+            )?;
+            Shape::Charpy {
+                length: v[0],
+                height: v[1],
+                width: v[2],
+                notch: Notch::U {
+                    depth: v[3],
+                    root_radius: v[4],
+                },
+            }
+        }
+        other => return Err(format!("shape: unknown shape '{other}'")),
+    })
 }
 
 /// Axial length of the DIN 50125 B fillet from diameter d to b with radius r, m.

@@ -13,10 +13,9 @@ mod settings;
 pub use settings::*;
 
 use crate::dem::{Diverged, Simulation};
-use crate::experiment::clamps::ramp;
+use crate::experiment::platens::{approach, drive, Pace, Reading};
 use crate::experiment::properties::peak_index;
 use crate::experiment::sensors::ForcePlane;
-use crate::experiment::vtk::Frames;
 use glam::DVec3;
 use serde::Serialize;
 
@@ -28,20 +27,9 @@ pub struct BrazilianSpec {
     pub diameter: f64,
     /// Thickness, m.
     pub thickness: f64,
-    /// Speed of the top platen after the ramp, m/s (downwards).
-    pub speed: f64,
-    /// Duration of the half-cosine velocity ramp, s.
-    pub ramp_time: f64,
-    /// Record a sample every this many steps.
-    pub sample_every: u64,
-    /// Hard limit on steps.
-    pub max_steps: u64,
-    /// After the peak, stop when the load falls below this fraction of it.
-    pub stop_fraction: f64,
-    /// Stop when the platens' approach over the diameter exceeds this.
-    pub max_strain: f64,
-    /// ParaView frames, if wanted.
-    pub frames: Option<Frames>,
+    /// How the top platen moves, samples and stops (the strain limit is the platens'
+    /// approach over the diameter).
+    pub pace: Pace,
 }
 
 /// One recorded point.
@@ -116,29 +104,14 @@ pub fn run_brazilian(
     let across = ForcePlane::y(0.0);
     let top_start = sim.walls()[1].point.z;
     let reference: Vec<DVec3> = sim.particles.position.clone();
-    sim.set_record_forces(false);
     let splitting = |p: f64| 2.0 * p / (std::f64::consts::PI * spec.diameter * spec.thickness);
-    let (mut curve, mut peak, mut broken_total, mut step, mut failed) =
-        (Vec::new(), 0.0f64, 0usize, 0u64, false);
-    while step < spec.max_steps {
-        let v = spec.speed * ramp(sim.time(), spec.ramp_time);
-        sim.set_wall_velocity(1, DVec3::new(0.0, 0.0, -v));
-        if (step + 1) % spec.sample_every == 0
-            || spec.frames.as_ref().is_some_and(|f| f.due_next(step))
-        {
-            sim.record_next_step();
-        }
-        broken_total += sim.step()?.bonds_broken;
-        step += 1;
-        crate::experiment::vtk::write_if_due(spec.frames.as_ref(), sim, step);
-        if step % spec.sample_every != 0 {
-            continue;
-        }
+    let mut curve = Vec::new();
+    let (steps, failed) = drive(sim, &spec.pace, |sim, broken| {
         let load = -load_plane.read(sim).z;
         // Tension across y = 0 pulls the part below (y < 0) towards +y.
         let window = 0.5 * radius;
         let tension = across.read_where(sim, |m| m.z.abs() < window).y;
-        let approach = top_start - sim.walls()[1].point.z;
+        let approach = approach(sim, top_start);
         curve.push(BrazilianSample {
             time_s: sim.time(),
             platen_displacement_m: approach,
@@ -146,23 +119,19 @@ pub fn run_brazilian(
             load_n: load,
             splitting_stress_pa: splitting(load),
             centre_stress_pa: tension / (2.0 * window * spec.thickness),
-            broken_bonds: broken_total,
+            broken_bonds: broken,
         });
-        peak = peak.max(load);
-        if peak > 0.0 && load < spec.stop_fraction * peak && broken_total > 0 {
-            failed = true;
-            break;
+        Reading {
+            load,
+            strain: approach / spec.diameter,
         }
-        if approach / spec.diameter > spec.max_strain {
-            break;
-        }
-    }
+    })?;
     let (split_share, failure) = disc_failure(sim, &reference, spec.diameter);
     let properties = extract(&curve, split_share, failure);
     Ok(BrazilianResult {
         curve,
         properties,
-        steps: step,
+        steps,
         failed,
     })
 }

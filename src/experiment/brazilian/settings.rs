@@ -2,16 +2,14 @@
 //! checks, what one replica measures, and its run between two platens.
 
 use super::{run_brazilian, BrazilianProperties, BrazilianSpec};
-use crate::dem::Wall;
 use crate::experiment::clamps::defaults;
-use crate::experiment::compression::end_faces;
+use crate::experiment::platens::{self, check_bonded, Pace, PlatenKeys};
 use crate::experiment::{
     Bench, Curve, ExperimentKind, Measured, Outcome, Property, Surroundings, VirtualTest,
 };
 use crate::specimen::module::Module;
 use crate::specimen::shapes::Shape;
-use crate::util::check::{at_least, positive, within, FieldError};
-use glam::DVec3;
+use crate::util::check::FieldError;
 use serde::{Deserialize, Serialize};
 
 /// Brazilian test settings.
@@ -70,24 +68,17 @@ impl VirtualTest for BrazilianConfig {
     }
 
     fn validate(&self) -> Result<(), FieldError> {
-        within("brazilian.speed_m_per_s", self.speed_m_per_s, 1e-9, 100.0)?;
-        within("brazilian.ramp_s", self.ramp_s, 0.0, 1e3)?;
-        if let Some(mu) = self.platen_friction {
-            within(
-                "brazilian.platen_friction",
-                mu,
-                crate::run::file::limits::FRICTION.0,
-                crate::run::file::limits::FRICTION.1,
-            )?;
+        PlatenKeys {
+            table: "brazilian",
+            speed: self.speed_m_per_s,
+            ramp: self.ramp_s,
+            friction: self.platen_friction,
+            stop_fraction: self.stop_fraction,
+            max_strain: self.max_strain,
+            sample_every: self.sample_every,
+            max_steps: self.max_steps,
         }
-        within("brazilian.stop_fraction", self.stop_fraction, 0.0, 1.0)?;
-        positive("brazilian.max_strain", self.max_strain)?;
-        at_least("brazilian.sample_every", self.sample_every, 1)?;
-        at_least(
-            "brazilian.max_steps",
-            self.max_steps,
-            self.sample_every.saturating_mul(3),
-        )
+        .check()
     }
 
     fn check_shape(&self, shape: &Shape) -> Result<(), FieldError> {
@@ -115,29 +106,12 @@ impl VirtualTest for BrazilianConfig {
     }
 
     fn check_bodies(&self, _shape: &Shape, bodies: &[Module]) -> Result<(), FieldError> {
-        if bodies.iter().any(|b| b.len() < 2) {
-            return Err(FieldError::new(
-                "specimen",
-                "a Brazilian test needs a bonded body of several spheres",
-            ));
-        }
-        Ok(())
+        check_bonded("Brazilian", bodies)
     }
 
     /// The platens touch the body's lowest and highest sphere.
     fn surroundings(&self, body: &Module) -> Surroundings {
-        let (bottom, top) = end_faces(body);
-        let platen = |wall: Wall| match self.platen_friction {
-            Some(mu) => wall.with_friction(mu),
-            None => wall,
-        };
-        Surroundings {
-            gravity: 0.0,
-            walls: vec![
-                platen(Wall::fixed(DVec3::new(0.0, 0.0, bottom), DVec3::Z)),
-                platen(Wall::fixed(DVec3::new(0.0, 0.0, top), -DVec3::Z)),
-            ],
-        }
+        platens::surroundings(body, self.platen_friction)
     }
 
     fn run(&self, bench: Bench<'_>) -> Result<Outcome, String> {
@@ -158,13 +132,15 @@ impl VirtualTest for BrazilianConfig {
         let spec = BrazilianSpec {
             diameter,
             thickness,
-            speed: self.speed_m_per_s,
-            ramp_time: self.ramp_s,
-            sample_every: self.sample_every,
-            max_steps: self.max_steps,
-            stop_fraction: self.stop_fraction,
-            max_strain: self.max_strain,
-            frames,
+            pace: Pace {
+                speed: self.speed_m_per_s,
+                ramp_time: self.ramp_s,
+                sample_every: self.sample_every,
+                max_steps: self.max_steps,
+                stop_fraction: self.stop_fraction,
+                max_strain: self.max_strain,
+                frames,
+            },
         };
         let r = pool
             .install(|| run_brazilian(&mut sim, &spec))

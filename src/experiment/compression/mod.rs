@@ -12,11 +12,10 @@ mod settings;
 pub use settings::*;
 
 use crate::dem::{Diverged, Simulation};
-use crate::experiment::clamps::{layer_pair, ramp};
+use crate::experiment::clamps::layer_pair;
+use crate::experiment::platens::{approach, drive, Pace, Reading};
 use crate::experiment::properties::{linear_fit, peak_index};
 use crate::experiment::sensors::{DisplacementSensor, ForcePlane};
-use crate::experiment::vtk::Frames;
-use glam::DVec3;
 use serde::Serialize;
 
 /// Settings of a compression test. The cylinder's axis is z, centred at z = 0; wall 0 is the
@@ -27,20 +26,9 @@ pub struct CompressionSpec {
     pub area: f64,
     /// Length of the specimen, m.
     pub length: f64,
-    /// Speed of the top platen after the ramp, m/s (downwards).
-    pub speed: f64,
-    /// Duration of the half-cosine velocity ramp, s.
-    pub ramp_time: f64,
-    /// Record a sample every this many steps.
-    pub sample_every: u64,
-    /// Hard limit on steps.
-    pub max_steps: u64,
-    /// After the peak, stop when the stress falls below this fraction of it.
-    pub stop_fraction: f64,
-    /// Stop when the platens' strain (their approach over the length) exceeds this.
-    pub max_strain: f64,
-    /// ParaView frames, if wanted.
-    pub frames: Option<Frames>,
+    /// How the top platen moves, samples and stops (the strain limit is the platens'
+    /// approach over the length).
+    pub pace: Pace,
 }
 
 /// One recorded point.
@@ -131,28 +119,10 @@ pub fn run_compression(
     );
     let planes = [-quarter, 0.0, quarter].map(ForcePlane::z);
     let top_start = sim.walls()[1].point.z;
-    sim.set_record_forces(false);
     let mut curve = Vec::new();
-    let mut peak = 0.0f64;
-    let mut broken_total = 0usize;
-    let mut step = 0u64;
-    let mut failed = false;
-    while step < spec.max_steps {
-        let v = spec.speed * ramp(sim.time(), spec.ramp_time);
-        sim.set_wall_velocity(1, DVec3::new(0.0, 0.0, -v));
-        if (step + 1) % spec.sample_every == 0
-            || spec.frames.as_ref().is_some_and(|f| f.due_next(step))
-        {
-            sim.record_next_step();
-        }
-        broken_total += sim.step()?.bonds_broken;
-        step += 1;
-        crate::experiment::vtk::write_if_due(spec.frames.as_ref(), sim, step);
-        if step % spec.sample_every != 0 {
-            continue;
-        }
+    let (steps, failed) = drive(sim, &spec.pace, |sim, broken| {
         let stresses = [0, 1, 2].map(|k| -planes[k].read(sim).z / spec.area);
-        let approach = top_start - sim.walls()[1].point.z;
+        let approach = approach(sim, top_start);
         let axial = if span > 0.0 {
             -(upper.read(sim).z - lower.read(sim).z) / span
         } else {
@@ -166,26 +136,23 @@ pub fn run_compression(
             lateral_strain: middle.lateral_strain_of_the_set(sim),
             stress_pa: stresses[1],
             plane_stresses_pa: stresses,
-            broken_bonds: broken_total,
+            broken_bonds: broken,
         };
-        let (stress, platen_strain) = (sample.stress_pa, sample.platen_strain);
+        let reading = Reading {
+            load: sample.stress_pa,
+            strain: sample.platen_strain,
+        };
         curve.push(sample);
-        peak = peak.max(stress);
-        if peak > 0.0 && stress < spec.stop_fraction * peak && broken_total > 0 {
-            failed = true;
-            break;
-        }
-        if platen_strain > spec.max_strain {
-            break;
-        }
-    }
+        reading
+    })?;
     let mode = failure_mode(sim, &z, spec.length);
     let bonds = sim.bonds.len().max(1);
-    let properties = extract(&curve, broken_total as f64 / bonds as f64, mode);
+    let broken = sim.bonds.len() - sim.bonds.intact_count();
+    let properties = extract(&curve, broken as f64 / bonds as f64, mode);
     Ok(CompressionResult {
         curve,
         properties,
-        steps: step,
+        steps,
         failed,
     })
 }

@@ -2,15 +2,14 @@
 //! their checks, what one replica measures, and its run between two platens.
 
 use super::{run_compression, CompressionProperties, CompressionSpec};
-use crate::dem::Wall;
 use crate::experiment::clamps::defaults;
+use crate::experiment::platens::{self, check_bonded, Pace, PlatenKeys};
 use crate::experiment::{
     Bench, Curve, ExperimentKind, Measured, Outcome, Property, Surroundings, VirtualTest,
 };
 use crate::specimen::module::Module;
 use crate::specimen::shapes::Shape;
-use crate::util::check::{at_least, positive, within, FieldError};
-use glam::DVec3;
+use crate::util::check::FieldError;
 use serde::{Deserialize, Serialize};
 
 /// Compression test settings.
@@ -73,24 +72,17 @@ impl VirtualTest for CompressionConfig {
     }
 
     fn validate(&self) -> Result<(), FieldError> {
-        within("compression.speed_m_per_s", self.speed_m_per_s, 1e-9, 100.0)?;
-        within("compression.ramp_s", self.ramp_s, 0.0, 1e3)?;
-        if let Some(mu) = self.platen_friction {
-            within(
-                "compression.platen_friction",
-                mu,
-                crate::run::file::limits::FRICTION.0,
-                crate::run::file::limits::FRICTION.1,
-            )?;
+        PlatenKeys {
+            table: "compression",
+            speed: self.speed_m_per_s,
+            ramp: self.ramp_s,
+            friction: self.platen_friction,
+            stop_fraction: self.stop_fraction,
+            max_strain: self.max_strain,
+            sample_every: self.sample_every,
+            max_steps: self.max_steps,
         }
-        within("compression.stop_fraction", self.stop_fraction, 0.0, 1.0)?;
-        positive("compression.max_strain", self.max_strain)?;
-        at_least("compression.sample_every", self.sample_every, 1)?;
-        at_least(
-            "compression.max_steps",
-            self.max_steps,
-            self.sample_every.saturating_mul(3),
-        )
+        .check()
     }
 
     fn check_shape(&self, shape: &Shape) -> Result<(), FieldError> {
@@ -117,29 +109,12 @@ impl VirtualTest for CompressionConfig {
     }
 
     fn check_bodies(&self, _shape: &Shape, bodies: &[Module]) -> Result<(), FieldError> {
-        if bodies.iter().any(|b| b.len() < 2) {
-            return Err(FieldError::new(
-                "specimen",
-                "a compression test needs a bonded body of several spheres",
-            ));
-        }
-        Ok(())
+        check_bonded("compression", bodies)
     }
 
     /// The platens touch the body's lowest and highest sphere.
     fn surroundings(&self, body: &Module) -> Surroundings {
-        let (bottom, top) = end_faces(body);
-        let platen = |wall: Wall| match self.platen_friction {
-            Some(mu) => wall.with_friction(mu),
-            None => wall,
-        };
-        Surroundings {
-            gravity: 0.0,
-            walls: vec![
-                platen(Wall::fixed(DVec3::new(0.0, 0.0, bottom), DVec3::Z)),
-                platen(Wall::fixed(DVec3::new(0.0, 0.0, top), -DVec3::Z)),
-            ],
-        }
+        platens::surroundings(body, self.platen_friction)
     }
 
     fn run(&self, bench: Bench<'_>) -> Result<Outcome, String> {
@@ -159,13 +134,15 @@ impl VirtualTest for CompressionConfig {
         let spec = CompressionSpec {
             area,
             length,
-            speed: self.speed_m_per_s,
-            ramp_time: self.ramp_s,
-            sample_every: self.sample_every,
-            max_steps: self.max_steps,
-            stop_fraction: self.stop_fraction,
-            max_strain: self.max_strain,
-            frames,
+            pace: Pace {
+                speed: self.speed_m_per_s,
+                ramp_time: self.ramp_s,
+                sample_every: self.sample_every,
+                max_steps: self.max_steps,
+                stop_fraction: self.stop_fraction,
+                max_strain: self.max_strain,
+                frames,
+            },
         };
         let r = pool
             .install(|| run_compression(&mut sim, &spec))
@@ -220,14 +197,4 @@ impl VirtualTest for CompressionConfig {
     fn missing_hint(&self, _property: Property, _replicas: &[&Measured]) -> String {
         "did the cylinder reach a peak? raise compression.max_strain".into()
     }
-}
-
-/// The heights of the lowest and highest sphere surfaces of a body, m.
-pub fn end_faces(body: &Module) -> (f64, f64) {
-    body.positions
-        .iter()
-        .zip(&body.radii)
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), (p, r)| {
-            (lo.min(p.z - r), hi.max(p.z + r))
-        })
 }

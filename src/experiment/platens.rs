@@ -1,0 +1,161 @@
+//! Two rigid platens of the rock tests (compression, Brazilian): walls 0 and 1 of the
+//! simulation, placed on the cut body's lowest and highest sphere, the bottom one fixed and
+//! the top one moving down through a half-cosine ramp; the loop that drives the top one,
+//! samples and stops past the peak or at a strain limit; and the checks of the keys the
+//! tests' tables share.
+
+use super::clamps::ramp;
+use super::vtk::Frames;
+use super::Surroundings;
+use crate::dem::{Diverged, Simulation, Wall};
+use crate::specimen::module::Module;
+use crate::util::check::{at_least, positive, within, FieldError};
+use glam::DVec3;
+
+/// How the top platen moves, samples and stops.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Pace {
+    /// Speed of the top platen after the ramp, m/s (downwards).
+    pub speed: f64,
+    /// Duration of the half-cosine velocity ramp, s.
+    pub ramp_time: f64,
+    /// Record a sample every this many steps.
+    pub sample_every: u64,
+    /// Hard limit on steps.
+    pub max_steps: u64,
+    /// After the peak, stop when the load falls below this fraction of it (once a bond has
+    /// broken).
+    pub stop_fraction: f64,
+    /// Stop when the sampled strain exceeds this.
+    pub max_strain: f64,
+    /// ParaView frames, if wanted.
+    pub frames: Option<Frames>,
+}
+
+/// What one sample reports to the loop.
+pub struct Reading {
+    /// The load the stop rule follows, N or Pa.
+    pub load: f64,
+    /// The strain the limit follows.
+    pub strain: f64,
+}
+
+/// Drive the top platen (wall 1) and every `sample_every` steps call `sample` with the bonds
+/// broken so far. Returns the steps run and whether the run ended past the peak.
+pub fn drive(
+    sim: &mut Simulation,
+    pace: &Pace,
+    mut sample: impl FnMut(&mut Simulation, usize) -> Reading,
+) -> Result<(u64, bool), Diverged> {
+    sim.set_record_forces(false);
+    let (mut peak, mut broken_total, mut step) = (0.0f64, 0usize, 0u64);
+    while step < pace.max_steps {
+        let v = pace.speed * ramp(sim.time(), pace.ramp_time);
+        sim.set_wall_velocity(1, DVec3::new(0.0, 0.0, -v));
+        if (step + 1) % pace.sample_every == 0
+            || pace.frames.as_ref().is_some_and(|f| f.due_next(step))
+        {
+            sim.record_next_step();
+        }
+        broken_total += sim.step()?.bonds_broken;
+        step += 1;
+        super::vtk::write_if_due(pace.frames.as_ref(), sim, step);
+        if step % pace.sample_every != 0 {
+            continue;
+        }
+        let reading = sample(sim, broken_total);
+        peak = peak.max(reading.load);
+        if peak > 0.0 && reading.load < pace.stop_fraction * peak && broken_total > 0 {
+            return Ok((step, true));
+        }
+        if reading.strain > pace.max_strain {
+            break;
+        }
+    }
+    Ok((step, false))
+}
+
+/// The approach of the top platen since the start, m (`start`: its height then).
+pub fn approach(sim: &Simulation, start: f64) -> f64 {
+    start - sim.walls()[1].point.z
+}
+
+/// The heights of the lowest and highest sphere surfaces of a body, m.
+pub fn end_faces(body: &Module) -> (f64, f64) {
+    body.positions
+        .iter()
+        .zip(&body.radii)
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), (p, r)| {
+            (lo.min(p.z - r), hi.max(p.z + r))
+        })
+}
+
+/// The two platens on the body's end faces, with their own friction when given.
+pub fn surroundings(body: &Module, friction: Option<f64>) -> Surroundings {
+    let (bottom, top) = end_faces(body);
+    let platen = |wall: Wall| match friction {
+        Some(mu) => wall.with_friction(mu),
+        None => wall,
+    };
+    Surroundings {
+        gravity: 0.0,
+        walls: vec![
+            platen(Wall::fixed(DVec3::new(0.0, 0.0, bottom), DVec3::Z)),
+            platen(Wall::fixed(DVec3::new(0.0, 0.0, top), -DVec3::Z)),
+        ],
+    }
+}
+
+/// The keys the rock tests' tables share, as a file gives them.
+#[derive(Clone, Copy, Debug)]
+pub struct PlatenKeys<'a> {
+    /// The table's name, for fields (`compression`).
+    pub table: &'a str,
+    /// `speed_m_per_s`.
+    pub speed: f64,
+    /// `ramp_s`.
+    pub ramp: f64,
+    /// `platen_friction`.
+    pub friction: Option<f64>,
+    /// `stop_fraction`.
+    pub stop_fraction: f64,
+    /// `max_strain`.
+    pub max_strain: f64,
+    /// `sample_every`.
+    pub sample_every: u64,
+    /// `max_steps`.
+    pub max_steps: u64,
+}
+
+impl PlatenKeys<'_> {
+    /// Check them: a pace, a friction in the engine's range, a stop fraction, a strain limit
+    /// and room for three samples.
+    pub fn check(&self) -> Result<(), FieldError> {
+        let field = |key: &str| format!("{}.{key}", self.table);
+        within(&field("speed_m_per_s"), self.speed, 1e-9, 100.0)?;
+        within(&field("ramp_s"), self.ramp, 0.0, 1e3)?;
+        if let Some(mu) = self.friction {
+            let (lo, hi) = crate::run::file::limits::FRICTION;
+            within(&field("platen_friction"), mu, lo, hi)?;
+        }
+        within(&field("stop_fraction"), self.stop_fraction, 0.0, 1.0)?;
+        positive(&field("max_strain"), self.max_strain)?;
+        at_least(&field("sample_every"), self.sample_every, 1)?;
+        at_least(
+            &field("max_steps"),
+            self.max_steps,
+            self.sample_every.saturating_mul(3),
+        )
+    }
+}
+
+/// A rock test needs a bonded body of several spheres, not one.
+pub fn check_bonded(test: &str, bodies: &[Module]) -> Result<(), FieldError> {
+    if bodies.iter().any(|b| b.len() < 2) {
+        return Err(FieldError::new(
+            "specimen",
+            format!("a {test} test needs a bonded body of several spheres"),
+        ));
+    }
+    Ok(())
+}
