@@ -67,10 +67,6 @@ pub(crate) fn wall_pass(
     energy: bool,
 ) -> f64 {
     let nw = walls.len();
-    let laws: Vec<ContactLawConsts> = walls
-        .iter()
-        .map(|w| w.friction.map_or(*law, |mu| law.with_friction(mu)))
-        .collect();
     let partial: Vec<f64> = state
         .par_chunks_mut(WALL_CHUNK * nw)
         .zip(wall_force.par_chunks_mut(WALL_CHUNK))
@@ -91,12 +87,21 @@ pub(crate) fn wall_pass(
                         *s = WallContact::default();
                         continue;
                     }
+                    // A wall of its own friction takes a copy of the law, in contact only.
+                    let own;
+                    let wall_law = match wall.friction {
+                        Some(mu) => {
+                            own = law.with_friction(mu);
+                            &own
+                        }
+                        None => law,
+                    };
                     let n = wall.normal;
                     let v_rel = particles.velocity[p]
                         - r * particles.angular_velocity[p].cross(n)
                         - wall.velocity;
                     let f = contact_force(
-                        &laws[w],
+                        wall_law,
                         n,
                         delta,
                         v_rel,

@@ -9,7 +9,7 @@ use super::vtk::Frames;
 use super::Surroundings;
 use crate::dem::{Diverged, Simulation, Wall};
 use crate::specimen::module::Module;
-use crate::util::check::{at_least, positive, within, FieldError};
+use crate::util::check::{within, FieldError};
 use glam::DVec3;
 
 /// How the top platen moves, samples and stops.
@@ -138,13 +138,12 @@ impl PlatenKeys<'_> {
             let (lo, hi) = crate::run::file::limits::FRICTION;
             within(&field("platen_friction"), mu, lo, hi)?;
         }
-        within(&field("stop_fraction"), self.stop_fraction, 0.0, 1.0)?;
-        positive(&field("max_strain"), self.max_strain)?;
-        at_least(&field("sample_every"), self.sample_every, 1)?;
-        at_least(
-            &field("max_steps"),
+        super::clamps::check_loading_keys(
+            self.table,
+            self.stop_fraction,
+            self.max_strain,
+            self.sample_every,
             self.max_steps,
-            self.sample_every.saturating_mul(3),
         )
     }
 }
