@@ -189,6 +189,6 @@ impl VirtualTest for BrazilianConfig {
     }
 
     fn missing_hint(&self, _property: Property, _replicas: &[&Measured]) -> String {
-        "did the cylinder reach a peak? raise compression.max_strain".into()
+        "did the disc reach a peak? raise brazilian.max_strain".into()
     }
 }
