@@ -7,7 +7,7 @@ use super::objective::Objective;
 use super::orchestrator::{Seen, StoredResiduals};
 use super::param::Param;
 use super::space::Space;
-use crate::experiment::properties::{INITIAL_WINDOW, MODULUS_WINDOW};
+use crate::experiment::properties::{ModulusFit, INITIAL_WINDOW, MODULUS_WINDOW};
 use crate::output::{write_panels, Axis, Plot, Series, Unit};
 use crate::store::Store;
 use nalgebra::DMatrix;
@@ -247,10 +247,11 @@ fn rock_failures(
     lines
 }
 
-/// E and ν of a tensile curve in E's window (10–50 % of Rm) and below its first yield
-/// (2–15 % of Rm). A bonded bar's bonds yield one orientation after another, so its curve
-/// can bend inside E's window: E is then a chord, lower than the bar's elastic modulus.
-#[derive(Clone, Copy, Debug, Serialize, PartialEq)]
+/// E and ν of a tensile curve in E's window below yield (10–40 % of ReL or Rp0.2) against
+/// its initial modulus and ν (2–15 % of Rm). A bar whose bonds yield one orientation after
+/// another bends gradually: its tangent falls below the initial slope before Rp0.2, and the
+/// window reaches into the bend.
+#[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct ElasticRange {
     /// Young's modulus in E's window, Pa.
     pub modulus_pa: f64,
@@ -260,44 +261,69 @@ pub struct ElasticRange {
     pub initial_modulus_pa: f64,
     /// Initial Poisson's ratio.
     pub initial_poisson_ratio: f64,
+    /// How E was taken (None: a trial stored before E was taken below yield).
+    pub fit: Option<ModulusFit>,
 }
 
 impl ElasticRange {
-    /// Relative difference of the initial modulus from E beyond which the report says that
-    /// the curve bends inside E's window.
-    pub const BEND: f64 = 0.05;
+    /// Relative difference of the initial modulus from E, or fall of the tangent across E's
+    /// window, beyond which the report says that the curve is not straight up to yield.
+    pub const BEND: f64 = 0.03;
 
     /// The initial modulus over E, less one.
     pub fn excess(&self) -> f64 {
         self.initial_modulus_pa / self.modulus_pa - 1.0
     }
 
-    /// Whether the curve bends inside E's window (see [`ElasticRange::BEND`]).
+    /// Whether the curve bends below yield: the initial modulus off E, or the tangent over
+    /// the window's upper half off that over its lower half, by more than [`Self::BEND`].
     pub fn bends(&self) -> bool {
         self.excess().abs() > Self::BEND
+            || self
+                .fit
+                .as_ref()
+                .is_some_and(|f| f.curvature.abs() > Self::BEND)
+    }
+
+    /// How E's window was set, for the report.
+    fn window(&self) -> String {
+        match &self.fit {
+            Some(f) => format!(
+                "regression over {:.0}–{:.0} % of {} = {:.1} MPa, R² {:.5}, upper half's slope \
+                 {:+.1} % of the lower half's",
+                100.0 * MODULUS_WINDOW.0,
+                100.0 * MODULUS_WINDOW.1,
+                f.reference.symbol(),
+                1e-6 * f.reference_pa,
+                f.r_squared,
+                100.0 * f.curvature,
+            ),
+            None => "regression over 10–50 % of Rm: a trial stored before E was taken below \
+                     yield"
+                .to_string(),
+        }
     }
 
     /// The report's line.
     pub fn line(&self) -> String {
         format!(
-            "tensile test: initial modulus {:.4e} Pa, ν {:.3} ({:.0}–{:.0} % of Rm) against E \
-             {:.4e} Pa, ν {:.3} ({:.0}–{:.0} %): {}",
+            "tensile test: E {:.4e} Pa, ν {:.3} ({}) against the initial modulus {:.4e} Pa, \
+             ν {:.3} ({:.0}–{:.0} % of Rm): {}",
+            self.modulus_pa,
+            self.poisson_ratio,
+            self.window(),
             self.initial_modulus_pa,
             self.initial_poisson_ratio,
             100.0 * INITIAL_WINDOW.0,
             100.0 * INITIAL_WINDOW.1,
-            self.modulus_pa,
-            self.poisson_ratio,
-            100.0 * MODULUS_WINDOW.0,
-            100.0 * MODULUS_WINDOW.1,
             if self.bends() {
                 format!(
-                    "the curve bends inside E's window ({:+.1} %): E is a chord, and the bar's \
-                     elastic modulus is the initial one (docs/model.md, elastic–plastic bonds)",
+                    "the curve is not straight up to yield (initial modulus {:+.1} % of E): \
+                     its bonds yield gradually (docs/model.md, elastic–plastic bonds)",
                     100.0 * self.excess()
                 )
             } else {
-                "straight through E's window".to_string()
+                "straight up to yield".to_string()
             }
         )
     }
@@ -781,6 +807,7 @@ pub async fn build(
                 poisson_ratio: m.poisson_ratio?,
                 initial_modulus_pa: m.initial_modulus_pa?,
                 initial_poisson_ratio: m.initial_poisson_ratio?,
+                fit: m.modulus_fit.clone(),
             })
         }),
         unreachable: objective.unreachable.clone(),
@@ -1324,28 +1351,54 @@ mod tests {
     use super::*;
 
     #[test]
-    fn the_report_says_when_a_tensile_curve_bends_inside_the_modulus_window() {
-        // The shipped steel calibration's best trial: a chord of 204.5 GPa over a bar whose
-        // initial modulus is 239.0 GPa.
-        let bent = ElasticRange {
+    fn the_report_says_when_a_tensile_curve_bends_below_yield() {
+        use crate::experiment::properties::ModulusReference;
+        // The steel calibration's best trial before E was taken below yield: a chord of
+        // 204.5 GPa over 10–50 % of Rm on a bar whose initial modulus is 239.0 GPa.
+        let old = ElasticRange {
             modulus_pa: 204.5e9,
             poisson_ratio: 0.314,
             initial_modulus_pa: 239.0e9,
             initial_poisson_ratio: 0.340,
+            fit: None,
         };
-        assert!(bent.bends());
-        assert!((bent.excess() - (239.0 / 204.5 - 1.0)).abs() < 1e-12);
+        assert!(old.bends());
+        assert!((old.excess() - (239.0 / 204.5 - 1.0)).abs() < 1e-12);
+        let line = old.line();
+        assert!(line.contains("initial modulus +16.9 % of E"), "{line}");
         assert!(
-            bent.line().contains("bends inside E's window (+16.9 %)"),
-            "{}",
-            bent.line()
+            line.contains("stored before E was taken below yield"),
+            "{line}"
         );
+        // Taken below yield, straight: initial modulus and the window's halves agree.
+        let fit = ModulusFit {
+            modulus_pa: 206e9,
+            reference: ModulusReference::Rp02,
+            reference_pa: 380e6,
+            samples: (3, 40),
+            r_squared: 0.99999,
+            curvature: -0.01,
+        };
         let straight = ElasticRange {
-            initial_modulus_pa: 206e9,
-            ..bent
+            modulus_pa: 206e9,
+            initial_modulus_pa: 207e9,
+            fit: Some(fit.clone()),
+            ..old.clone()
         };
         assert!(!straight.bends());
-        assert!(straight.line().ends_with("straight through E's window"));
+        let line = straight.line();
+        assert!(line.ends_with("straight up to yield"), "{line}");
+        assert!(line.contains("10–40 % of Rp0.2 = 380.0 MPa"), "{line}");
+        // A tangent that falls by 4 % across the window bends even with the initial
+        // modulus close to E.
+        let bent = ElasticRange {
+            fit: Some(ModulusFit {
+                curvature: -0.04,
+                ..fit
+            }),
+            ..straight
+        };
+        assert!(bent.bends());
     }
 
     #[test]

@@ -1,6 +1,6 @@
 //! Property extraction from stress–strain curves (ISO 6892-1 / ISO 527-1 style).
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// Least-squares slope and intercept of `y` against `x`.
 pub fn linear_fit(x: &[f64], y: &[f64]) -> Option<(f64, f64)> {
@@ -61,8 +61,148 @@ pub fn window_slope<S>(
 }
 
 /// Stress window of E (and ν) in every tensile test, simulated or measured, as fractions of
-/// Rm: the straight part of a metal's curve, below its yield.
-pub const MODULUS_WINDOW: (f64, f64) = (0.1, 0.5);
+/// the curve's yield strength ([`ModulusReference`]): the regression below yield of ISO
+/// 6892-1:2016 Annex G, about 10–40 % of the yield strength. The window was taken from a
+/// description of the Annex, not from its text.
+pub const MODULUS_WINDOW: (f64, f64) = (0.1, 0.4);
+
+/// What E's window is a share of.
+#[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum ModulusReference {
+    /// ReL: the curve has a yield point.
+    LowerYield,
+    /// Rp0.2: it yields without a yield point.
+    Rp02,
+    /// Rm: it never left the 0.2 % offset line before its peak (an elastic–brittle curve).
+    TensileStrength,
+}
+
+impl ModulusReference {
+    /// The symbol a report prints.
+    pub fn symbol(self) -> &'static str {
+        match self {
+            Self::LowerYield => "ReL",
+            Self::Rp02 => "Rp0.2",
+            Self::TensileStrength => "Rm",
+        }
+    }
+}
+
+/// E by regression over the window below yield, with what says whether the curve is
+/// straight there.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct ModulusFit {
+    /// The regression's slope, Pa.
+    pub modulus_pa: f64,
+    /// What the window is a share of, and its value, Pa.
+    pub reference: ModulusReference,
+    /// The reference stress, Pa.
+    pub reference_pa: f64,
+    /// First and last sample of the rising branch inside the window.
+    pub samples: (usize, usize),
+    /// Coefficient of determination of the regression.
+    pub r_squared: f64,
+    /// Linearity check: the slope over the window's upper half of stress over that of its
+    /// lower half, less one (0 for a straight line; negative where the curve bends over).
+    pub curvature: f64,
+}
+
+impl ModulusFit {
+    /// Curvature beyond which a window is reported as not straight: a tangent that falls by
+    /// 5 % across the window.
+    pub const BEND: f64 = 0.05;
+}
+
+/// Least-squares slope and coefficient of determination of `y` against `x`.
+fn fit_with_r_squared(x: &[f64], y: &[f64]) -> Option<(f64, f64)> {
+    let (slope, intercept) = linear_fit(x, y)?;
+    let my = y.iter().sum::<f64>() / y.len() as f64;
+    let total: f64 = y.iter().map(|v| (v - my) * (v - my)).sum();
+    let left: f64 = x
+        .iter()
+        .zip(y)
+        .map(|(a, b)| (b - slope * a - intercept).powi(2))
+        .sum();
+    Some((slope, if total > 0.0 { 1.0 - left / total } else { 1.0 }))
+}
+
+/// The samples of the last ascent of `stress[..=peak]` through `[lo, hi]`: from the first
+/// sample above `lo` after the last one below it, up to the last one before the stress
+/// first passes `hi`. A grip or extensometer seating that dips below `lo` before the
+/// window is so left out.
+fn ascent_through(stress: &[f64], peak: usize, (lo, hi): (f64, f64)) -> Option<(usize, usize)> {
+    let end = peak.min(stress.len().checked_sub(1)?);
+    let above = (0..=end).find(|&k| stress[k] > hi).unwrap_or(end + 1);
+    let first = (0..above)
+        .rev()
+        .find(|&k| stress[k] < lo)
+        .map_or(0, |k| k + 1);
+    (above >= first + 2).then(|| (first, above - 1))
+}
+
+/// Slope of `y` against `strain` over samples `first..=last` (see [`ModulusFit::samples`]).
+pub fn slope_over(samples: (usize, usize), x: &[f64], y: &[f64]) -> f64 {
+    let (a, b) = samples;
+    if b >= x.len().min(y.len()) {
+        return f64::NAN;
+    }
+    linear_fit(&x[a..=b], &y[a..=b]).map_or(f64::NAN, |(slope, _)| slope)
+}
+
+/// E of a tensile curve (ISO 6892-1 Annex G): the regression of stress on strain over
+/// [`MODULUS_WINDOW`] of the yield strength on the rising branch up to `peak`. The yield
+/// strength is ReL where the curve has a yield point ([`yield_point`]); otherwise Rp0.2,
+/// which itself needs E (its offset line's slope), so E and Rp0.2 are iterated from a
+/// first window on Rm until the window keeps its samples; Rm where the curve never leaves
+/// the offset line. None when fewer than two samples lie in the window.
+pub fn modulus_below_yield(strain: &[f64], stress: &[f64], peak: usize) -> Option<ModulusFit> {
+    let end = peak.min(stress.len().checked_sub(1)?);
+    let window = |of: f64| (MODULUS_WINDOW.0 * of, MODULUS_WINDOW.1 * of);
+    let slope = |samples| slope_over(samples, strain, stress);
+    let rm = stress[end];
+    let (reference, reference_pa, samples) =
+        if let Some((_, lower)) = yield_point(strain, stress, end) {
+            let samples = ascent_through(stress, end, window(lower))?;
+            (ModulusReference::LowerYield, lower, samples)
+        } else {
+            // Rp0.2 with E from a first window on Rm, then the window on that Rp0.2, until
+            // the window keeps its samples (a few rounds; a last round that still moves
+            // it by a sample is taken as it is).
+            let mut samples = ascent_through(stress, end, window(rm))?;
+            let mut yield_pa = None;
+            for _ in 0..20 {
+                let Some(next_yield) = rp02(strain, stress, slope(samples), end) else {
+                    break;
+                };
+                yield_pa = Some(next_yield);
+                let next = ascent_through(stress, end, window(next_yield))?;
+                if next == samples {
+                    break;
+                }
+                samples = next;
+            }
+            match yield_pa {
+                Some(yield_pa) => (ModulusReference::Rp02, yield_pa, samples),
+                None => (ModulusReference::TensileStrength, rm, samples),
+            }
+        };
+    let (a, b) = samples;
+    let (modulus_pa, r_squared) = fit_with_r_squared(&strain[a..=b], &stress[a..=b])?;
+    // The halves split at the window's middle stress.
+    let middle = 0.5 * (stress[a] + stress[b]);
+    let split = (a..=b).find(|&k| stress[k] >= middle).unwrap_or(b);
+    let lower_half = slope_over((a, split), strain, stress);
+    let upper_half = slope_over((split, b), strain, stress);
+    Some(ModulusFit {
+        modulus_pa,
+        reference,
+        reference_pa,
+        samples,
+        r_squared,
+        curvature: upper_half / lower_half - 1.0,
+    })
+}
 
 /// Stress window of the initial modulus and Poisson's ratio, as fractions of Rm: above the
 /// first samples of the clamp's start, below where a bonded bar first yields.
@@ -71,11 +211,15 @@ pub const INITIAL_WINDOW: (f64, f64) = (0.02, 0.15);
 /// Tensile properties of one curve.
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct TensileProperties {
-    /// Young's modulus from the extensometer, Pa.
+    /// Young's modulus from the extensometer, Pa: the regression below yield of
+    /// [`modulus_below_yield`].
     pub youngs_modulus_pa: f64,
-    /// Young's modulus from the clamp path, Pa (lower where heads and clamps are compliant).
+    /// How E was taken: its window, the fit's quality (None: too few samples below yield).
+    pub modulus_fit: Option<ModulusFit>,
+    /// Young's modulus from the clamp path over E's samples, Pa (lower where heads and
+    /// clamps are compliant).
     pub youngs_modulus_clamp_pa: f64,
-    /// Poisson's ratio in the same window.
+    /// Poisson's ratio over E's samples.
     pub poisson_ratio: f64,
     /// Initial modulus, Pa: the extensometer slope over [`INITIAL_WINDOW`] of Rm, below the
     /// stress where a bar whose bonds yield one orientation after another starts to bend.
@@ -191,4 +335,93 @@ pub fn rp02(strain: &[f64], stress: &[f64], modulus: f64, peak: usize) -> Option
         }
     }
     None
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Strain and stress of `f` sampled every 1e-5 up to `end`.
+    fn curve(end: f64, f: impl Fn(f64) -> f64) -> (Vec<f64>, Vec<f64>) {
+        let n = (end / 1e-5).round() as usize;
+        let strain: Vec<f64> = (0..=n).map(|k| 1e-5 * k as f64).collect();
+        let stress = strain.iter().map(|&x| f(x)).collect();
+        (strain, stress)
+    }
+
+    fn fit_of((strain, stress): &(Vec<f64>, Vec<f64>)) -> ModulusFit {
+        modulus_below_yield(strain, stress, peak_index(stress)).expect("a window")
+    }
+
+    #[test]
+    fn e_of_an_elastic_perfectly_plastic_curve_is_its_slope_on_rp02() {
+        // 200 GPa to 400 MPa, then hardening at 1 GPa to 10 % strain.
+        let c = curve(0.1, |x| (2e11 * x).min(400e6 + 1e9 * (x - 2e-3).max(0.0)));
+        let fit = fit_of(&c);
+        assert_eq!(fit.reference, ModulusReference::Rp02);
+        // Rp0.2: the offset line 2e11 (x − 0.002) meets 400 MPa + 1e9 (x − 0.002).
+        let rp = 400e6 + 1e9 * 400e6 / (2e11 - 1e9);
+        assert!((fit.reference_pa - rp).abs() < 1e-6 * rp, "{fit:?}");
+        assert!((fit.modulus_pa - 2e11).abs() < 1e-6 * 2e11, "{fit:?}");
+        let (a, b) = fit.samples;
+        assert!(c.1[a] >= 0.1 * rp && c.1[b] <= 0.4 * rp, "{fit:?}");
+        assert!(
+            c.1[a] < 0.1 * rp + 2e6 && c.1[b] > 0.4 * rp - 2e6,
+            "{fit:?}"
+        );
+        assert!(fit.curvature.abs() < 1e-9 && fit.r_squared > 1.0 - 1e-12);
+    }
+
+    #[test]
+    fn a_yield_point_puts_the_window_on_rel_and_a_brittle_curve_on_rm() {
+        // 200 GPa to ReH 520 MPa, a fall to ReL 494 MPa, a plateau, then hardening.
+        let c = curve(0.05, |x| {
+            let elastic = 2e11 * x;
+            if elastic <= 520e6 {
+                elastic
+            } else if x < 0.01 {
+                494e6
+            } else {
+                494e6 + 5e9 * (x - 0.01)
+            }
+        });
+        let fit = fit_of(&c);
+        assert_eq!(fit.reference, ModulusReference::LowerYield);
+        assert_eq!(fit.reference_pa, 494e6);
+        assert!((fit.modulus_pa - 2e11).abs() < 1e-6 * 2e11, "{fit:?}");
+        // Straight to a fracture at 0.1 %: the window is on Rm.
+        let c = curve(1e-3, |x| 7e10 * x);
+        let fit = fit_of(&c);
+        assert_eq!(fit.reference, ModulusReference::TensileStrength);
+        assert!((fit.reference_pa - 7e7).abs() < 1.0);
+        assert!((fit.modulus_pa - 7e10).abs() < 1e-6 * 7e10, "{fit:?}");
+    }
+
+    #[test]
+    fn a_seating_dip_below_the_window_is_left_out_and_a_bend_inside_it_is_reported() {
+        // Grips settle: up to 30 MPa, back to 10 MPa, then straight at 200 GPa from 0.03 %
+        // strain to a plateau at 500 MPa.
+        let c = curve(0.05, |x| {
+            if x <= 1.5e-4 {
+                2e11 * x
+            } else if x <= 3e-4 {
+                30e6 - 20e6 * (x - 1.5e-4) / 1.5e-4
+            } else {
+                (10e6 + 2e11 * (x - 3e-4)).min(500e6)
+            }
+        });
+        let fit = fit_of(&c);
+        assert!((fit.modulus_pa - 2e11).abs() < 1e-6 * 2e11, "{fit:?}");
+        // Straight to 50 MPa, then a tangent that falls linearly to 0 over 0.2 % strain (a
+        // plateau at 250 MPa): the window (25–100 MPa) reaches into the bend, where the
+        // tangent is down to 0.87 E at its top.
+        let (knee, width) = (2.5e-4, 2e-3);
+        let c = curve(0.05, |x| {
+            let t = (x - knee).clamp(0.0, width);
+            2e11 * x.min(knee) + 2e11 * (t - t * t / (2.0 * width)) + 1e6 * x
+        });
+        let fit = fit_of(&c);
+        assert_eq!(fit.reference, ModulusReference::Rp02, "{fit:?}");
+        assert!(fit.curvature < -ModulusFit::BEND, "{fit:?}");
+    }
 }

@@ -1312,11 +1312,21 @@ fn the_steel_target_reads_its_specimens_and_their_iso_properties() {
     for s in &curves.specimens {
         let p = &s.properties;
         eprintln!("{}: {p:?}", s.file);
+        // E below yield: 10–40 % of ReL (Rp0.2 without a yield point); a steel's ~206 GPa,
+        // each specimen within the ±20 % its few samples there (10 to 27) allow.
         assert!(
-            (1.85e11..2.25e11).contains(&p.youngs_modulus_pa),
+            (1.65e11..2.5e11).contains(&p.youngs_modulus_pa),
             "{}: E {}",
             s.file,
             p.youngs_modulus_pa
+        );
+        let fit = p.modulus_fit.as_ref().expect("E's window");
+        let (a, b) = fit.samples;
+        assert_eq!(Some(fit.reference_pa), p.lower_yield_pa, "{}", s.file);
+        assert!(
+            s.stress[a] >= 0.1 * fit.reference_pa && s.stress[b] <= 0.4 * fit.reference_pa,
+            "{}: {fit:?}",
+            s.file
         );
         assert!(
             (7.37e8..=7.77e8).contains(&p.tensile_strength_pa),
@@ -1338,6 +1348,13 @@ fn the_steel_target_reads_its_specimens_and_their_iso_properties() {
             s.file
         );
     }
+    let mean_e = curves
+        .specimens
+        .iter()
+        .map(|s| s.properties.youngs_modulus_pa)
+        .sum::<f64>()
+        / 3.0;
+    assert!((2.0e11..2.15e11).contains(&mean_e), "mean E {mean_e}");
     let mean_rm = curves
         .specimens
         .iter()

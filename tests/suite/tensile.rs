@@ -33,7 +33,7 @@ fn spec(r: f64, area: f64, gauge_length: f64, sensors: Vec<f64>, velocity: f64) 
         gauge_length,
         area,
         sensors,
-        modulus_window: (0.1, 1.0),
+        modulus_window: Some((0.1, 1.0)),
         loading: Loading {
             velocity: DVec3::new(0.0, 0.0, velocity),
             ramp_time: 0.0,

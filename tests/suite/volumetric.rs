@@ -192,7 +192,7 @@ fn bar_properties(pos: &[DVec3], rad: &[f64], micro_modulus: f64, ratio: f64) ->
         gauge_length: 8e-3,
         area: side * side,
         sensors: vec![0.0, 4e-3, -4e-3],
-        modulus_window: (0.1, 1.0),
+        modulus_window: Some((0.1, 1.0)),
         loading: Loading {
             velocity: DVec3::new(0.0, 0.0, 0.02),
             ramp_time: 0.0,

@@ -6,6 +6,7 @@ use super::specimens::{SpecimenCurves, SpecimenProperties};
 use crate::experiment::fit::{
     check_quantity, Metrics, Quantity, Residual, SizeMetrics, TargetSection, TrialRun,
 };
+use crate::experiment::properties::ModulusFit;
 use crate::experiment::{Curve, ExperimentKind, Measured, Property};
 use crate::util::check::FieldError;
 use serde::{Deserialize, Serialize};
@@ -101,6 +102,11 @@ pub struct TensileMetrics {
     pub youngs_modulus_pa: Option<f64>,
     /// Its standard deviation over replicas, Pa.
     pub youngs_modulus_pa_std: Option<f64>,
+    /// How the first replica's E was taken: its window below yield, R² and curvature (None
+    /// in trials stored before E was taken below yield: their E is the regression over
+    /// 10–50 % of Rm).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub modulus_fit: Option<ModulusFit>,
     /// Young's modulus from the clamp path, Pa.
     pub youngs_modulus_clamp_pa: Option<f64>,
     /// Poisson's ratio.
@@ -194,13 +200,14 @@ impl TensileMetrics {
     /// comparison's, set by [`TensileTarget`]).
     pub fn of(run: &TrialRun<'_>) -> Self {
         let mean = |p| run.property(p).0;
-        let quasi_static = run.replicas.first().and_then(|m| match m {
-            Measured::Tensile(t) => Some(t.properties.quasi_static),
+        let first = run.replicas.first().and_then(|m| match m {
+            Measured::Tensile(t) => Some(&t.properties),
             _ => None,
         });
         Self {
             youngs_modulus_pa: mean(Property::YoungsModulus),
             youngs_modulus_pa_std: run.property(Property::YoungsModulus).1,
+            modulus_fit: first.and_then(|p| p.modulus_fit.clone()),
             youngs_modulus_clamp_pa: mean(Property::YoungsModulusClamp),
             poisson_ratio: mean(Property::PoissonRatio),
             initial_modulus_pa: mean(Property::InitialModulus),
@@ -215,7 +222,7 @@ impl TensileMetrics {
             reduction_of_area: mean(Property::ReductionOfArea),
             band_share: None,
             sensor_disagreement: mean(Property::SensorDisagreement),
-            quasi_static,
+            quasi_static: first.map(|p| p.quasi_static),
             sizes: run.sizes.clone(),
         }
     }

@@ -17,7 +17,8 @@ pub use settings::*;
 use crate::dem::{Diverged, Simulation};
 use crate::experiment::clamps::{clamp_ends, clamp_probe, drive, layer_pair, Loading, Reading};
 use crate::experiment::properties::{
-    peak_index, rp02, window_slope, yield_point, TensileProperties, INITIAL_WINDOW,
+    modulus_below_yield, peak_index, rp02, slope_over, window_slope, yield_point,
+    TensileProperties, INITIAL_WINDOW,
 };
 use crate::experiment::sensors::{DisplacementSensor, ForcePlane};
 use glam::DVec3;
@@ -34,8 +35,10 @@ pub struct TensileSpec {
     pub area: f64,
     /// Force planes (z positions, m); the first is the gauge sensor used for stress.
     pub sensors: Vec<f64>,
-    /// Rising-branch stress window, as fractions of Rm, for E and ν.
-    pub modulus_window: (f64, f64),
+    /// E's stress window as fractions of the curve's peak, in place of the window below
+    /// yield (None: [`modulus_below_yield`]); for elastic bars pulled short of any yield,
+    /// whose whole curve is straight.
+    pub modulus_window: Option<(f64, f64)>,
     /// Clamp motion, sampling and stop rules (the stop rule follows the gauge force).
     pub loading: Loading,
 }
@@ -250,14 +253,33 @@ pub fn extract(
             y,
         )
     };
-    let window = spec.modulus_window;
-    let e = fit(window, |s| s.strain, |s| s.stress_pa);
-    let e_clamp = fit(window, |s| s.clamp_strain, |s| s.stress_pa);
-    let nu = -fit(window, |s| s.strain, |s| s.lateral_strain);
+    let column = |x: fn(&TensileSample) -> f64| curve.iter().map(x).collect::<Vec<f64>>();
+    let strain = column(|s| s.strain);
+    let stress = column(|s| s.stress_pa);
+    let modulus_fit = modulus_below_yield(&strain, &stress, peak);
+    let (e, e_clamp, nu) = match spec.modulus_window {
+        Some(window) => (
+            fit(window, |s| s.strain, |s| s.stress_pa),
+            fit(window, |s| s.clamp_strain, |s| s.stress_pa),
+            -fit(window, |s| s.strain, |s| s.lateral_strain),
+        ),
+        // E's samples give the clamp path's modulus and ν too.
+        None => {
+            let over_window = |x: &[f64], y: &[f64]| {
+                modulus_fit
+                    .as_ref()
+                    .map_or(f64::NAN, |f| slope_over(f.samples, x, y))
+            };
+            (
+                modulus_fit.as_ref().map_or(f64::NAN, |f| f.modulus_pa),
+                over_window(&column(|s| s.clamp_strain), &stress),
+                -over_window(&strain, &column(|s| s.lateral_strain)),
+            )
+        }
+    };
+    let modulus_fit = modulus_fit.filter(|_| spec.modulus_window.is_none());
     let initial_modulus = fit(INITIAL_WINDOW, |s| s.strain, |s| s.stress_pa);
     let initial_nu = -fit(INITIAL_WINDOW, |s| s.strain, |s| s.lateral_strain);
-    let strain: Vec<f64> = curve.iter().map(|s| s.strain).collect();
-    let stress: Vec<f64> = curve.iter().map(|s| s.stress_pa).collect();
     let disagreement = curve.get(peak).map_or(0.0, |s| {
         let g = s.forces_n.first().copied().unwrap_or(0.0);
         s.forces_n
@@ -301,6 +323,7 @@ pub fn extract(
     let strain_at_peak = curve.get(peak).map_or(0.0, |s| s.strain);
     TensileProperties {
         youngs_modulus_pa: e,
+        modulus_fit,
         youngs_modulus_clamp_pa: e_clamp,
         poisson_ratio: nu,
         initial_modulus_pa: initial_modulus,
@@ -333,6 +356,7 @@ pub fn extract(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::experiment::properties::{ModulusReference, MODULUS_WINDOW};
 
     fn loading() -> Loading {
         Loading {
@@ -354,7 +378,7 @@ mod tests {
             gauge_length: 1e-2,
             area: 1e-5,
             sensors: vec![0.0],
-            modulus_window: (0.1, 0.5),
+            modulus_window: None,
             loading: loading(),
         }
     }
@@ -496,8 +520,7 @@ mod tests {
 
     #[test]
     fn iso_6892_properties_of_a_ductile_curve() {
-        let mut spec = spec();
-        spec.modulus_window = (0.1, 0.5);
+        let spec = spec();
         let p = extract(&ductile_curve(true), &spec, Some(0.0));
         let close = |a: f64, b: f64, tol: f64| (a - b).abs() <= tol * b.abs();
         assert!(
@@ -530,12 +553,12 @@ mod tests {
     }
 
     #[test]
-    fn the_initial_modulus_is_the_slope_before_a_gradual_yield_and_e_is_its_chord() {
+    fn e_is_taken_below_yield_and_the_initial_modulus_below_a_gradual_bend() {
         let spec = spec();
-        // A bonded bar's curve: linear at 240 GPa with ν = 0.34 to 30 % of Rm, then a
-        // gradual bend (the tangent falls linearly to zero at 0.4 %) and a plateau at Rm.
+        // A bonded bar's curve: linear at 240 GPa with ν = 0.34 to 250 MPa, then a gradual
+        // bend (the tangent falls linearly to zero at 0.4 %) and a plateau at Rm.
         let (e0, nu0) = (240e9, 0.34);
-        let bend_start = 0.3 * 500e6 / e0;
+        let bend_start = 250e6 / e0;
         let stress_at = |x: f64| -> f64 {
             let end = 4e-3;
             if x <= bend_start {
@@ -557,10 +580,17 @@ mod tests {
         let close = |a: f64, b: f64, tol: f64| (a - b).abs() <= tol * b.abs();
         assert!(close(p.initial_modulus_pa, e0, 1e-9), "{p:?}");
         assert!(close(p.initial_poisson_ratio, nu0, 1e-9), "{p:?}");
-        // E's window (10–50 % of Rm) reaches into the bend: a chord below the initial slope.
+        // E's window, 10–40 % of Rp0.2, ends below the bend: E, ν and the clamp path's
+        // modulus are the straight part's, and the window is reported straight.
+        let fit = p.modulus_fit.clone().expect("a window");
+        assert_eq!(fit.reference, ModulusReference::Rp02);
+        assert!(fit.reference_pa * MODULUS_WINDOW.1 < 250e6, "{fit:?}");
+        assert!(close(p.youngs_modulus_pa, e0, 1e-9), "{p:?}");
+        assert!(close(p.poisson_ratio, nu0, 1e-9), "{p:?}");
+        assert!(close(p.youngs_modulus_clamp_pa, e0, 1e-9), "{p:?}");
         assert!(
-            p.youngs_modulus_pa < 0.97 * e0 && p.youngs_modulus_pa > 0.8 * e0,
-            "{p:?}"
+            fit.curvature.abs() < 1e-9 && fit.r_squared > 1.0 - 1e-12,
+            "{fit:?}"
         );
         // A straight curve: both windows give the same modulus.
         let straight: Vec<TensileSample> = (0..=100)

@@ -3,7 +3,7 @@
 
 use super::{run_tensile, sensor_heights, TensileSpec};
 use crate::experiment::clamps::{check_free_length, check_loading_keys, defaults, Loading};
-use crate::experiment::properties::{TensileProperties, MODULUS_WINDOW};
+use crate::experiment::properties::TensileProperties;
 use crate::experiment::{Bench, Curve, ExperimentKind, Measured, Outcome, Property, VirtualTest};
 use crate::specimen::module::Module;
 use crate::specimen::shapes::Shape;
@@ -212,7 +212,7 @@ impl VirtualTest for TensileConfig {
             gauge_length: self.gauge_length_mm.map_or(gauge_default, |g| g * 1e-3),
             area,
             sensors: sensors.clone(),
-            modulus_window: MODULUS_WINDOW,
+            modulus_window: None,
             loading: self.loading(frames),
         };
         let r = pool

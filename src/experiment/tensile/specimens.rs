@@ -3,8 +3,8 @@
 //! properties, and the scatter band between them that a simulated curve is compared with.
 
 use crate::experiment::properties::{
-    at_first_crossing, initial_transient, peak_index, rp02, window_slope, yield_point,
-    MODULUS_WINDOW,
+    at_first_crossing, initial_transient, modulus_below_yield, peak_index, rp02, yield_point,
+    ModulusFit,
 };
 use crate::util::check::FieldError;
 use serde::{Deserialize, Serialize};
@@ -79,12 +79,16 @@ pub struct Specimen {
     pub properties: SpecimenProperties,
 }
 
-/// ISO 6892-1 properties of a measured curve (E by regression over 10–50 % of Rm on the
-/// rising branch, the window the tensile experiment uses).
+/// ISO 6892-1 properties of a measured curve (E by regression below yield, as the tensile
+/// experiment takes it: [`modulus_below_yield`]).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct SpecimenProperties {
     /// Young's modulus, Pa.
     pub youngs_modulus_pa: f64,
+    /// How E was taken (None in properties stored before E was taken below yield, when it
+    /// was the regression over 10–50 % of Rm).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub modulus_fit: Option<ModulusFit>,
     /// Upper yield strength ReH, Pa (None: no yield point).
     pub upper_yield_pa: Option<f64>,
     /// ReL where the curve has a yield point, else Rp0.2, Pa.
@@ -386,22 +390,16 @@ fn read_specimen(path: &Path, file: &str, c: &SpecimenColumns) -> Result<Specime
     if rm <= 0.0 {
         return Err(format!("{file}: the load never rises above 0"));
     }
-    let rising: Vec<(f64, f64)> = strain
-        .iter()
-        .copied()
-        .zip(stress.iter().copied())
-        .take(peak + 1)
-        .collect();
-    let e = window_slope(
-        &rising,
-        |p| p.1,
-        (MODULUS_WINDOW.0 * rm, MODULUS_WINDOW.1 * rm),
-        |p| p.0,
-        |p| p.1,
-    );
+    let Some(modulus_fit) = modulus_below_yield(&strain, &stress, peak) else {
+        return Err(format!(
+            "{file}: no elastic slope: fewer than two rows between 10 % and 40 % of the \
+             yield strength"
+        ));
+    };
+    let e = modulus_fit.modulus_pa;
     if !(e.is_finite() && e > 0.0) {
         return Err(format!(
-            "{file}: no elastic slope between 10 % and 50 % of Rm"
+            "{file}: the slope between 10 % and 40 % of the yield strength is not positive"
         ));
     }
     let yield_pt = yield_point(&strain, &stress, peak);
@@ -409,6 +407,7 @@ fn read_specimen(path: &Path, file: &str, c: &SpecimenColumns) -> Result<Specime
     let properties = SpecimenProperties {
         transient_until_strain: seated.then(|| strain[transient_end]),
         youngs_modulus_pa: e,
+        modulus_fit: Some(modulus_fit),
         upper_yield_pa: yield_pt.map(|y| y.0),
         lower_yield_pa: yield_pt.map(|y| y.1).or(rp02(&strain, &stress, e, peak)),
         tensile_strength_pa: rm,
