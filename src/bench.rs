@@ -2,7 +2,7 @@
 //! tensile load (bonds, contacts, neighbour search and integration all included).
 
 use crate::dem::{
-    BondParams, BondPlasticity, Bonds, ContactParams, Particles, SimParams, Simulation,
+    BondParams, BondPlasticity, Bonds, ContactParams, Particles, SimParams, Simulation, YieldRule,
 };
 use crate::specimen::module::Module;
 use crate::specimen::packing::{pack, PackSpec};
@@ -50,6 +50,12 @@ pub enum BenchLaw {
     Softening,
     /// Elastic bonds with the volumetric term (K_v = E_b).
     Volumetric,
+    /// The particle yield rule with the volumetric term (K_v = E_b) and a yield strain (1e-3)
+    /// the load never reaches: its yield tests alone, against `volumetric`.
+    Particle,
+    /// As `Particle` with a yield strain (1e-7) below the load's, so that every loaded
+    /// particle yields in most steps: its returns at their worst.
+    ParticleYielding,
 }
 
 /// Measured speed.
@@ -95,6 +101,8 @@ pub struct BenchReport {
     pub yielded_bonds: usize,
     /// Bonds that had begun to soften by the end.
     pub softened_bonds: usize,
+    /// Particles that had yielded by the end (the particle yield rule).
+    pub yielded_particles: usize,
 }
 
 /// Pack, bond and load a bar, then time `steps` steps.
@@ -144,9 +152,18 @@ pub fn run(spec: &BenchSpec) -> Result<BenchReport, String> {
             BenchLaw::Plastic => plastic(1e-3, max_strain),
             BenchLaw::Yielding => plastic(1e-7, max_strain),
             BenchLaw::Softening => plastic(1e-7, 2e-5),
+            BenchLaw::Particle => plastic(1e-3, max_strain),
+            BenchLaw::ParticleYielding => plastic(1e-7, max_strain),
             BenchLaw::Elastic | BenchLaw::Volumetric => None,
         },
-        volumetric_modulus: if spec.law == BenchLaw::Volumetric {
+        yield_rule: match spec.law {
+            BenchLaw::Particle | BenchLaw::ParticleYielding => YieldRule::Particle,
+            _ => YieldRule::Bond,
+        },
+        volumetric_modulus: if matches!(
+            spec.law,
+            BenchLaw::Volumetric | BenchLaw::Particle | BenchLaw::ParticleYielding
+        ) {
             210e9
         } else {
             0.0
@@ -231,6 +248,7 @@ pub fn run(spec: &BenchSpec) -> Result<BenchReport, String> {
         },
         law: spec.law,
         yielded_bonds: sim.bonds.plastic.yielded_count(),
+        yielded_particles: sim.bonds.particle_yield.yielded_count(),
         softened_bonds: sim.params().bond.plasticity.map_or(0, |law| {
             let (start, _) = law.softening(sim.params().bond.max_strain);
             let alpha = &sim.bonds.plastic.accumulated;

@@ -24,6 +24,8 @@ mod kinds;
 mod lattice;
 #[path = "suite/oblique.rs"]
 mod oblique;
+#[path = "suite/particle_yield.rs"]
+mod particle_yield;
 #[path = "suite/plasticity.rs"]
 mod plasticity;
 #[path = "suite/rock.rs"]

@@ -14,7 +14,9 @@ pub mod walls;
 
 pub use bonds::{Bonds, PlasticState, INTACT};
 pub use contacts::Contacts;
-pub use params::{BondParams, BondPlasticity, BondStrength, ContactLaw, ContactParams, SimParams};
+pub use params::{
+    BondParams, BondPlasticity, BondStrength, ContactLaw, ContactParams, SimParams, YieldRule,
+};
 pub use particles::{Group, Particles, FREE};
 pub use sim::{Diverged, Divergence, Energy, PassTimes, Simulation, StepInfo};
 pub use timestep::TimeStepReport;

@@ -25,6 +25,9 @@ pub struct BondParams {
     pub strength: Option<BondStrength>,
     /// Elastic–plastic normal spring (thesis §4.1.2, idea (a)); `None`: elastic to breakage.
     pub plasticity: Option<BondPlasticity>,
+    /// What yields under `plasticity`: each bond on its own strain, or each particle on
+    /// the deviatoric state of all its bonds.
+    pub yield_rule: YieldRule,
     /// Many-body volumetric stiffness `K_v`, Pa; 0 switches the term off. Each particle gets
     /// the volumetric strain of its intact bonds, `θ_i = (3/m_i) Σ_j L0 (d − L0 − ε_p L0)`
     /// with `m_i = Σ_j L0²` (the dilatation of the linear peridynamic solid, Silling et al.
@@ -39,6 +42,22 @@ pub struct BondParams {
     /// overlap, as a fraction of `r_i + r_j`, gets a new unstrained bond at its current
     /// distance (None: never). The bond store grows without a fixed capacity.
     pub rebond_overlap: Option<f64>,
+}
+
+/// What yields in an elastic–plastic bond network.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum YieldRule {
+    /// Each bond's normal spring yields on its own elastic strain (thesis §4.1.2): bonds
+    /// along the load yield first, those across it later, so a bar yields gradually and
+    /// its plastic flow changes its volume.
+    #[default]
+    Bond,
+    /// Each particle yields on the deviatoric part of its bonds' elastic extensions, as a
+    /// whole (ordinary state-based peridynamic plasticity, Mitchell 2011; the module
+    /// `dem::bonds::particle_yield`): every orientation yields together, von Mises-like, and
+    /// the flow keeps each particle's volume. `BondPlasticity::yield_strain` is then the
+    /// equivalent deviatoric strain `√(3/2 D:D)` at first yield, `(1 + ν) σ_y / E`.
+    Particle,
 }
 
 /// Strength envelope of a bond on the stresses of its springs, after the parallel bond of
@@ -93,6 +112,18 @@ pub struct BondPlasticity {
 }
 
 impl BondPlasticity {
+    /// A law that never yields: the bond kernel's under [`YieldRule::Particle`], whose
+    /// plastic stretch the particles set.
+    pub fn never_yields() -> Self {
+        Self {
+            yield_strain: f64::INFINITY,
+            tangent_ratio: 0.0,
+            saturation_strain: 0.0,
+            saturation_scale: 1.0,
+            softening_from: 1.0,
+        }
+    }
+
     /// Plastic modulus `h = r/(1 − r)` of the linear part, in units of `E_b`.
     pub fn plastic_modulus(&self) -> f64 {
         self.tangent_ratio / (1.0 - self.tangent_ratio)
@@ -278,6 +309,7 @@ impl Default for BondParams {
             max_strain: 0.01,
             strength: None,
             plasticity: None,
+            yield_rule: YieldRule::Bond,
             volumetric_modulus: 0.0,
             rebond_overlap: None,
         }

@@ -9,6 +9,7 @@
 use super::bonds::{self, bond_pass, BondLaw, Bonds, PairForce};
 use super::contacts::{contact_pass, ContactLawConsts, Contacts};
 use super::params::SimParams;
+use super::params::YieldRule;
 use super::particles::{Group, Particles, FREE};
 use super::timestep::{self, TimeStepReport};
 use super::walls::{wall_pass, Wall, WallContact};
@@ -473,6 +474,11 @@ impl Simulation {
                 s.recording.forces_at = Some(step);
             }
             s.recording.forces_next = false;
+            if let (Some(law), YieldRule::Particle) =
+                (&s.params.bond.plasticity, s.params.bond.yield_rule)
+            {
+                bonds::particle_yield_pass(&mut s.bonds, &s.particles, law);
+            }
             let volumetric_energy = if bond_law.volumetric_modulus > 0.0 {
                 bonds::volumetric_pass(&mut s.bonds, &s.particles, bond_law.volumetric_modulus)
             } else {

@@ -250,6 +250,11 @@ pub struct BondConfig {
     /// Elastic–plastic bonds: elastic strain at first yield ε_y (absent: elastic bonds).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub yield_strain: Option<f64>,
+    /// What yields: `"bond"` (each bond on its own strain, the default) or `"particle"`
+    /// (each particle on its bonds' deviatoric state; `yield_strain` is then the
+    /// equivalent deviatoric strain at first yield, `(1 + ν) σ_y / E`).
+    #[serde(default = "bond_rule", skip_serializing_if = "is_bond_rule")]
+    pub yield_rule: String,
     /// Linear hardening: tangent-to-elastic stiffness ratio after yield, in [0, 1).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub tangent_ratio: f64,
@@ -315,6 +320,37 @@ impl BondConfig {
 }
 
 // Optional keys are written only when set, so that files without them keep their hash.
+/// A yield rule named in a file (`bond.yield_rule`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum YieldRuleName {
+    /// `"bond"`: each bond on its own strain.
+    Bond,
+    /// `"particle"`: each particle on its bonds' deviatoric state.
+    Particle,
+}
+
+fn bond_rule() -> String {
+    "bond".to_string()
+}
+
+fn is_bond_rule(v: &str) -> bool {
+    v == "bond"
+}
+
+impl BondConfig {
+    /// The yield rule `bond.yield_rule` names (a field error for any other name).
+    pub fn yield_rule_name(&self) -> Result<YieldRuleName, FieldError> {
+        match self.yield_rule.as_str() {
+            "bond" => Ok(YieldRuleName::Bond),
+            "particle" => Ok(YieldRuleName::Particle),
+            other => Err(FieldError::new(
+                "bond.yield_rule",
+                format!("give \"bond\" or \"particle\", got \"{other}\""),
+            )),
+        }
+    }
+}
+
 fn is_zero(v: &f64) -> bool {
     *v == 0.0
 }
@@ -611,6 +647,19 @@ impl BondConfig {
             b.softening_from,
             limits::SOFTENING_FROM,
         )?;
+        let rule = b.yield_rule_name()?;
+        if rule == YieldRuleName::Particle && b.yield_strain.is_none() {
+            return Err(FieldError::new(
+                "bond.yield_rule",
+                "the particle rule yields elastic-plastic bonds only: give bond.yield_strain too",
+            ));
+        }
+        if b.softening_from < 1.0 && rule == YieldRuleName::Particle {
+            return Err(FieldError::new(
+                "bond.softening_from",
+                "softening is not yet built for the particle rule: give 1 (no softening)",
+            ));
+        }
         if b.softening_from < 1.0 && b.yield_strain.is_none() {
             return Err(FieldError::new(
                 "bond.softening_from",

@@ -17,7 +17,7 @@ use crate::specimen::module::Module;
 use crate::specimen::packing::PackSpec;
 use crate::specimen::recipe;
 use crate::specimen::shapes::{cut, Shape};
-use file::ContactLawName;
+use file::{ContactLawName, YieldRuleName};
 use glam::DVec3;
 use serde::{Deserialize, Serialize};
 use serde_json::json;
@@ -132,6 +132,11 @@ fn interaction_laws(cfg: &ExperimentFile) -> (BondParams, ContactParams) {
         max_strain: b.max_strain,
         strength: b.strength(),
         plasticity: b.plasticity(),
+        // Checked when the file was read.
+        yield_rule: match b.yield_rule_name() {
+            Ok(YieldRuleName::Particle) => crate::dem::YieldRule::Particle,
+            _ => crate::dem::YieldRule::Bond,
+        },
         volumetric_modulus: b.volumetric_ratio * b.micro_modulus_pa,
         rebond_overlap: b.rebond_overlap,
     };

@@ -270,6 +270,28 @@ fn bad_experiment_files_name_the_file_and_field() {
             ),
             "bond.softening_from: softens elastic-plastic bonds only",
         ),
+        // The particle yield rule without a yield strain, with softening, or misspelt.
+        (
+            TENSILE.replace(
+                "max_strain = 0.002",
+                "max_strain = 0.002\nyield_rule = \"particle\"",
+            ),
+            "bond.yield_rule: the particle rule yields elastic-plastic bonds only",
+        ),
+        (
+            TENSILE.replace(
+                "max_strain = 0.002",
+                "max_strain = 0.002\nyield_strain = 0.001\nyield_rule = \"particle\"\nsoftening_from = 0.5",
+            ),
+            "bond.softening_from: softening is not yet built for the particle rule",
+        ),
+        (
+            TENSILE.replace(
+                "max_strain = 0.002",
+                "max_strain = 0.002\nyield_strain = 0.001\nyield_rule = \"particles\"",
+            ),
+            "bond.yield_rule: give \"bond\" or \"particle\", got \"particles\"",
+        ),
         (
             TENSILE.replace(
                 "max_strain = 0.002",

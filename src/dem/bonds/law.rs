@@ -3,6 +3,7 @@
 //! (thesis §4.1.2), with the shear spring's slip at the yield force's share.
 
 use super::*;
+use crate::dem::params::YieldRule;
 
 /// Plastic state of elastic–plastic bonds, per bond (all empty for elastic bonds).
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -85,9 +86,14 @@ pub(crate) struct BondLaw {
 
 impl BondLaw {
     pub fn new(p: &BondParams, dt: f64) -> Self {
-        let (softening_start, softening_inv_span) = p
-            .plasticity
-            .map_or((f64::INFINITY, 0.0), |law| law.softening(p.max_strain));
+        // Under the particle rule the particles set the bonds' plastic stretch and return
+        // their shear springs; the kernel only reads them.
+        let plasticity = match p.yield_rule {
+            YieldRule::Bond => p.plasticity,
+            YieldRule::Particle => p.plasticity.map(|_| BondPlasticity::never_yields()),
+        };
+        let (softening_start, softening_inv_span) =
+            plasticity.map_or((f64::INFINITY, 0.0), |law| law.softening(p.max_strain));
         Self {
             softening_start,
             softening_inv_span,
@@ -103,7 +109,7 @@ impl BondLaw {
             cohesion_pi: p.strength.map_or(f64::INFINITY, |s| s.cohesion * PI),
             envelope_friction: p.strength.map_or(0.0, |s| s.friction),
             check_strength: p.strength.is_some(),
-            plasticity: p.plasticity,
+            plasticity,
             volumetric_modulus: p.volumetric_modulus,
             dt,
             simd: Simd::detect(),

@@ -139,6 +139,9 @@ pub struct Bonds {
     /// on their second member when it lies in the same chunk.
     first_sum: Vec<PairForce>,
     chunks: Vec<Chunk>,
+    /// State of the particle yield rule (empty unless the law is elastic–plastic with
+    /// [`YieldRule::Particle`](crate::dem::params::YieldRule)).
+    pub particle_yield: ParticleYieldState,
 }
 
 /// Cross-section `A = π r̄²` of a bond between radii `ri` and `rj`, m².
@@ -471,8 +474,12 @@ pub(crate) fn bond_load(bonds: &Bonds, p: usize, radius: f64) -> (DVec3, DVec3) 
 }
 
 mod law;
+mod particle_yield;
 #[cfg(test)]
 mod tests;
+
+pub(crate) use particle_yield::particle_yield_pass;
+pub use particle_yield::ParticleYieldState;
 
 pub(crate) use law::BondLaw;
 pub use law::PlasticState;

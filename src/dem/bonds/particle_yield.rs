@@ -1,0 +1,362 @@
+//! The particle yield rule: many-body plasticity on the bond network, after the ordinary
+//! state-based peridynamic plasticity of Mitchell (2011, "A nonlocal, ordinary, state-based
+//! plasticity model for peridynamics", Sandia report SAND2011-3166).
+//!
+//! Each particle `i` holds its own half `p_ib` of every bond's plastic extension, m. From
+//! the bonds' extensions `e_b = d_b − L0_b` it takes its elastic dilatation
+//! `θ_i = (3/m_i) Σ_b L0_b (e_b − p_ib)`, `m_i = Σ_b L0_b²` (the volumetric term's), and the
+//! deviatoric elastic extensions `ε_b = e_b − p_ib − θ_i L0_b/3`. Its elastic strain `E_i` is
+//! the least-squares fit of `L0_b n_b·E·n_b` to the elastic extensions `e_b − p_ib` (a 6 × 6
+//! system whose matrix `Σ_b L0_b² v_b v_bᵀ`, `v_b` the six products of `n_b`'s components,
+//! is the particle's fourth-order fabric, inverted once on the reference configuration), and
+//! `γ_i = √(3/2 D:D)` of its deviator `D` is the von Mises equivalent elastic strain: in
+//! uniaxial tension `(1 + ν)` times the axial elastic strain. So every particle of a body
+//! under a uniform strain reads the same `γ`, whatever its neighbourhood. Mitchell's law
+//! takes `Σ_b ε_b² = (2/15) m_i D:D` instead, exact only for an isotropic neighbourhood: a
+//! particle of a face-centred cubic lattice pulled along a cube axis reads 37.5 % low, and
+//! one of a random packing, with 6 to 12 bonds, by as much either way. A particle whose
+//! fabric is singular (fewer than six independent bond directions, at edges and corners)
+//! falls back to that estimate. The particle yields
+//! where `γ_i` exceeds its yield strain `e_y(α_i)` (the hardening law of
+//! [`BondPlasticity`], with `α_i` the accumulated plastic `γ`); the return is radial: every
+//! `ε_b` is scaled by `r = e_y(α_i + Δα)/γ_i`, the rest going into `p_ib`. The plastic
+//! extensions so added sum to nothing under the dilatation's weights (`Σ_b L0_b Δp_ib =
+//! (1 − r) Σ_b L0_b ε_b = 0`), so the flow keeps the particle's volume exactly, and a pure
+//! dilatation (all `ε_b = 0`) never yields.
+//!
+//! A bond's normal spring then acts on `d − L0 − (p_ib + p_jb)/2`: each member contributes the
+//! half of the force its own state gives, as a peridynamic bond force is the sum of its two
+//! members' force states. The shear spring, deviatoric too, is returned with the mean of its
+//! members' ratios `r`. The bond kernel sees the mean plastic extension as its plastic
+//! stretch and never yields on its own.
+
+use super::{Bonds, Particles};
+use crate::dem::params::BondPlasticity;
+use rayon::prelude::*;
+
+/// Particles per task (fixed, so that nothing depends on the thread count).
+const CHUNK: usize = 512;
+
+/// State of the particle yield rule: each particle's halves of its bonds' plastic
+/// extensions, stored particle by particle, and its hardening state.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ParticleYieldState {
+    /// `offsets[i]..offsets[i + 1]`: the slots of particle `i`.
+    offsets: Vec<u32>,
+    /// Bond of each slot.
+    slot_bond: Vec<u32>,
+    /// The particle's half `p_ib` of the bond's plastic extension, m, per slot.
+    pub half: Vec<f64>,
+    /// Slots of each bond's first and second member.
+    bond_slots: Vec<[u32; 2]>,
+    /// Accumulated plastic equivalent strain α (in `γ`) per particle.
+    pub accumulated: Vec<f64>,
+    /// Current yield strain `e_y(α)` per particle.
+    pub yield_strain: Vec<f64>,
+    /// Return ratio `r` of the last step per particle (1: elastic).
+    ratio: Vec<f64>,
+    /// Inverse fabric per particle (the upper triangle of the 6 × 6 inverse, row by row),
+    /// None where it is singular.
+    inverse_fabric: Vec<Option<[f64; 21]>>,
+}
+
+/// The six products `(n_x², n_y², n_z², 2 n_x n_y, 2 n_y n_z, 2 n_z n_x)` of a unit vector,
+/// so that `n·E·n = v · (E_xx, E_yy, E_zz, E_xy, E_yz, E_zx)`.
+#[inline]
+fn products(n: glam::DVec3) -> [f64; 6] {
+    [
+        n.x * n.x,
+        n.y * n.y,
+        n.z * n.z,
+        2.0 * n.x * n.y,
+        2.0 * n.y * n.z,
+        2.0 * n.z * n.x,
+    ]
+}
+
+/// Index of entry (r, c), r ≤ c, of a row-by-row upper triangle of a 6 × 6 matrix.
+#[inline]
+fn upper(r: usize, c: usize) -> usize {
+    r * 6 - r * (r + 1) / 2 + c
+}
+
+/// The inverse of a particle's fabric `Σ_b L0_b² v_b v_bᵀ` over its intact bonds (None:
+/// singular, or so ill-conditioned that the fit would amplify noise a thousandfold).
+fn inverse_fabric(bonds: &Bonds, particles: &Particles, bond_of: &[u32]) -> Option<[f64; 21]> {
+    let pos = &particles.position;
+    let mut m = nalgebra::Matrix6::<f64>::zeros();
+    for &b in bond_of {
+        let b = b as usize;
+        if !bonds.is_intact(b) {
+            continue;
+        }
+        let [i, j] = bonds.pair(b);
+        let v = products((pos[i] - pos[j]).normalize());
+        let w = bonds.rest_length[b] * bonds.rest_length[b];
+        for r in 0..6 {
+            for c in 0..6 {
+                m[(r, c)] += w * v[r] * v[c];
+            }
+        }
+    }
+    let eigen = m.symmetric_eigenvalues();
+    let (lo, hi) = (eigen.min(), eigen.max());
+    if !(hi > 0.0 && lo > 1e-3 * hi) {
+        return None;
+    }
+    let inv = m.try_inverse()?;
+    let mut out = [0.0; 21];
+    for r in 0..6 {
+        for c in r..6 {
+            out[upper(r, c)] = inv[(r, c)];
+        }
+    }
+    Some(out)
+}
+
+impl ParticleYieldState {
+    /// Lay the slots out for the current bonds (carrying over the halves of bonds that had
+    /// them) and give new particles a virgin state under `law`.
+    fn fit(&mut self, bonds: &Bonds, particles: &Particles, law: &BondPlasticity) {
+        let n = particles.len();
+        if self.bond_slots.len() == bonds.pairs.len() && self.accumulated.len() == n {
+            return;
+        }
+        let old: Vec<[f64; 2]> = self
+            .bond_slots
+            .iter()
+            .map(|s| s.map(|k| self.half[k as usize]))
+            .collect();
+        let mut offsets = Vec::with_capacity(n + 1);
+        let mut slot_bond = Vec::new();
+        let mut bond_slots = vec![[0u32; 2]; bonds.pairs.len()];
+        offsets.push(0u32);
+        for i in 0..n {
+            for b in bonds.of_particle(i) {
+                let side = (bonds.pairs[b][1] as usize == i) as usize;
+                bond_slots[b][side] = slot_bond.len() as u32;
+                slot_bond.push(b as u32);
+            }
+            offsets.push(slot_bond.len() as u32);
+        }
+        let mut half = vec![0.0; slot_bond.len()];
+        for (b, h) in old.iter().enumerate() {
+            for side in 0..2 {
+                half[bond_slots[b][side] as usize] = h[side];
+            }
+        }
+        self.offsets = offsets;
+        self.slot_bond = slot_bond;
+        self.half = half;
+        self.bond_slots = bond_slots;
+        self.accumulated.resize(n, 0.0);
+        self.yield_strain.resize(n, law.yield_strain);
+        self.ratio.resize(n, 1.0);
+        self.inverse_fabric = (0..n)
+            .into_par_iter()
+            .with_min_len(CHUNK)
+            .map(|i| {
+                let (a, b) = (self.offsets[i] as usize, self.offsets[i + 1] as usize);
+                inverse_fabric(bonds, particles, &self.slot_bond[a..b])
+            })
+            .collect();
+    }
+
+    /// Particle `i`'s half of bond `b`'s plastic extension, m (0 before the first step or
+    /// when `i` is not a member).
+    pub fn half_of(&self, b: usize, i: usize) -> f64 {
+        let (Some(slots), Some(range)) = (self.bond_slots.get(b), self.offsets.get(i..i + 2))
+        else {
+            return 0.0;
+        };
+        slots
+            .iter()
+            .find(|&&s| (range[0]..range[1]).contains(&s))
+            .map_or(0.0, |&s| self.half[s as usize])
+    }
+
+    /// Number of particles that have yielded.
+    pub fn yielded_count(&self) -> usize {
+        self.accumulated.iter().filter(|&&a| a > 0.0).count()
+    }
+}
+
+/// One particle's yield test and return, over its slots `slots` (bond ids `bond_of`),
+/// updating its halves in place; returns `(Δα, r)`.
+#[allow(clippy::too_many_arguments)]
+fn particle_return(
+    bonds: &Bonds,
+    particles: &Particles,
+    law: &BondPlasticity,
+    bond_of: &[u32],
+    half: &mut [f64],
+    alpha: f64,
+    yield_now: f64,
+    fabric: Option<&[f64; 21]>,
+    deviatoric: &mut Vec<f64>,
+) -> (f64, f64) {
+    let pos = &particles.position;
+    deviatoric.clear();
+    let (mut weight, mut extension) = (0.0, 0.0);
+    // Right-hand side of the elastic strain's fit, Σ_b L0_b (e_b − p_ib) v_b.
+    let mut rhs = [0.0; 6];
+    for (&b, &h) in bond_of.iter().zip(half.iter()) {
+        let b = b as usize;
+        if !bonds.is_intact(b) {
+            deviatoric.push(0.0);
+            continue;
+        }
+        let [i, j] = bonds.pair(b);
+        let l0 = bonds.rest_length[b];
+        let delta = pos[i] - pos[j];
+        let d = delta.length();
+        let elastic = d - l0 - h;
+        if fabric.is_some() {
+            let v = products(delta / d);
+            for (r, vr) in rhs.iter_mut().zip(v) {
+                *r += l0 * elastic * vr;
+            }
+        }
+        deviatoric.push(elastic);
+        extension += l0 * elastic;
+        weight += l0 * l0;
+    }
+    if weight <= 0.0 {
+        return (0.0, 1.0);
+    }
+    let theta = 3.0 * extension / weight;
+    let mut norm2 = 0.0;
+    for (k, &b) in bond_of.iter().enumerate() {
+        let b = b as usize;
+        if bonds.is_intact(b) {
+            deviatoric[k] -= theta * bonds.rest_length[b] / 3.0;
+            norm2 += deviatoric[k] * deviatoric[k];
+        }
+    }
+    let gamma = match fabric {
+        Some(inv) => {
+            let mut e = [0.0; 6];
+            for (r, er) in e.iter_mut().enumerate() {
+                for (c, rc) in rhs.iter().enumerate() {
+                    *er += inv[upper(r.min(c), r.max(c))] * rc;
+                }
+            }
+            let mean = (e[0] + e[1] + e[2]) / 3.0;
+            let (dx, dy, dz) = (e[0] - mean, e[1] - mean, e[2] - mean);
+            let dd = dx * dx + dy * dy + dz * dz + 2.0 * (e[3] * e[3] + e[4] * e[4] + e[5] * e[5]);
+            (1.5 * dd).sqrt()
+        }
+        None => 1.5 * (5.0 * norm2 / weight).sqrt(),
+    };
+    if gamma <= yield_now {
+        return (0.0, 1.0);
+    }
+    let delta = law.return_mapping(gamma, alpha);
+    let ratio = (gamma - delta) / gamma;
+    for (k, &b) in bond_of.iter().enumerate() {
+        if bonds.is_intact(b as usize) {
+            half[k] += (1.0 - ratio) * deviatoric[k];
+        }
+    }
+    (delta, ratio)
+}
+
+/// The particle yield rule's pass, before the volumetric and bond passes of a step: every
+/// particle's yield test and return, then each bond's plastic stretch (the mean of its
+/// halves) and its shear spring's return. Returns the number of particles that yielded.
+pub(crate) fn particle_yield_pass(
+    bonds: &mut Bonds,
+    particles: &Particles,
+    law: &BondPlasticity,
+) -> usize {
+    let n = particles.len();
+    if bonds.plastic.stretch.len() != bonds.pairs.len() {
+        bonds
+            .plastic
+            .grow(bonds.pairs.len(), &BondPlasticity::never_yields());
+    }
+    let mut state = std::mem::take(&mut bonds.particle_yield);
+    state.fit(bonds, particles, law);
+    // Disjoint pieces of the slot arrays, one per task of CHUNK particles.
+    let mut pieces = Vec::new();
+    {
+        let mut half = &mut state.half[..];
+        let mut taken = 0usize;
+        let alphas = state.accumulated.chunks_mut(CHUNK);
+        let yields = state.yield_strain.chunks_mut(CHUNK);
+        let ratios = state.ratio.chunks_mut(CHUNK);
+        for (c, ((a, y), r)) in alphas.zip(yields).zip(ratios).enumerate() {
+            let first = c * CHUNK;
+            let end = state.offsets[(first + CHUNK).min(n)] as usize;
+            let (piece, rest) = std::mem::take(&mut half).split_at_mut(end - taken);
+            half = rest;
+            pieces.push((first, taken, piece, a, y, r));
+            taken = end;
+        }
+    }
+    let (offsets, slot_bond) = (&state.offsets, &state.slot_bond);
+    let fabric = &state.inverse_fabric;
+    let shared: &Bonds = bonds;
+    let yielded: usize = pieces
+        .into_par_iter()
+        .map(|(first, base, piece, alphas, yields, ratios)| {
+            let mut buffer = Vec::new();
+            let mut count = 0;
+            for k in 0..alphas.len() {
+                let i = first + k;
+                let (a, b) = (offsets[i] as usize, offsets[i + 1] as usize);
+                let (delta, ratio) = particle_return(
+                    shared,
+                    particles,
+                    law,
+                    &slot_bond[a..b],
+                    &mut piece[a - base..b - base],
+                    alphas[k],
+                    yields[k],
+                    fabric[i].as_ref(),
+                    &mut buffer,
+                );
+                ratios[k] = ratio;
+                if delta > 0.0 {
+                    alphas[k] += delta;
+                    yields[k] = law.yield_strain_at(alphas[k]);
+                    count += 1;
+                }
+            }
+            count
+        })
+        .sum();
+    if yielded > 0 {
+        let (half, ratio, slots) = (&state.half, &state.ratio, &state.bond_slots);
+        let pairs = &bonds.pairs;
+        let plastic = &mut bonds.plastic;
+        let [ux, uy, uz] = &mut bonds.shear;
+        plastic
+            .stretch
+            .par_chunks_mut(CHUNK)
+            .zip(plastic.yielded.par_chunks_mut(CHUNK))
+            .zip(ux.par_chunks_mut(CHUNK))
+            .zip(uy.par_chunks_mut(CHUNK))
+            .zip(uz.par_chunks_mut(CHUNK))
+            .enumerate()
+            .for_each(|(c, ((((stretch, flags), ux), uy), uz))| {
+                for k in 0..stretch.len() {
+                    let b = c * CHUNK + k;
+                    let [i, j] = pairs[b].map(|v| v as usize);
+                    let (ri, rj) = (ratio[i], ratio[j]);
+                    if ri == 1.0 && rj == 1.0 {
+                        continue;
+                    }
+                    let [si, sj] = slots[b].map(|s| s as usize);
+                    stretch[k] = 0.5 * (half[si] + half[sj]);
+                    flags[k] = true;
+                    let r = 0.5 * (ri + rj);
+                    ux[k] *= r;
+                    uy[k] *= r;
+                    uz[k] *= r;
+                }
+            });
+    }
+    bonds.particle_yield = state;
+    yielded
+}

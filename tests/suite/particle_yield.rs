@@ -1,0 +1,242 @@
+//! The particle yield rule (state-based plasticity on the bond network), driven
+//! kinematically: every sphere of a face-centred cubic block is held by a clamp group and
+//! put where a uniform deformation gradient sends it, so each step tests the law on a known
+//! strain, without dynamics or boundaries in the way. Interior particles (12 bonds) are
+//! compared with the law's closed form.
+
+use crate::util::bonded;
+use demcal::dem::{BondParams, BondPlasticity, Simulation, YieldRule};
+use demcal::specimen::lattice::{lattice_positions, LatticeKind};
+use glam::{DMat3, DVec3};
+
+const YIELD: f64 = 2e-3;
+
+/// A perfectly plastic law (or one with linear hardening of tangent ratio `tangent`).
+fn law(tangent: f64) -> BondPlasticity {
+    BondPlasticity {
+        yield_strain: YIELD,
+        tangent_ratio: tangent,
+        saturation_strain: 0.0,
+        saturation_scale: 1.0,
+        softening_from: 1.0,
+    }
+}
+
+/// A 4 × 4 × 4-cell FCC block of 1 mm spheres under the particle rule, every sphere in
+/// clamp group 1 (at rest): the simulation, the reference positions and the particles
+/// with all 12 bonds.
+fn block(plasticity: BondPlasticity) -> (Simulation, Vec<DVec3>, Vec<usize>) {
+    let r = 1e-3;
+    let pos = lattice_positions(LatticeKind::Fcc, [4, 4, 4], r);
+    let bond = BondParams {
+        micro_modulus: 200e9,
+        shear_ratio: 0.3,
+        damping_ratio: 0.0,
+        max_strain: f64::INFINITY,
+        plasticity: Some(plasticity),
+        yield_rule: YieldRule::Particle,
+        volumetric_modulus: 100e9,
+        ..BondParams::default()
+    };
+    let mut sim = bonded(&pos, &vec![r; pos.len()], bond, 1.05, None, 0.0);
+    for i in 0..pos.len() {
+        sim.set_group(i, 1);
+    }
+    let mut count = vec![0usize; pos.len()];
+    for b in 0..sim.bonds.len() {
+        for p in sim.bonds.pair(b) {
+            count[p] += 1;
+        }
+    }
+    let interior = (0..pos.len()).filter(|&i| count[i] == 12).collect();
+    (sim, pos, interior)
+}
+
+/// Put every sphere at `F X` (about the block's centre) and take one step.
+fn deform(sim: &mut Simulation, reference: &[DVec3], f: DMat3) {
+    let centre = reference.iter().copied().sum::<DVec3>() / reference.len() as f64;
+    for (x, &x0) in sim.particles.position.iter_mut().zip(reference) {
+        *x = centre + f * (x0 - centre);
+    }
+    sim.step().unwrap();
+}
+
+/// `√(3/2 D:D)` of the deviator of a small strain `e`.
+fn equivalent(e: DMat3) -> f64 {
+    let mean = (e.x_axis.x + e.y_axis.y + e.z_axis.z) / 3.0;
+    let d = e - DMat3::from_diagonal(DVec3::splat(mean));
+    let dd: f64 = (0..3).map(|c| d.col(c).length_squared()).sum::<f64>();
+    (1.5 * dd).sqrt()
+}
+
+/// Accumulated plastic strain of particle `i`.
+fn alpha(sim: &Simulation, i: usize) -> f64 {
+    sim.bonds
+        .particle_yield
+        .accumulated
+        .get(i)
+        .copied()
+        .unwrap_or(0.0)
+}
+
+/// Uniaxial strain along z with lateral contraction −ν_p ε (isochoric for 0.5).
+fn uniaxial(e: f64, lateral: f64) -> DMat3 {
+    DMat3::from_diagonal(DVec3::new(1.0 - lateral * e, 1.0 - lateral * e, 1.0 + e))
+}
+
+#[test]
+fn interior_particles_yield_where_the_equivalent_strain_reaches_the_yield_strain() {
+    // An isochoric pull: γ = √(3/2 D:D) = ε exactly (small strain), so interior particles
+    // must first yield in the step that takes ε past ε_y = 2e-3. The steps are 1 % of it.
+    let (mut sim, reference, interior) = block(law(0.0));
+    assert!(
+        interior.len() >= 20,
+        "{} interior particles",
+        interior.len()
+    );
+    let step = 0.01 * YIELD;
+    let mut first = None;
+    for k in 1..=150 {
+        let e = step * k as f64;
+        deform(&mut sim, &reference, uniaxial(e, 0.5));
+        let yielded = interior.iter().filter(|&&i| alpha(&sim, i) > 0.0).count();
+        if yielded > 0 && first.is_none() {
+            first = Some((e, yielded));
+        }
+    }
+    let (e, yielded) = first.expect("the block yields");
+    let gamma = equivalent(uniaxial(e, 0.5) - DMat3::IDENTITY);
+    assert!(
+        gamma > YIELD && gamma - YIELD <= 1.01 * step,
+        "first yield at ε = {e:.6}, γ = {gamma:.6} against ε_y = {YIELD}"
+    );
+    // All interior particles yield together (the same fabric, the same strain).
+    assert_eq!(yielded, interior.len(), "{yielded} of {}", interior.len());
+    // Perfectly plastic: each interior particle's plastic γ is the applied one less ε_y.
+    let applied = equivalent(uniaxial(150.0 * step, 0.5) - DMat3::IDENTITY);
+    for &i in &interior {
+        let a = alpha(&sim, i);
+        assert!(
+            (a - (applied - YIELD)).abs() < 0.01 * (applied - YIELD),
+            "particle {i}: α {a:.6e} against {:.6e}",
+            applied - YIELD
+        );
+    }
+}
+
+#[test]
+fn plastic_flow_keeps_each_particles_volume_and_a_pure_dilatation_never_yields() {
+    let (mut sim, reference, interior) = block(law(0.0));
+    // A dilatation ten times the yield strain: no deviator, no yield anywhere.
+    for k in 1..=10 {
+        let e = YIELD * k as f64;
+        deform(
+            &mut sim,
+            &reference,
+            DMat3::from_diagonal(DVec3::splat(1.0 + e)),
+        );
+    }
+    assert_eq!(sim.bonds.particle_yield.yielded_count(), 0);
+    // Pulled at constant volume to 5 ε_y: every particle that yielded keeps
+    // Σ_b L0_b p_b = 0, the plastic part of its dilatation, to rounding.
+    for k in 1..=50 {
+        let e = 0.1 * YIELD * k as f64;
+        deform(&mut sim, &reference, uniaxial(e, 0.5));
+    }
+    let state = &sim.bonds.particle_yield;
+    let mut checked = 0;
+    for &i in &interior {
+        let (mut volume, mut scale) = (0.0, 0.0);
+        for b in sim.bonds.of_particle(i) {
+            let p = state.half_of(b, i);
+            volume += sim.bonds.rest_length[b] * p;
+            scale += sim.bonds.rest_length[b] * p.abs();
+        }
+        assert!(scale > 0.0, "particle {i} did not flow");
+        assert!(
+            volume.abs() < 1e-9 * scale,
+            "particle {i}: {volume:e} of {scale:e}"
+        );
+        checked += 1;
+    }
+    assert!(checked >= 20);
+}
+
+#[test]
+fn unloading_is_elastic_and_reverse_yield_waits_for_twice_the_yield_strain() {
+    // Linear hardening, pulled to 3 ε_y (γ = 4.5 ε_y), then pushed back: no particle flows
+    // again until the deviatoric elastic strain has reversed by 2 e_y(α) (kinematically:
+    // the applied γ has come back by that much): the unloading is elastic.
+    let plasticity = law(0.2);
+    let (mut sim, reference, interior) = block(plasticity);
+    let step = 0.02 * YIELD;
+    let peak = 150;
+    for k in 1..=peak {
+        deform(&mut sim, &reference, uniaxial(step * k as f64, 0.5));
+    }
+    let probe = interior[0];
+    let alpha_peak = alpha(&sim, probe);
+    let yield_peak = plasticity.yield_strain_at(alpha_peak);
+    let mut reverse_at = None;
+    for k in (0..peak).rev().chain((1..200).map(|k| -k)) {
+        let e = step * k as f64;
+        deform(&mut sim, &reference, uniaxial(e, 0.5));
+        if alpha(&sim, probe) > alpha_peak {
+            reverse_at = Some(e);
+            break;
+        }
+    }
+    let e = reverse_at.expect("reverse yield");
+    // The applied deviator's change, γ of the strain step back (1.5 times its axial part
+    // at constant volume), within 1 % (the block's bonds see finite strains of 1 %).
+    let back = equivalent(uniaxial(step * peak as f64 - e, 0.5) - DMat3::IDENTITY);
+    assert!(
+        (back - 2.0 * yield_peak).abs() <= 0.01 * 2.0 * yield_peak + 1.5 * step,
+        "reverse yield after γ {back:.6} of unloading; 2 e_y(α) = {:.6}",
+        2.0 * yield_peak
+    );
+}
+
+#[test]
+fn a_pulled_block_under_the_particle_rule_is_bit_identical_on_one_and_two_threads() {
+    // 7 × 7 × 7 cells (1 688 spheres, several particle tasks), bottom layer held, top layer
+    // pulled past yield; positions and plastic state compared bit for bit.
+    let run = |threads: usize| {
+        let r = 1e-3;
+        let pos = lattice_positions(LatticeKind::Fcc, [7, 7, 7], r);
+        let bond = BondParams {
+            micro_modulus: 200e9,
+            shear_ratio: 0.3,
+            damping_ratio: 0.1,
+            max_strain: f64::INFINITY,
+            plasticity: Some(law(0.05)),
+            yield_rule: YieldRule::Particle,
+            volumetric_modulus: 100e9,
+            ..BondParams::default()
+        };
+        let sim = bonded(&pos, &vec![r; pos.len()], bond, 1.05, None, 0.3);
+        let mut sim = sim.with_pool(crate::util::pool(threads));
+        let top = pos.iter().map(|p| p.z).fold(f64::MIN, f64::max);
+        for (i, p) in pos.iter().enumerate() {
+            if p.z < 1.5 * r {
+                sim.set_group(i, 1);
+            } else if p.z > top - 0.5 * r {
+                sim.set_group(i, 2);
+            }
+        }
+        sim.set_group_velocity(2, DVec3::new(0.0, 0.0, 2.0));
+        sim.run(1500).unwrap();
+        let bits: Vec<u64> = sim
+            .particles
+            .position
+            .iter()
+            .flat_map(|p| [p.x, p.y, p.z])
+            .chain(sim.bonds.particle_yield.accumulated.iter().copied())
+            .map(f64::to_bits)
+            .collect();
+        (bits, sim.bonds.particle_yield.yielded_count())
+    };
+    let (one, yielded) = run(1);
+    assert!(yielded > 100, "{yielded} particles yielded");
+    assert!(one == run(2).0, "1 and 2 threads differ");
+}
