@@ -178,6 +178,11 @@ pub enum Style {
     Line,
     /// Markers only (measured points, targets, trials).
     Points,
+    /// A thick black line, in no palette colour: the one curve a plot is about (the
+    /// calibrated one among measured ones).
+    Emphasis,
+    /// A thin grey line: a reference such as a target's modulus.
+    Reference,
 }
 
 /// One named series of (x, y) points in SI units.
@@ -198,6 +203,24 @@ impl Series {
             name: name.into(),
             points,
             style: Style::Line,
+        }
+    }
+
+    /// The plot's main curve ([`Style::Emphasis`]).
+    pub fn emphasis(name: impl Into<String>, points: Vec<(f64, f64)>) -> Self {
+        Self {
+            name: name.into(),
+            points,
+            style: Style::Emphasis,
+        }
+    }
+
+    /// A reference line ([`Style::Reference`]).
+    pub fn reference(name: impl Into<String>, points: Vec<(f64, f64)>) -> Self {
+        Self {
+            name: name.into(),
+            points,
+            style: Style::Reference,
         }
     }
 
@@ -297,7 +320,7 @@ fn emptiest_corner(series: &[(Style, Vec<(f64, f64)>)], width: f64, height: f64)
     for (style, pts) in series {
         match style {
             Style::Points => pts.iter().copied().for_each(&mut count),
-            Style::Line => {
+            Style::Line | Style::Emphasis | Style::Reference => {
                 if let Some(&first) = pts.first() {
                     count(first);
                 }
@@ -485,16 +508,29 @@ impl Plot {
                     .light_line_style(RGBColor(235, 235, 235))
                     .draw()
                     .map_err(e)?;
+                // Palette colours go to the plain series in order; the emphasised and the
+                // reference ones take black and grey, so no two series share a colour up
+                // to six plain ones.
+                let mut plain = 0usize;
                 for (k, s) in self.series.iter().enumerate() {
-                    let colour = PALETTE[k % PALETTE.len()];
+                    let colour = PALETTE[plain % PALETTE.len()];
+                    plain += matches!(s.style, Style::Line | Style::Points) as usize;
                     let pts = scaled[k].iter().copied();
+                    let (line, width) = match s.style {
+                        Style::Emphasis => (BLACK, 3),
+                        Style::Reference => (RGBColor(130, 130, 130), 1),
+                        _ => (colour, 2),
+                    };
                     match s.style {
-                        Style::Line => chart
-                            .draw_series(LineSeries::new(pts, colour.stroke_width(2)))
+                        Style::Line | Style::Emphasis | Style::Reference => chart
+                            .draw_series(LineSeries::new(pts, line.stroke_width(width)))
                             .map_err(e)?
                             .label(&s.name)
                             .legend(move |(x, y)| {
-                                PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2))
+                                PathElement::new(
+                                    vec![(x, y), (x + 18, y)],
+                                    line.stroke_width(width),
+                                )
                             }),
                         Style::Points => chart
                             .draw_series(pts.map(|p| Circle::new(p, 4, colour.filled())))

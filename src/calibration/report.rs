@@ -1181,32 +1181,50 @@ impl Report {
             };
             if let (Some(x), Some(y)) = (column(cols, "strain"), column(cols, "stress_pa")) {
                 let calibrated = series(x, y);
-                let peak = calibrated.iter().map(|p| p.1).fold(0.0, f64::max);
                 let title = if self.specimen_curves.is_empty() {
                     "Tensile test: calibrated curve and target modulus"
                 } else {
                     "Tensile test: calibrated curve over the measured specimens"
                 };
-                let mut plot = Plot::new(
-                    title,
-                    Axis::new("strain (extensometer)", Unit::Strain),
-                    Axis::new("engineering stress", Unit::Pascal),
-                )
-                .with(Series::line("calibrated", calibrated));
-                for (file, points) in &self.specimen_curves {
-                    let label = Path::new(file)
-                        .file_stem()
-                        .map_or(file.clone(), |s| s.to_string_lossy().into_owned());
-                    plot = plot.with(Series::line(format!("measured {label}"), points.clone()));
-                }
-                // The target's modulus as the line σ = E ε up to the calibrated peak.
-                if let Some(e) = self.target_modulus {
-                    plot = plot.with(Series::line(
-                        format!("target E = {:.1} GPa", e * 1e-9),
-                        vec![(0.0, 0.0), (peak / e, peak)],
-                    ));
-                }
-                plot.write_svg(&dir.join(format!("{name}.svg")))?;
+                // The whole curve, and the elastic range and yield (0–1 % strain) where E and
+                // ReL are judged, as a second panel.
+                let panel = |title: &str, up_to: f64| {
+                    let clip = |points: &[(f64, f64)]| -> Vec<(f64, f64)> {
+                        points.iter().copied().filter(|p| p.0 <= up_to).collect()
+                    };
+                    let mut plot = Plot::new(
+                        title,
+                        Axis::new("strain (extensometer)", Unit::Strain),
+                        Axis::new("engineering stress", Unit::Pascal),
+                    );
+                    for (file, points) in &self.specimen_curves {
+                        let label = Path::new(file)
+                            .file_stem()
+                            .map_or(file.clone(), |s| s.to_string_lossy().into_owned());
+                        plot = plot.with(Series::line(format!("measured {label}"), clip(points)));
+                    }
+                    let ours = clip(&calibrated);
+                    let peak = ours.iter().map(|p| p.1).fold(0.0, f64::max);
+                    plot = plot.with(Series::emphasis("calibrated", ours));
+                    // The target's modulus as the line σ = E ε up to the calibrated peak.
+                    if let Some(e) = self.target_modulus {
+                        plot = plot.with(Series::reference(
+                            format!("target E = {:.1} GPa", e * 1e-9),
+                            vec![
+                                (0.0, 0.0),
+                                ((peak / e).min(up_to), e * (peak / e).min(up_to)),
+                            ],
+                        ));
+                    }
+                    plot
+                };
+                write_panels(
+                    &dir.join(format!("{name}.svg")),
+                    &[
+                        panel(title, f64::INFINITY),
+                        panel("Elastic range and yield (0–1 % strain)", 0.01),
+                    ],
+                )?;
             } else if let (Some(x), Some(y)) = (column(cols, "time_s"), column(cols, "height_m")) {
                 Plot::new(
                     "Drop test: calibrated height of the lowest point",
