@@ -91,9 +91,53 @@ pub struct Loading {
     /// ParaView frames, if wanted.
     pub frames: Option<crate::experiment::vtk::Frames>,
     /// A second, faster pace for the plastic range (ISO 6892-1 method A allows a higher
-    /// strain rate there than in the elastic range): `(clamp strain, velocity m/s)`, reached
-    /// through a half-cosine ramp of `ramp_time` once the clamp path passes that strain.
-    pub later: Option<(f64, DVec3)>,
+    /// strain rate there than in the elastic range): when to switch, and the velocity
+    /// (m/s), reached through a half-cosine ramp of `ramp_time`.
+    pub later: Option<(PaceSwitch, DVec3)>,
+}
+
+/// When a clamp-driven test switches to its faster pace.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum PaceSwitch {
+    /// Once the clamp path passes this strain.
+    ClampStrain(f64),
+    /// Once the specimen yields: the load's tangent against the clamp strain, over the last
+    /// [`YIELD_SPAN`] samples, has fallen below [`YIELD_TANGENT`] of the largest it had.
+    /// A metal with a higher yield strain so switches later, and never before it yields.
+    Yield,
+}
+
+/// Samples over which the yield switch takes the load's tangent (a secant, steadier than
+/// one interval against the sensors' ringing).
+pub const YIELD_SPAN: usize = 4;
+
+/// Share of the elastic tangent below which the yield switch takes the specimen as yielded.
+pub const YIELD_TANGENT: f64 = 0.5;
+
+/// The online yield test of [`PaceSwitch::Yield`].
+#[derive(Default)]
+struct YieldWatch {
+    recent: std::collections::VecDeque<(f64, f64)>,
+    steepest: f64,
+}
+
+impl YieldWatch {
+    /// Add a sample (clamp strain, load); true once the specimen has yielded.
+    fn yielded(&mut self, clamp_strain: f64, force: f64) -> bool {
+        self.recent.push_back((clamp_strain, force));
+        if self.recent.len() <= YIELD_SPAN {
+            return false;
+        }
+        self.recent.pop_front();
+        let (first, last) = (self.recent[0], self.recent[YIELD_SPAN - 1]);
+        let run = last.0 - first.0;
+        if run <= 0.0 {
+            return false;
+        }
+        let tangent = (last.1 - first.1) / run;
+        self.steepest = self.steepest.max(tangent);
+        self.steepest > 0.0 && last.1 > 0.0 && tangent < YIELD_TANGENT * self.steepest
+    }
 }
 
 /// What one sample of a clamp-driven test reports to the loop.
@@ -116,8 +160,9 @@ pub(crate) fn drive(
     let mut peak = 0.0f64;
     let mut broken_total = 0usize;
     let mut step = 0u64;
-    // When the clamp path passed the strain of the faster pace (None: not yet).
+    // When the faster pace began (None: not yet).
     let mut faster_since: Option<f64> = None;
+    let mut watch = YieldWatch::default();
     while step < loading.max_steps {
         let mut velocity = loading.velocity * ramp(sim.time(), loading.ramp_time);
         if let (Some(since), Some((_, fast))) = (faster_since, loading.later) {
@@ -137,8 +182,12 @@ pub(crate) fn drive(
             continue;
         }
         let reading = sample(sim, broken_total);
-        if let Some((switch, _)) = loading.later {
-            if faster_since.is_none() && reading.clamp_strain > switch {
+        if let (Some((switch, _)), None) = (loading.later, faster_since) {
+            let now = match switch {
+                PaceSwitch::ClampStrain(e) => reading.clamp_strain > e,
+                PaceSwitch::Yield => watch.yielded(reading.clamp_strain, reading.force),
+            };
+            if now {
                 faster_since = Some(sim.time());
             }
         }
@@ -230,4 +279,34 @@ pub fn check_loading_keys(
         max_steps,
         sample_every.saturating_mul(3),
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The clamp strain at which the yield switch fires on a bilinear curve (slope 200 GPa
+    /// to `yield_strain`, 2 % of it after), sampled every 1e-5.
+    fn switch_strain(yield_strain: f64) -> Option<f64> {
+        let mut watch = YieldWatch::default();
+        (1..2000).map(|k| 1e-5 * k as f64).find(|&e| {
+            let force = 2e11 * e.min(yield_strain) + 4e9 * (e - yield_strain).max(0.0);
+            watch.yielded(e, force)
+        })
+    }
+
+    #[test]
+    fn the_yield_switch_fires_just_past_yield_and_later_for_a_later_yield() {
+        for yield_strain in [2e-3, 5e-3] {
+            let at = switch_strain(yield_strain).expect("it switches");
+            // Half the elastic tangent over four samples: past yield by at most three.
+            assert!(
+                at > yield_strain && at <= yield_strain + 3.5e-5,
+                "switched at {at} for a yield at {yield_strain}"
+            );
+        }
+        // A curve that stays straight never switches.
+        let mut watch = YieldWatch::default();
+        assert!((1..2000).all(|k| !watch.yielded(1e-5 * k as f64, 2e6 * k as f64)));
+    }
 }

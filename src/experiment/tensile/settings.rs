@@ -2,7 +2,9 @@
 //! checks, what one replica measures, and its run on a cut bar.
 
 use super::{run_tensile, sensor_heights, TensileSpec};
-use crate::experiment::clamps::{check_free_length, check_loading_keys, defaults, Loading};
+use crate::experiment::clamps::{
+    check_free_length, check_loading_keys, defaults, Loading, PaceSwitch,
+};
 use crate::experiment::properties::TensileProperties;
 use crate::experiment::{Bench, Curve, ExperimentKind, Measured, Outcome, Property, VirtualTest};
 use crate::specimen::module::Module;
@@ -41,7 +43,11 @@ pub struct TensileConfig {
     /// plastic range; ISO 6892-1 method A allows a higher rate there).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fast_after_clamp_strain: Option<f64>,
-    /// Top clamp velocity past `fast_after_clamp_strain`, m/s.
+    /// Speed up at yield instead of at a clamp strain: once the force's tangent against the
+    /// clamp strain has fallen below half its elastic value.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub fast_after_yield: bool,
+    /// Top clamp velocity past `fast_after_clamp_strain` or yield, m/s.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fast_velocity_m_per_s: Option<[f64; 3]>,
 }
@@ -92,10 +98,14 @@ impl TensileConfig {
     /// The clamp loading, with ParaView frames when wanted.
     fn loading(&self, frames: Option<crate::experiment::vtk::Frames>) -> Loading {
         Loading {
-            later: self
-                .fast_after_clamp_strain
-                .zip(self.fast_velocity_m_per_s)
-                .map(|(e, v)| (e, DVec3::from(v))),
+            later: self.fast_velocity_m_per_s.and_then(|v| {
+                let switch = match self.fast_after_clamp_strain {
+                    Some(e) => PaceSwitch::ClampStrain(e),
+                    None if self.fast_after_yield => PaceSwitch::Yield,
+                    None => return None,
+                };
+                Some((switch, DVec3::from(v)))
+            }),
             velocity: DVec3::from(self.velocity_m_per_s),
             ramp_time: self.ramp_s,
             sample_every: self.sample_every,
@@ -121,7 +131,16 @@ impl VirtualTest for TensileConfig {
             ));
         }
         positive("tensile.clamp_length_mm", self.clamp_length_mm)?;
-        match (self.fast_after_clamp_strain, self.fast_velocity_m_per_s) {
+        if self.fast_after_yield && self.fast_after_clamp_strain.is_some() {
+            return Err(FieldError::new(
+                "tensile.fast_after_yield",
+                "give fast_after_yield or fast_after_clamp_strain, not both",
+            ));
+        }
+        let switch = self
+            .fast_after_clamp_strain
+            .or(self.fast_after_yield.then_some(0.0));
+        match (switch, self.fast_velocity_m_per_s) {
             (None, None) => {}
             (Some(e), Some(v)) => {
                 within("tensile.fast_after_clamp_strain", e, 0.0, 10.0)?;
@@ -135,7 +154,7 @@ impl VirtualTest for TensileConfig {
             _ => {
                 return Err(FieldError::new(
                     "tensile.fast_velocity_m_per_s",
-                    "give both fast_after_clamp_strain and fast_velocity_m_per_s, or neither",
+                    "give fast_velocity_m_per_s with fast_after_clamp_strain or fast_after_yield, or none of them",
                 ))
             }
         }
