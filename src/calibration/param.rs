@@ -51,6 +51,8 @@ pub enum Param {
     BondCohesion,
     /// Strength envelope: friction angle φ, degrees.
     BondFrictionAngle,
+    /// Particle yield rule: accumulated plastic strain of a member at which a bond breaks.
+    BondFailurePlasticStrain,
     /// Contact micro-modulus (linear) or particle Young's modulus (Hertz), Pa.
     ContactModulus,
     /// Contact damping ratio ζ.
@@ -84,6 +86,7 @@ impl Param {
             BondTensileStrength => "bond.tensile_strength_pa",
             BondCohesion => "bond.cohesion_pa",
             BondFrictionAngle => "bond.friction_angle_deg",
+            BondFailurePlasticStrain => "bond.failure_plastic_strain",
             ContactModulus => "contact.modulus_pa",
             ContactDampingRatio => "contact.damping_ratio",
             ContactFriction => "contact.friction",
@@ -120,6 +123,7 @@ impl Param {
             | BondSaturationScale
             | BondSofteningFrom
             | BondVolumetricRatio
+            | BondFailurePlasticStrain
             | ContactDampingRatio
             | ContactFriction
             | ContactTangentialRatio => "",
@@ -140,6 +144,7 @@ impl Param {
             | BondMaxStrain
             | BondYieldStrain
             | BondSaturationScale
+            | BondFailurePlasticStrain
             | ContactModulus
             | ContactTangentialRatio
             | ContactViscoelasticTime => Scale::Log,
@@ -170,6 +175,7 @@ impl Param {
             BondVolumetricRatio => closed(limits::VOLUMETRIC_RATIO),
             BondTensileStrength | BondCohesion => closed(limits::STRENGTH),
             BondFrictionAngle => closed(limits::FRICTION_ANGLE_DEG),
+            BondFailurePlasticStrain => closed(limits::FAILURE_PLASTIC_STRAIN),
             ContactDampingRatio => closed(limits::CONTACT_DAMPING_RATIO),
             ContactFriction => closed(limits::FRICTION),
             ContactTangentialRatio => closed(limits::TANGENTIAL_RATIO),
@@ -195,6 +201,7 @@ impl Param {
             BondTensileStrength => cfg.bond.tensile_strength_pa = Some(value),
             BondCohesion => cfg.bond.cohesion_pa = Some(value),
             BondFrictionAngle => cfg.bond.friction_angle_deg = value,
+            BondFailurePlasticStrain => cfg.bond.failure_plastic_strain = Some(value),
             ContactModulus => cfg.contact.modulus_pa = Some(value),
             ContactDampingRatio => cfg.contact.damping_ratio = value,
             ContactFriction => cfg.contact.friction = value,
@@ -223,6 +230,7 @@ impl Param {
             BondTensileStrength => cfg.bond.tensile_strength_pa?,
             BondCohesion => cfg.bond.cohesion_pa?,
             BondFrictionAngle => cfg.bond.friction_angle_deg,
+            BondFailurePlasticStrain => cfg.bond.failure_plastic_strain?,
             ContactModulus => cfg.contact.modulus_pa.unwrap_or(cfg.bond.micro_modulus_pa),
             ContactDampingRatio => cfg.contact.damping_ratio,
             ContactFriction => cfg.contact.friction,
@@ -310,6 +318,10 @@ mod tests {
             f.bond.yield_strain = Some(1e-3);
             // A cohesion, which the envelope's friction angle needs.
             f.bond.cohesion_pa = Some(1e7);
+            // The particle rule, which the failure plastic strain needs.
+            if p == Param::BondFailurePlasticStrain {
+                f.bond.yield_rule = "particle".to_string();
+            }
             p.apply(&mut f, v);
             assert_eq!(p.read(&f), Some(v), "{p}");
             f.check(Path::new("x.toml"), "").unwrap();
@@ -325,6 +337,10 @@ mod tests {
             };
             let mut f = file();
             f.bond.max_strain = 2.0;
+            if p == Param::BondFailurePlasticStrain {
+                f.bond.yield_strain = Some(1e-3);
+                f.bond.yield_rule = "particle".to_string();
+            }
             p.apply(&mut f, outside);
             assert!(f.check(Path::new("x.toml"), "").is_err(), "{p} = {outside}");
         }

@@ -28,6 +28,10 @@ pub struct BondParams {
     /// What yields under `plasticity`: each bond on its own strain, or each particle on
     /// the deviatoric state of all its bonds.
     pub yield_rule: YieldRule,
+    /// Under [`YieldRule::Particle`]: a bond breaks once the accumulated plastic strain α of
+    /// either member passes this (a ductile-fracture strain in the rule's equivalent
+    /// measure; `f64::INFINITY`: never, bonds break on `max_strain` alone).
+    pub failure_plastic_strain: f64,
     /// Many-body volumetric stiffness `K_v`, Pa; 0 switches the term off. Each particle gets
     /// the volumetric strain of its intact bonds, `θ_i = (3/m_i) Σ_j L0 (d − L0 − ε_p L0)`
     /// with `m_i = Σ_j L0²` (the dilatation of the linear peridynamic solid, Silling et al.
@@ -310,6 +314,7 @@ impl Default for BondParams {
             strength: None,
             plasticity: None,
             yield_rule: YieldRule::Bond,
+            failure_plastic_strain: f64::INFINITY,
             volumetric_modulus: 0.0,
             rebond_overlap: None,
         }

@@ -474,12 +474,25 @@ impl Simulation {
                 s.recording.forces_at = Some(step);
             }
             s.recording.forces_next = false;
-            if let (Some(law), YieldRule::Particle) =
-                (&s.params.bond.plasticity, s.params.bond.yield_rule)
-            {
-                bonds::particle_yield_pass(&mut s.bonds, &s.particles, law);
-            }
-            let volumetric_energy = if bond_law.volumetric_modulus > 0.0 {
+            let particle_rule = match (&s.params.bond.plasticity, s.params.bond.yield_rule) {
+                (Some(law), YieldRule::Particle) => Some(*law),
+                _ => None,
+            };
+            let step_mark = step.min(u32::MAX as u64 - 1) as u32;
+            // The particle rule's pass is the volumetric term's first pass too.
+            let mut failed = 0;
+            let volumetric_energy = if let Some(law) = particle_rule {
+                let (_, energy, broken) = bonds::particle_yield_pass(
+                    &mut s.bonds,
+                    &s.particles,
+                    &law,
+                    bond_law.volumetric_modulus,
+                    s.params.bond.failure_plastic_strain,
+                    step_mark,
+                );
+                failed = broken;
+                energy
+            } else if bond_law.volumetric_modulus > 0.0 {
                 bonds::volumetric_pass(&mut s.bonds, &s.particles, bond_law.volumetric_modulus)
             } else {
                 0.0
@@ -517,7 +530,7 @@ impl Simulation {
             let t3 = std::time::Instant::now();
             let pp = s.particle_pass(dt, contact_law.is_some());
             s.recording.timing.particles += t3.elapsed().as_secs_f64();
-            (bond_result.broken, (potential, in_walls), pp)
+            (bond_result.broken + failed, (potential, in_walls), pp)
         };
         let (broken, (potential, in_walls), pp) = pass;
         info.bonds_broken = broken;

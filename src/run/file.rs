@@ -255,6 +255,10 @@ pub struct BondConfig {
     /// equivalent deviatoric strain at first yield, `(1 + ν) σ_y / E`).
     #[serde(default = "bond_rule", skip_serializing_if = "is_bond_rule")]
     pub yield_rule: String,
+    /// Particle yield rule: a bond breaks once either member's accumulated plastic strain
+    /// (in the rule's equivalent measure) passes this (absent: on `max_strain` alone).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub failure_plastic_strain: Option<f64>,
     /// Linear hardening: tangent-to-elastic stiffness ratio after yield, in [0, 1).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub tangent_ratio: f64,
@@ -480,6 +484,8 @@ pub mod limits {
     pub const SATURATION_STRAIN: (f64, f64) = (0.0, 1.0);
     /// Voce hardening's saturation scale (accumulated plastic strain).
     pub const SATURATION_SCALE: (f64, f64) = (1e-6, 10.0);
+    /// `bond.failure_plastic_strain`.
+    pub const FAILURE_PLASTIC_STRAIN: (f64, f64) = (1e-4, 100.0);
     /// Softening's start as a fraction of the break strain (1: none).
     pub const SOFTENING_FROM: (f64, f64) = (1e-3, 1.0);
     /// Volumetric-to-micro modulus ratio `K_v / E_b`: 0 (off) to well past what ν = 0.45
@@ -653,6 +659,19 @@ impl BondConfig {
                 "bond.yield_rule",
                 "the particle rule yields elastic-plastic bonds only: give bond.yield_strain too",
             ));
+        }
+        if let Some(f) = b.failure_plastic_strain {
+            if rule != YieldRuleName::Particle {
+                return Err(FieldError::new(
+                    "bond.failure_plastic_strain",
+                    "breaks bonds of the particle yield rule only: give bond.yield_rule = \"particle\" too",
+                ));
+            }
+            range(
+                "bond.failure_plastic_strain",
+                f,
+                limits::FAILURE_PLASTIC_STRAIN,
+            )?;
         }
         if b.softening_from < 1.0 && rule == YieldRuleName::Particle {
             return Err(FieldError::new(

@@ -137,6 +137,7 @@ fn interaction_laws(cfg: &ExperimentFile) -> (BondParams, ContactParams) {
             Ok(YieldRuleName::Particle) => crate::dem::YieldRule::Particle,
             _ => crate::dem::YieldRule::Bond,
         },
+        failure_plastic_strain: b.failure_plastic_strain.unwrap_or(f64::INFINITY),
         volumetric_modulus: b.volumetric_ratio * b.micro_modulus_pa,
         rebond_overlap: b.rebond_overlap,
     };

@@ -22,10 +22,11 @@ fn law(tangent: f64) -> BondPlasticity {
     }
 }
 
-/// A 4 × 4 × 4-cell FCC block of 1 mm spheres under the particle rule, every sphere in
+/// A 4 × 4 × 4-cell FCC block of 1 mm spheres under the particle rule (bonds failing at
+/// an accumulated plastic strain `failure`), every sphere in
 /// clamp group 1 (at rest): the simulation, the reference positions and the particles
 /// with all 12 bonds.
-fn block(plasticity: BondPlasticity) -> (Simulation, Vec<DVec3>, Vec<usize>) {
+fn block(plasticity: BondPlasticity, failure: f64) -> (Simulation, Vec<DVec3>, Vec<usize>) {
     let r = 1e-3;
     let pos = lattice_positions(LatticeKind::Fcc, [4, 4, 4], r);
     let bond = BondParams {
@@ -35,6 +36,7 @@ fn block(plasticity: BondPlasticity) -> (Simulation, Vec<DVec3>, Vec<usize>) {
         max_strain: f64::INFINITY,
         plasticity: Some(plasticity),
         yield_rule: YieldRule::Particle,
+        failure_plastic_strain: failure,
         volumetric_modulus: 100e9,
         ..BondParams::default()
     };
@@ -88,7 +90,7 @@ fn uniaxial(e: f64, lateral: f64) -> DMat3 {
 fn interior_particles_yield_where_the_equivalent_strain_reaches_the_yield_strain() {
     // An isochoric pull: γ = √(3/2 D:D) = ε exactly (small strain), so interior particles
     // must first yield in the step that takes ε past ε_y = 2e-3. The steps are 1 % of it.
-    let (mut sim, reference, interior) = block(law(0.0));
+    let (mut sim, reference, interior) = block(law(0.0), f64::INFINITY);
     assert!(
         interior.len() >= 20,
         "{} interior particles",
@@ -126,7 +128,7 @@ fn interior_particles_yield_where_the_equivalent_strain_reaches_the_yield_strain
 
 #[test]
 fn plastic_flow_keeps_each_particles_volume_and_a_pure_dilatation_never_yields() {
-    let (mut sim, reference, interior) = block(law(0.0));
+    let (mut sim, reference, interior) = block(law(0.0), f64::INFINITY);
     // A dilatation ten times the yield strain: no deviator, no yield anywhere.
     for k in 1..=10 {
         let e = YIELD * k as f64;
@@ -168,7 +170,7 @@ fn unloading_is_elastic_and_reverse_yield_waits_for_twice_the_yield_strain() {
     // again until the deviatoric elastic strain has reversed by 2 e_y(α) (kinematically:
     // the applied γ has come back by that much): the unloading is elastic.
     let plasticity = law(0.2);
-    let (mut sim, reference, interior) = block(plasticity);
+    let (mut sim, reference, interior) = block(plasticity, f64::INFINITY);
     let step = 0.02 * YIELD;
     let peak = 150;
     for k in 1..=peak {
@@ -239,4 +241,34 @@ fn a_pulled_block_under_the_particle_rule_is_bit_identical_on_one_and_two_thread
     let (one, yielded) = run(1);
     assert!(yielded > 100, "{yielded} particles yielded");
     assert!(one == run(2).0, "1 and 2 threads differ");
+}
+
+#[test]
+fn bonds_break_once_a_member_passes_the_failure_plastic_strain() {
+    // Perfectly plastic, failing at α = 2 ε_y, pulled at constant volume to γ = 6 ε_y: in
+    // every step a bond is broken only if one of its members has passed α_f, and a bond one
+    // of whose members had passed it a step before is broken.
+    let failure = 2.0 * YIELD;
+    let (mut sim, reference, _) = block(law(0.0), failure);
+    let passed = |sim: &Simulation, b: usize| {
+        let [i, j] = sim.bonds.pair(b);
+        alpha(sim, i).max(alpha(sim, j)) > failure
+    };
+    let mut was_passed = vec![false; sim.bonds.len()];
+    let step = 0.01 * YIELD;
+    for k in 1..=400 {
+        deform(&mut sim, &reference, uniaxial(step * k as f64, 0.5));
+        for (b, was) in was_passed.iter_mut().enumerate() {
+            let broken = !sim.bonds.is_intact(b);
+            assert!(!broken || passed(&sim, b), "step {k}: bond {b} broke early");
+            assert!(broken || !*was, "step {k}: bond {b} outlived α_f");
+            *was = passed(&sim, b);
+        }
+    }
+    let broken = sim.bonds.len() - sim.bonds.intact_count();
+    assert!(
+        broken > sim.bonds.len() / 2,
+        "{broken} of {} broke",
+        sim.bonds.len()
+    );
 }

@@ -45,6 +45,10 @@ pub struct ParticleYieldState {
     offsets: Vec<u32>,
     /// Bond of each slot.
     slot_bond: Vec<u32>,
+    /// The bond's other member, per slot.
+    slot_other: Vec<u32>,
+    /// The bond's rest length per slot, m (a copy, read in slot order).
+    slot_rest_length: Vec<f64>,
     /// The particle's half `p_ib` of the bond's plastic extension, m, per slot.
     pub half: Vec<f64>,
     /// Slots of each bond's first and second member.
@@ -129,6 +133,7 @@ impl ParticleYieldState {
             .collect();
         let mut offsets = Vec::with_capacity(n + 1);
         let mut slot_bond = Vec::new();
+        let (mut slot_other, mut slot_rest_length) = (Vec::new(), Vec::new());
         let mut bond_slots = vec![[0u32; 2]; bonds.pairs.len()];
         offsets.push(0u32);
         for i in 0..n {
@@ -136,6 +141,8 @@ impl ParticleYieldState {
                 let side = (bonds.pairs[b][1] as usize == i) as usize;
                 bond_slots[b][side] = slot_bond.len() as u32;
                 slot_bond.push(b as u32);
+                slot_other.push(bonds.pairs[b][1 - side]);
+                slot_rest_length.push(bonds.rest_length[b]);
             }
             offsets.push(slot_bond.len() as u32);
         }
@@ -147,6 +154,8 @@ impl ParticleYieldState {
         }
         self.offsets = offsets;
         self.slot_bond = slot_bond;
+        self.slot_other = slot_other;
+        self.slot_rest_length = slot_rest_length;
         self.half = half;
         self.bond_slots = bond_slots;
         self.accumulated.resize(n, 0.0);
@@ -181,58 +190,70 @@ impl ParticleYieldState {
     }
 }
 
-/// One particle's yield test and return, over its slots `slots` (bond ids `bond_of`),
-/// updating its halves in place; returns `(Δα, r)`.
+/// A particle's slots: bond, other member and rest length of each.
+#[derive(Clone, Copy)]
+struct Slots<'a> {
+    bond: &'a [u32],
+    other: &'a [u32],
+    rest_length: &'a [f64],
+}
+
+/// One particle's (`me`) yield test and return over its slots, updating its halves in
+/// place; returns `(Δα, r, θ, m)`: the plastic increment, the return ratio, the elastic
+/// dilatation and the weight `Σ L0²` (0 without intact bonds).
 #[allow(clippy::too_many_arguments)]
 fn particle_return(
     bonds: &Bonds,
     particles: &Particles,
     law: &BondPlasticity,
-    bond_of: &[u32],
+    me: usize,
+    slots: Slots<'_>,
     half: &mut [f64],
     alpha: f64,
     yield_now: f64,
     fabric: Option<&[f64; 21]>,
-    deviatoric: &mut Vec<f64>,
-) -> (f64, f64) {
+    elastic: &mut Vec<f64>,
+) -> (f64, f64, f64, f64) {
     let pos = &particles.position;
-    deviatoric.clear();
+    let here = pos[me];
+    elastic.clear();
     let (mut weight, mut extension) = (0.0, 0.0);
     // Right-hand side of the elastic strain's fit, Σ_b L0_b (e_b − p_ib) v_b.
     let mut rhs = [0.0; 6];
-    for (&b, &h) in bond_of.iter().zip(half.iter()) {
-        let b = b as usize;
-        if !bonds.is_intact(b) {
-            deviatoric.push(0.0);
+    for (k, &h) in half.iter().enumerate() {
+        if !bonds.is_intact(slots.bond[k] as usize) {
+            elastic.push(0.0);
             continue;
         }
-        let [i, j] = bonds.pair(b);
-        let l0 = bonds.rest_length[b];
-        let delta = pos[i] - pos[j];
+        let l0 = slots.rest_length[k];
+        let delta = here - pos[slots.other[k] as usize];
         let d = delta.length();
-        let elastic = d - l0 - h;
+        let e = d - l0 - h;
         if fabric.is_some() {
             let v = products(delta / d);
             for (r, vr) in rhs.iter_mut().zip(v) {
-                *r += l0 * elastic * vr;
+                *r += l0 * e * vr;
             }
         }
-        deviatoric.push(elastic);
-        extension += l0 * elastic;
+        elastic.push(e);
+        extension += l0 * e;
         weight += l0 * l0;
     }
     if weight <= 0.0 {
-        return (0.0, 1.0);
+        return (0.0, 1.0, 0.0, 0.0);
     }
     let theta = 3.0 * extension / weight;
-    let mut norm2 = 0.0;
-    for (k, &b) in bond_of.iter().enumerate() {
-        let b = b as usize;
-        if bonds.is_intact(b) {
-            deviatoric[k] -= theta * bonds.rest_length[b] / 3.0;
-            norm2 += deviatoric[k] * deviatoric[k];
+    // The deviatoric elastic extensions (in place), and their norm.
+    let deviatoric = |elastic: &mut Vec<f64>| {
+        let mut norm2 = 0.0;
+        for (k, e) in elastic.iter_mut().enumerate() {
+            if bonds.is_intact(slots.bond[k] as usize) {
+                *e -= theta * slots.rest_length[k] / 3.0;
+                norm2 += *e * *e;
+            }
         }
-    }
+        norm2
+    };
     let gamma = match fabric {
         Some(inv) => {
             let mut e = [0.0; 6];
@@ -246,29 +267,40 @@ fn particle_return(
             let dd = dx * dx + dy * dy + dz * dz + 2.0 * (e[3] * e[3] + e[4] * e[4] + e[5] * e[5]);
             (1.5 * dd).sqrt()
         }
-        None => 1.5 * (5.0 * norm2 / weight).sqrt(),
+        None => 1.5 * (5.0 * deviatoric(elastic) / weight).sqrt(),
     };
     if gamma <= yield_now {
-        return (0.0, 1.0);
+        return (0.0, 1.0, theta, weight);
+    }
+    if fabric.is_some() {
+        deviatoric(elastic);
     }
     let delta = law.return_mapping(gamma, alpha);
     let ratio = (gamma - delta) / gamma;
-    for (k, &b) in bond_of.iter().enumerate() {
-        if bonds.is_intact(b as usize) {
-            half[k] += (1.0 - ratio) * deviatoric[k];
+    for (k, h) in half.iter_mut().enumerate() {
+        if bonds.is_intact(slots.bond[k] as usize) {
+            *h += (1.0 - ratio) * elastic[k];
         }
     }
-    (delta, ratio)
+    // The flow keeps the dilatation: θ is the same after the return.
+    (delta, ratio, theta, weight)
 }
 
-/// The particle yield rule's pass, before the volumetric and bond passes of a step: every
-/// particle's yield test and return, then each bond's plastic stretch (the mean of its
-/// halves) and its shear spring's return. Returns the number of particles that yielded.
+/// The particle yield rule's pass, before the bond pass of a step: every particle's yield
+/// test and return, then each bond's plastic stretch (the mean of its halves) and its shear
+/// spring's return. With a volumetric modulus `K_v` (Pa, 0: off) it is also the volumetric
+/// term's first pass, on the dilatation it takes anyway (each particle's own halves as the
+/// plastic part). A bond one of whose members has passed the accumulated plastic strain
+/// `failure` breaks, marked with `step`. Returns the number of particles that yielded, the
+/// volumetric energy (J) and the number of bonds that broke.
 pub(crate) fn particle_yield_pass(
     bonds: &mut Bonds,
     particles: &Particles,
     law: &BondPlasticity,
-) -> usize {
+    volumetric_modulus: f64,
+    failure: f64,
+    step: u32,
+) -> (usize, f64, usize) {
     let n = particles.len();
     if bonds.plastic.stretch.len() != bonds.pairs.len() {
         bonds
@@ -277,6 +309,12 @@ pub(crate) fn particle_yield_pass(
     }
     let mut state = std::mem::take(&mut bonds.particle_yield);
     state.fit(bonds, particles, law);
+    let mut coefficients = std::mem::take(&mut bonds.volumetric);
+    if volumetric_modulus > 0.0 {
+        coefficients.resize(n, 0.0);
+    } else {
+        coefficients.clear();
+    }
     // Disjoint pieces of the slot arrays, one per task of CHUNK particles.
     let mut pieces = Vec::new();
     {
@@ -285,31 +323,40 @@ pub(crate) fn particle_yield_pass(
         let alphas = state.accumulated.chunks_mut(CHUNK);
         let yields = state.yield_strain.chunks_mut(CHUNK);
         let ratios = state.ratio.chunks_mut(CHUNK);
+        let mut volumetric = coefficients.chunks_mut(CHUNK);
         for (c, ((a, y), r)) in alphas.zip(yields).zip(ratios).enumerate() {
+            let v = volumetric.next().unwrap_or_default();
             let first = c * CHUNK;
             let end = state.offsets[(first + CHUNK).min(n)] as usize;
             let (piece, rest) = std::mem::take(&mut half).split_at_mut(end - taken);
             half = rest;
-            pieces.push((first, taken, piece, a, y, r));
+            pieces.push((first, taken, piece, a, y, r, v));
             taken = end;
         }
     }
-    let (offsets, slot_bond) = (&state.offsets, &state.slot_bond);
+    let offsets = &state.offsets;
+    let (slot_bond, slot_other, slot_l0) =
+        (&state.slot_bond, &state.slot_other, &state.slot_rest_length);
     let fabric = &state.inverse_fabric;
     let shared: &Bonds = bonds;
-    let yielded: usize = pieces
+    let partial: Vec<(usize, f64)> = pieces
         .into_par_iter()
-        .map(|(first, base, piece, alphas, yields, ratios)| {
+        .map(|(first, base, piece, alphas, yields, ratios, volumetric)| {
             let mut buffer = Vec::new();
-            let mut count = 0;
+            let (mut count, mut energy) = (0, 0.0);
             for k in 0..alphas.len() {
                 let i = first + k;
                 let (a, b) = (offsets[i] as usize, offsets[i + 1] as usize);
-                let (delta, ratio) = particle_return(
+                let (delta, ratio, theta, weight) = particle_return(
                     shared,
                     particles,
                     law,
-                    &slot_bond[a..b],
+                    i,
+                    Slots {
+                        bond: &slot_bond[a..b],
+                        other: &slot_other[a..b],
+                        rest_length: &slot_l0[a..b],
+                    },
                     &mut piece[a - base..b - base],
                     alphas[k],
                     yields[k],
@@ -317,34 +364,56 @@ pub(crate) fn particle_yield_pass(
                     &mut buffer,
                 );
                 ratios[k] = ratio;
+                if let Some(c) = volumetric.get_mut(k) {
+                    // As the volumetric pass: `c_i = 3 K_v V_i θ_i / m_i`.
+                    let r = particles.radius[i];
+                    let volume = 4.0 / 3.0 * std::f64::consts::PI * r * r * r;
+                    *c = if weight > 0.0 {
+                        3.0 * volumetric_modulus * volume * theta / weight
+                    } else {
+                        0.0
+                    };
+                    energy += 0.5 * volumetric_modulus * volume * theta * theta;
+                }
                 if delta > 0.0 {
                     alphas[k] += delta;
                     yields[k] = law.yield_strain_at(alphas[k]);
                     count += 1;
                 }
             }
-            count
+            (count, energy)
         })
-        .sum();
+        .collect();
+    let yielded: usize = partial.iter().map(|p| p.0).sum();
+    let energy: f64 = partial.iter().map(|p| p.1).sum();
+    let mut broken = 0;
     if yielded > 0 {
         let (half, ratio, slots) = (&state.half, &state.ratio, &state.bond_slots);
+        let alpha = &state.accumulated;
         let pairs = &bonds.pairs;
         let plastic = &mut bonds.plastic;
         let [ux, uy, uz] = &mut bonds.shear;
-        plastic
+        broken = plastic
             .stretch
             .par_chunks_mut(CHUNK)
             .zip(plastic.yielded.par_chunks_mut(CHUNK))
             .zip(ux.par_chunks_mut(CHUNK))
             .zip(uy.par_chunks_mut(CHUNK))
             .zip(uz.par_chunks_mut(CHUNK))
+            .zip(bonds.broken_step.par_chunks_mut(CHUNK))
             .enumerate()
-            .for_each(|(c, ((((stretch, flags), ux), uy), uz))| {
+            .map(|(c, (((((stretch, flags), ux), uy), uz), marks))| {
+                let mut broken = 0;
                 for k in 0..stretch.len() {
                     let b = c * CHUNK + k;
                     let [i, j] = pairs[b].map(|v| v as usize);
                     let (ri, rj) = (ratio[i], ratio[j]);
                     if ri == 1.0 && rj == 1.0 {
+                        continue;
+                    }
+                    if marks[k] == super::INTACT && alpha[i].max(alpha[j]) > failure {
+                        marks[k] = step;
+                        broken += 1;
                         continue;
                     }
                     let [si, sj] = slots[b].map(|s| s as usize);
@@ -355,8 +424,11 @@ pub(crate) fn particle_yield_pass(
                     uy[k] *= r;
                     uz[k] *= r;
                 }
-            });
+                broken
+            })
+            .sum();
     }
     bonds.particle_yield = state;
-    yielded
+    bonds.volumetric = coefficients;
+    (yielded, energy, broken)
 }
