@@ -1348,12 +1348,7 @@ fn the_steel_target_reads_its_specimens_and_their_iso_properties() {
             s.file
         );
     }
-    let mean_e = curves
-        .specimens
-        .iter()
-        .map(|s| s.properties.youngs_modulus_pa)
-        .sum::<f64>()
-        / 3.0;
+    let mean_e = curves.mean(|p| Some(p.youngs_modulus_pa)).unwrap();
     assert!((2.0e11..2.15e11).contains(&mean_e), "mean E {mean_e}");
     let mean_rm = curves
         .specimens

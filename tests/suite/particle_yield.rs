@@ -22,6 +22,22 @@ fn law(tangent: f64) -> BondPlasticity {
     }
 }
 
+/// Bonds of the particle rule under `plasticity`: E_b 200 GPa, κ 0.3, K_v 100 GPa, damping
+/// ratio `damping`, breaking only at the accumulated plastic strain `failure`.
+fn particle_bond(plasticity: BondPlasticity, damping: f64, failure: f64) -> BondParams {
+    BondParams {
+        micro_modulus: 200e9,
+        shear_ratio: 0.3,
+        damping_ratio: damping,
+        max_strain: f64::INFINITY,
+        plasticity: Some(plasticity),
+        yield_rule: YieldRule::Particle,
+        failure_plastic_strain: failure,
+        volumetric_modulus: 100e9,
+        ..BondParams::default()
+    }
+}
+
 /// A 4 × 4 × 4-cell FCC block of 1 mm spheres under the particle rule (bonds failing at
 /// an accumulated plastic strain `failure`), every sphere in
 /// clamp group 1 (at rest): the simulation, the reference positions and the particles
@@ -29,17 +45,7 @@ fn law(tangent: f64) -> BondPlasticity {
 fn block(plasticity: BondPlasticity, failure: f64) -> (Simulation, Vec<DVec3>, Vec<usize>) {
     let r = 1e-3;
     let pos = lattice_positions(LatticeKind::Fcc, [4, 4, 4], r);
-    let bond = BondParams {
-        micro_modulus: 200e9,
-        shear_ratio: 0.3,
-        damping_ratio: 0.0,
-        max_strain: f64::INFINITY,
-        plasticity: Some(plasticity),
-        yield_rule: YieldRule::Particle,
-        failure_plastic_strain: failure,
-        volumetric_modulus: 100e9,
-        ..BondParams::default()
-    };
+    let bond = particle_bond(plasticity, 0.0, failure);
     let mut sim = bonded(&pos, &vec![r; pos.len()], bond, 1.05, None, 0.0);
     for i in 0..pos.len() {
         sim.set_group(i, 1);
@@ -206,16 +212,7 @@ fn a_pulled_block_under_the_particle_rule_is_bit_identical_on_one_and_two_thread
     let run = |threads: usize| {
         let r = 1e-3;
         let pos = lattice_positions(LatticeKind::Fcc, [7, 7, 7], r);
-        let bond = BondParams {
-            micro_modulus: 200e9,
-            shear_ratio: 0.3,
-            damping_ratio: 0.1,
-            max_strain: f64::INFINITY,
-            plasticity: Some(law(0.05)),
-            yield_rule: YieldRule::Particle,
-            volumetric_modulus: 100e9,
-            ..BondParams::default()
-        };
+        let bond = particle_bond(law(0.05), 0.1, f64::INFINITY);
         let sim = bonded(&pos, &vec![r; pos.len()], bond, 1.05, None, 0.3);
         let mut sim = sim.with_pool(crate::util::pool(threads));
         let top = pos.iter().map(|p| p.z).fold(f64::MIN, f64::max);

@@ -256,7 +256,12 @@ pub fn extract(
     let column = |x: fn(&TensileSample) -> f64| curve.iter().map(x).collect::<Vec<f64>>();
     let strain = column(|s| s.strain);
     let stress = column(|s| s.stress_pa);
-    let modulus_fit = modulus_below_yield(&strain, &stress, peak);
+    // A window the spec fixes replaces the one below yield, which is then not taken.
+    let modulus_fit = spec
+        .modulus_window
+        .is_none()
+        .then(|| modulus_below_yield(&strain, &stress, peak))
+        .flatten();
     let (e, e_clamp, nu) = match spec.modulus_window {
         Some(window) => (
             fit(window, |s| s.strain, |s| s.stress_pa),
@@ -277,7 +282,6 @@ pub fn extract(
             )
         }
     };
-    let modulus_fit = modulus_fit.filter(|_| spec.modulus_window.is_none());
     let initial_modulus = fit(INITIAL_WINDOW, |s| s.strain, |s| s.stress_pa);
     let initial_nu = -fit(INITIAL_WINDOW, |s| s.strain, |s| s.lateral_strain);
     let disagreement = curve.get(peak).map_or(0.0, |s| {
