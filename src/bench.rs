@@ -144,6 +144,7 @@ pub fn run(spec: &BenchSpec) -> Result<BenchReport, String> {
             saturation_strain: 1e-3,
             saturation_scale: 0.01,
             softening_from: softening_start / max_strain,
+            plateau_strain: 0.0,
         })
     };
     let bond = BondParams {

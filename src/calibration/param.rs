@@ -51,8 +51,10 @@ pub enum Param {
     BondCohesion,
     /// Strength envelope: friction angle φ, degrees.
     BondFrictionAngle,
-    /// Particle yield rule: accumulated plastic strain of a member at which a bond breaks.
+    /// Particle yield rule: net equivalent plastic strain of a member at which a bond breaks.
     BondFailurePlasticStrain,
+    /// Yield plateau: accumulated plastic strain at the initial yield strain before hardening.
+    BondPlateauStrain,
     /// Contact micro-modulus (linear) or particle Young's modulus (Hertz), Pa.
     ContactModulus,
     /// Contact damping ratio ζ.
@@ -87,6 +89,7 @@ impl Param {
             BondCohesion => "bond.cohesion_pa",
             BondFrictionAngle => "bond.friction_angle_deg",
             BondFailurePlasticStrain => "bond.failure_plastic_strain",
+            BondPlateauStrain => "bond.plateau_strain",
             ContactModulus => "contact.modulus_pa",
             ContactDampingRatio => "contact.damping_ratio",
             ContactFriction => "contact.friction",
@@ -124,6 +127,7 @@ impl Param {
             | BondSofteningFrom
             | BondVolumetricRatio
             | BondFailurePlasticStrain
+            | BondPlateauStrain
             | ContactDampingRatio
             | ContactFriction
             | ContactTangentialRatio => "",
@@ -149,8 +153,8 @@ impl Param {
             | ContactTangentialRatio
             | ContactViscoelasticTime => Scale::Log,
             BondDampingRatio | BondSearchRadius | BondTangentRatio | BondSaturationStrain
-            | BondSofteningFrom | BondVolumetricRatio | BondFrictionAngle | ContactDampingRatio
-            | ContactFriction => Scale::Linear,
+            | BondSofteningFrom | BondVolumetricRatio | BondFrictionAngle | BondPlateauStrain
+            | ContactDampingRatio | ContactFriction => Scale::Linear,
         }
     }
 
@@ -176,6 +180,7 @@ impl Param {
             BondTensileStrength | BondCohesion => closed(limits::STRENGTH),
             BondFrictionAngle => closed(limits::FRICTION_ANGLE_DEG),
             BondFailurePlasticStrain => closed(limits::FAILURE_PLASTIC_STRAIN),
+            BondPlateauStrain => closed(limits::PLATEAU_STRAIN),
             ContactDampingRatio => closed(limits::CONTACT_DAMPING_RATIO),
             ContactFriction => closed(limits::FRICTION),
             ContactTangentialRatio => closed(limits::TANGENTIAL_RATIO),
@@ -202,6 +207,7 @@ impl Param {
             BondCohesion => cfg.bond.cohesion_pa = Some(value),
             BondFrictionAngle => cfg.bond.friction_angle_deg = value,
             BondFailurePlasticStrain => cfg.bond.failure_plastic_strain = Some(value),
+            BondPlateauStrain => cfg.bond.plateau_strain = value,
             ContactModulus => cfg.contact.modulus_pa = Some(value),
             ContactDampingRatio => cfg.contact.damping_ratio = value,
             ContactFriction => cfg.contact.friction = value,
@@ -231,6 +237,7 @@ impl Param {
             BondCohesion => cfg.bond.cohesion_pa?,
             BondFrictionAngle => cfg.bond.friction_angle_deg,
             BondFailurePlasticStrain => cfg.bond.failure_plastic_strain?,
+            BondPlateauStrain => cfg.bond.plateau_strain,
             ContactModulus => cfg.contact.modulus_pa.unwrap_or(cfg.bond.micro_modulus_pa),
             ContactDampingRatio => cfg.contact.damping_ratio,
             ContactFriction => cfg.contact.friction,

@@ -28,8 +28,8 @@ pub struct BondParams {
     /// What yields under `plasticity`: each bond on its own strain, or each particle on
     /// the deviatoric state of all its bonds.
     pub yield_rule: YieldRule,
-    /// Under [`YieldRule::Particle`]: a bond breaks once the accumulated plastic strain α of
-    /// either member passes this (a ductile-fracture strain in the rule's equivalent
+    /// Under [`YieldRule::Particle`]: a bond breaks once the net equivalent plastic strain
+    /// of either member passes this (a ductile-fracture strain in the rule's equivalent
     /// measure; `f64::INFINITY`: never, bonds break on `max_strain` alone).
     pub failure_plastic_strain: f64,
     /// Many-body volumetric stiffness `K_v`, Pa; 0 switches the term off. Each particle gets
@@ -93,7 +93,9 @@ pub struct BondStrength {
 ///
 /// The elastic strain `e = (d − L0)/L0 − ε_p` obeys `|e| ≤ e_y(α)` with the accumulated
 /// plastic strain α (`Σ|Δε_p|`) and the yield strain
-/// `e_y(α) = ε_y + h α + q (1 − exp(−α/α_q))`, `h = r/(1 − r)`: a bond loaded beyond
+/// `e_y(α) = ε_y + h a + q (1 − exp(−a/α_q))`, `a = max(α − α_L, 0)`, `h = r/(1 − r)`:
+/// after a yield plateau of `α_L` (the Lüders strain of a steel with a yield point; 0: none)
+/// a bond loaded beyond
 /// `ε_y` follows the tangent `r·E_b` (linear part, the thesis's bilinear law) plus a
 /// saturating (Voce) part of height `q`; unloading and reloading follow the elastic stiffness
 /// (permanent set, hysteresis). Compression yields at the same elastic strain (its force is
@@ -113,6 +115,10 @@ pub struct BondPlasticity {
     /// Accumulated plastic strain at which the bond starts to soften, as a fraction of the
     /// break strain `ε_max`, in (0, 1]; 1: never softens.
     pub softening_from: f64,
+    /// Yield plateau `α_L`: the accumulated plastic strain over which the yield strain stays
+    /// at `ε_y` before hardening starts, ≥ 0 (0: hardening from first yield). With one, the
+    /// bond kernel's yielding lanes take the exact return mapping (slower).
+    pub plateau_strain: f64,
 }
 
 impl BondPlasticity {
@@ -125,6 +131,7 @@ impl BondPlasticity {
             saturation_strain: 0.0,
             saturation_scale: 1.0,
             softening_from: 1.0,
+            plateau_strain: 0.0,
         }
     }
 
@@ -135,9 +142,10 @@ impl BondPlasticity {
 
     /// Yield strain `e_y(α)` after an accumulated plastic strain `alpha`.
     pub fn yield_strain_at(&self, alpha: f64) -> f64 {
+        let hardening = (alpha - self.plateau_strain).max(0.0);
         self.yield_strain
-            + self.plastic_modulus() * alpha
-            + self.saturation_strain * (1.0 - (-alpha / self.saturation_scale).exp())
+            + self.plastic_modulus() * hardening
+            + self.saturation_strain * (1.0 - (-hardening / self.saturation_scale).exp())
     }
 
     /// Whether the law softens before the bond breaks.
@@ -156,18 +164,41 @@ impl BondPlasticity {
         }
     }
 
-    /// `d e_y / d α` at `alpha`.
+    /// `d e_y / d α` at `alpha` (0 on the plateau; the hardening's slope from its end on).
     pub fn hardening_slope_at(&self, alpha: f64) -> f64 {
+        if alpha < self.plateau_strain {
+            return 0.0;
+        }
+        let hardening = alpha - self.plateau_strain;
         self.plastic_modulus()
             + self.saturation_strain / self.saturation_scale
-                * (-alpha / self.saturation_scale).exp()
+                * (-hardening / self.saturation_scale).exp()
     }
 
     /// Return mapping: the plastic strain increment `Δα ≥ 0` that brings a trial elastic
     /// strain of magnitude `trial` back onto the yield surface from the state `alpha`
     /// (solves `trial − Δα = e_y(α + Δα)` by Newton's method; the residual is convex and
-    /// falling in Δα, so the iterates rise monotonically to the root). Zero when `trial ≤ e_y(α)`.
+    /// falling in Δα beyond the plateau, so the iterates rise monotonically to the root).
+    /// On the plateau the return is exact (`e_y = ε_y`) as long as it ends there; one that
+    /// would pass its end restarts from it. Zero when `trial ≤ e_y(α)`.
     pub fn return_mapping(&self, trial: f64, alpha: f64) -> f64 {
+        if alpha < self.plateau_strain {
+            let flat = trial - self.yield_strain;
+            if flat <= 0.0 {
+                return 0.0;
+            }
+            let to_end = self.plateau_strain - alpha;
+            if flat <= to_end {
+                return flat;
+            }
+            // The elastic strain after the plateau's part of the flow, ε_y + (flat − to_end).
+            return to_end + self.hardening_return(trial - to_end, self.plateau_strain);
+        }
+        self.hardening_return(trial, alpha)
+    }
+
+    /// [`BondPlasticity::return_mapping`] from a state `alpha` at or past the plateau's end.
+    fn hardening_return(&self, trial: f64, alpha: f64) -> f64 {
         let mut delta = 0.0;
         for _ in 0..RETURN_ITERATIONS {
             let residual = trial - delta - self.yield_strain_at(alpha + delta);
@@ -238,6 +269,9 @@ pub(crate) struct Hardening {
     slope: f64,
     /// `1/α_q` (0 without a Voce part).
     inv_scale: f64,
+    /// Whether the law has no yield plateau, which the series assumes (with one, every
+    /// return takes the exact mapping).
+    series_applies: bool,
 }
 
 impl Hardening {
@@ -251,6 +285,7 @@ impl Hardening {
             } else {
                 0.0
             },
+            series_applies: law.plateau_strain == 0.0,
         }
     }
 
@@ -284,7 +319,7 @@ impl Hardening {
     #[inline(always)]
     pub(crate) fn series_return(&self, trial: f64, yield_now: f64, alpha: f64) -> (f64, f64, bool) {
         let (delta, y_new, scaled) = self.small_step(trial, yield_now, alpha);
-        (delta, y_new, scaled <= SMALL_STEP)
+        (delta, y_new, self.series_applies && scaled <= SMALL_STEP)
     }
 
     /// The return mapping from the state (α, `yield_now` = e_y(α)) for a trial elastic
@@ -436,6 +471,42 @@ impl Default for SimParams {
 mod tests {
     use super::*;
 
+    /// With a yield plateau the return mapping lands on the yield surface whether it stays
+    /// on the plateau, ends past it or starts past it, and the bond kernel's mapping agrees.
+    #[test]
+    fn the_return_mapping_crosses_the_yield_plateau_onto_the_surface() {
+        let law = BondPlasticity {
+            yield_strain: 2e-3,
+            tangent_ratio: 0.01,
+            saturation_strain: 1.5e-3,
+            saturation_scale: 0.03,
+            softening_from: 1.0,
+            plateau_strain: 0.01,
+        };
+        assert_eq!(law.yield_strain_at(0.005), law.yield_strain);
+        assert_eq!(law.hardening_slope_at(0.005), 0.0);
+        let hardening = Hardening::new(&law);
+        for alpha in [0.0, 0.004, 0.0099, 0.01, 0.02] {
+            for excess in [1e-9, 1e-6, 1e-4, 1e-3, 0.02, 0.05] {
+                let trial = law.yield_strain_at(alpha) + excess;
+                let delta = law.return_mapping(trial, alpha);
+                let residual = trial - delta - law.yield_strain_at(alpha + delta);
+                assert!(
+                    residual.abs() <= 1e-15,
+                    "α {alpha} excess {excess}: Δα {delta:e}, residual {residual:e}"
+                );
+                if alpha + excess <= law.plateau_strain {
+                    // On the plateau the flow takes the excess (to the round-off of `trial`).
+                    assert!((delta - excess).abs() <= 4.0 * f64::EPSILON * trial);
+                }
+                let (kernel, y_new) =
+                    hardening.return_to_surface(trial, law.yield_strain_at(alpha), alpha);
+                assert_eq!(kernel, delta);
+                assert_eq!(y_new, law.yield_strain_at(alpha + delta));
+            }
+        }
+    }
+
     /// The bond kernel's return mapping (no `exp`: a series and the stored yield strain)
     /// agrees with the exact Newton mapping to round-off for a DEM step's increments, and
     /// hands larger ones to it.
@@ -448,6 +519,7 @@ mod tests {
                 saturation_strain: 0.0,
                 saturation_scale: 0.05,
                 softening_from: 1.0,
+                plateau_strain: 0.0,
             },
             BondPlasticity {
                 yield_strain: 1.4e-3,
@@ -455,6 +527,7 @@ mod tests {
                 saturation_strain: 1.5e-3,
                 saturation_scale: 2e-3,
                 softening_from: 1.0,
+                plateau_strain: 0.0,
             },
             BondPlasticity {
                 yield_strain: 1e-7,
@@ -462,6 +535,7 @@ mod tests {
                 saturation_strain: 1e-3,
                 saturation_scale: 0.01,
                 softening_from: 1.0,
+                plateau_strain: 0.0,
             },
         ];
         for law in laws {

@@ -1,5 +1,7 @@
 //! ParaView frames: legacy VTK polydata with the spheres as points (radius, velocity, broken
-//! bonds per sphere) and the intact bonds as lines (axial force, tension positive).
+//! bonds per sphere, and under the particle yield rule its accumulated and net plastic
+//! strains) and
+//! the intact bonds as lines (axial force, tension positive).
 
 use crate::dem::Simulation;
 use std::fmt::Write as _;
@@ -93,6 +95,19 @@ pub fn write_frame(sim: &Simulation, path: &Path) -> std::io::Result<()> {
     let _ = writeln!(s, "SCALARS broken_bonds int 1\nLOOKUP_TABLE default");
     for c in &broken {
         let _ = writeln!(s, "{c}");
+    }
+    // The particle yield rule's accumulated and net plastic strains, where that rule runs.
+    let state = &b.particle_yield;
+    for (name, values) in [
+        ("plastic_strain", &state.accumulated),
+        ("net_plastic_strain", &state.net_plastic),
+    ] {
+        if values.len() == n {
+            let _ = writeln!(s, "SCALARS {name} double 1\nLOOKUP_TABLE default");
+            for a in values {
+                let _ = writeln!(s, "{a:e}");
+            }
+        }
     }
     let _ = writeln!(
         s,

@@ -255,7 +255,7 @@ pub struct BondConfig {
     /// equivalent deviatoric strain at first yield, `(1 + ν) σ_y / E`).
     #[serde(default = "bond_rule", skip_serializing_if = "is_bond_rule")]
     pub yield_rule: String,
-    /// Particle yield rule: a bond breaks once either member's accumulated plastic strain
+    /// Particle yield rule: a bond breaks once either member's net equivalent plastic strain
     /// (in the rule's equivalent measure) passes this (absent: on `max_strain` alone).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub failure_plastic_strain: Option<f64>,
@@ -271,6 +271,10 @@ pub struct BondConfig {
         skip_serializing_if = "is_default_saturation_scale"
     )]
     pub saturation_scale: f64,
+    /// Yield plateau: the accumulated plastic strain over which the yield strain stays at
+    /// `yield_strain` before hardening starts (a Lüders plateau; 0: none).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub plateau_strain: f64,
     /// Softening: the accumulated plastic strain from which the bond carries less and less
     /// of its force (none at ε_max), as a fraction of `max_strain`, in (0, 1] (1: none).
     #[serde(default = "one", skip_serializing_if = "is_one")]
@@ -306,6 +310,7 @@ impl BondConfig {
                 saturation_strain: self.saturation_strain,
                 saturation_scale: self.saturation_scale,
                 softening_from: self.softening_from,
+                plateau_strain: self.plateau_strain,
             })
     }
 
@@ -484,6 +489,8 @@ pub mod limits {
     pub const SATURATION_STRAIN: (f64, f64) = (0.0, 1.0);
     /// Voce hardening's saturation scale (accumulated plastic strain).
     pub const SATURATION_SCALE: (f64, f64) = (1e-6, 10.0);
+    /// Yield plateau (accumulated plastic strain).
+    pub const PLATEAU_STRAIN: (f64, f64) = (0.0, 1.0);
     /// `bond.failure_plastic_strain`.
     pub const FAILURE_PLASTIC_STRAIN: (f64, f64) = (1e-4, 100.0);
     /// Softening's start as a fraction of the break strain (1: none).
@@ -672,6 +679,17 @@ impl BondConfig {
                 f,
                 limits::FAILURE_PLASTIC_STRAIN,
             )?;
+        }
+        range(
+            "bond.plateau_strain",
+            b.plateau_strain,
+            limits::PLATEAU_STRAIN,
+        )?;
+        if b.plateau_strain > 0.0 && b.yield_strain.is_none() {
+            return Err(FieldError::new(
+                "bond.plateau_strain",
+                "a yield plateau needs elastic-plastic bonds: give bond.yield_strain too, or 0",
+            ));
         }
         if b.softening_from < 1.0 && rule == YieldRuleName::Particle {
             return Err(FieldError::new(

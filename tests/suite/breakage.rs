@@ -286,6 +286,7 @@ fn plastic_bonds_and_the_volumetric_term_give_bit_identical_states_for_any_threa
             saturation_strain: 0.001,
             saturation_scale: 0.002,
             softening_from: 1.0,
+            plateau_strain: 0.0,
         }),
         volumetric_modulus: 150e9,
         ..BondParams::default()

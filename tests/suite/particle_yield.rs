@@ -19,6 +19,7 @@ fn law(tangent: f64) -> BondPlasticity {
         saturation_strain: 0.0,
         saturation_scale: 1.0,
         softening_from: 1.0,
+        plateau_strain: 0.0,
     }
 }
 
@@ -242,14 +243,16 @@ fn a_pulled_block_under_the_particle_rule_is_bit_identical_on_one_and_two_thread
 
 #[test]
 fn bonds_break_once_a_member_passes_the_failure_plastic_strain() {
-    // Perfectly plastic, failing at α = 2 ε_y, pulled at constant volume to γ = 6 ε_y: in
-    // every step a bond is broken only if one of its members has passed α_f, and a bond one
-    // of whose members had passed it a step before is broken.
+    // Perfectly plastic, failing at a net plastic strain of 2 ε_y, pulled at constant volume
+    // to γ = 6 ε_y: in every step a bond is broken only if one of its members has passed
+    // it, and a bond one of whose members had passed it a step before is broken. Under this
+    // monotonic pull an interior particle's net plastic strain is its α.
     let failure = 2.0 * YIELD;
     let (mut sim, reference, _) = block(law(0.0), failure);
+    let net = |sim: &Simulation, i: usize| sim.bonds.particle_yield.net_plastic[i];
     let passed = |sim: &Simulation, b: usize| {
         let [i, j] = sim.bonds.pair(b);
-        alpha(sim, i).max(alpha(sim, j)) > failure
+        net(sim, i).max(net(sim, j)) > failure
     };
     let mut was_passed = vec![false; sim.bonds.len()];
     let step = 0.01 * YIELD;
@@ -268,4 +271,84 @@ fn bonds_break_once_a_member_passes_the_failure_plastic_strain() {
         "{broken} of {} broke",
         sim.bonds.len()
     );
+}
+
+#[test]
+fn the_yield_plateau_holds_the_yield_strain_until_its_end_then_hardens() {
+    // Linear hardening after a plateau of α_L = ε_y, pulled at constant volume: interior
+    // particles flow at e_y = ε_y (α = γ − ε_y) until α reaches α_L, then on the hardening
+    // line, α = (γ − ε_y + h α_L)/(1 + h) with h = r/(1 − r). A law without the plateau
+    // would be h α_L/(1 + h) = 4e-4 below on the hardening line, 12–25 % of α there.
+    let plasticity = BondPlasticity {
+        plateau_strain: YIELD,
+        ..law(0.2)
+    };
+    let h = plasticity.plastic_modulus();
+    let (mut sim, reference, interior) = block(plasticity, f64::INFINITY);
+    let step = 0.01 * YIELD;
+    let (mut on_plateau, mut hardening) = (0, 0);
+    for k in 1..=200 {
+        let e = step * k as f64;
+        deform(&mut sim, &reference, uniaxial(e, 0.5));
+        let gamma = equivalent(uniaxial(e, 0.5) - DMat3::IDENTITY);
+        let flat = gamma - YIELD;
+        let expected = if flat <= plasticity.plateau_strain {
+            flat.max(0.0)
+        } else {
+            (gamma - YIELD + h * plasticity.plateau_strain) / (1.0 + h)
+        };
+        if expected <= 0.5 * YIELD {
+            continue;
+        }
+        if flat <= plasticity.plateau_strain {
+            on_plateau += 1;
+        } else {
+            hardening += 1;
+        }
+        for &i in &interior {
+            let a = alpha(&sim, i);
+            // 1 %, and the bonds' finite strains' share of γ (0.3 % of it).
+            assert!(
+                (a - expected).abs() < 0.01 * expected + 3e-3 * gamma,
+                "step {k}, particle {i}: α {a:.6e} against {expected:.6e}"
+            );
+        }
+    }
+    assert!(
+        on_plateau > 25 && hardening > 50,
+        "{on_plateau} on the plateau, {hardening} after"
+    );
+}
+
+#[test]
+fn a_particle_flowing_back_and_forth_does_not_break_its_bonds() {
+    // Perfectly plastic, failing at a net plastic strain of 4 ε_y, pulled and pushed at
+    // constant volume between ε = ±2 ε_y (γ = ±3 ε_y) three times: each swing flows about
+    // 2 (3 − 1) ε_y, so α passes 4 ε_y in the second cycle, while the net plastic strain
+    // stays near 2 ε_y. No bond may break.
+    let failure = 4.0 * YIELD;
+    let (mut sim, reference, interior) = block(law(0.0), failure);
+    let step = 0.02 * YIELD;
+    let swing: i64 = 100;
+    // A triangle wave from 0: up to +swing, then down and up between ±swing.
+    let path = (1..=12 * swing).map(|t| {
+        let phase = (t + swing).rem_euclid(4 * swing);
+        if phase < 2 * swing {
+            phase - swing
+        } else {
+            3 * swing - phase
+        }
+    });
+    for k in path {
+        deform(&mut sim, &reference, uniaxial(step * k as f64, 0.5));
+    }
+    let probe = interior[0];
+    assert!(
+        alpha(&sim, probe) > 2.0 * failure,
+        "α {:.3e} should pass twice the failure strain",
+        alpha(&sim, probe)
+    );
+    let net = sim.bonds.particle_yield.net_plastic[probe];
+    assert!(net < 0.75 * failure, "net plastic strain {net:.3e}");
+    assert_eq!(sim.bonds.intact_count(), sim.bonds.len(), "a bond broke");
 }

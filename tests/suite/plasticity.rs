@@ -161,6 +161,7 @@ fn a_bilinear_bond_loop_has_the_laws_permanent_set_and_dissipation() {
         saturation_strain: 0.0,
         saturation_scale: 0.05,
         softening_from: 1.0,
+        plateau_strain: 0.0,
     });
 }
 
@@ -172,6 +173,7 @@ fn a_saturating_bond_loop_has_the_laws_permanent_set_and_dissipation() {
         saturation_strain: 1.5e-3,
         saturation_scale: 2e-3,
         softening_from: 1.0,
+        plateau_strain: 0.0,
     });
 }
 
@@ -188,6 +190,7 @@ fn a_softening_bond_carries_the_undamaged_laws_force_times_one_minus_its_damage(
         saturation_strain: 0.0,
         saturation_scale: 0.05,
         softening_from: 0.4,
+        plateau_strain: 0.0,
     };
     let (mut sim, l0, k) = bonded_pair(BondParams {
         max_strain,
@@ -276,6 +279,7 @@ fn a_plastic_sc_lattice_bar_follows_the_bond_law_scaled_by_the_lattice() {
         saturation_strain: 0.0,
         saturation_scale: 0.05,
         softening_from: 1.0,
+        plateau_strain: 0.0,
     };
     let r = 1e-3;
     let (nx, ny, nz) = (3usize, 3usize, 12usize);

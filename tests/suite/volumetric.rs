@@ -74,6 +74,7 @@ fn dilated_virial(
         saturation_strain: 0.0,
         saturation_scale: 1.0,
         softening_from: 1.0,
+        plateau_strain: 0.0,
     };
     let params = BondParams {
         plasticity: (plastic > 0.0).then_some(law),

@@ -57,6 +57,8 @@ pub struct ParticleYieldState {
     pub accumulated: Vec<f64>,
     /// Current yield strain `e_y(α)` per particle.
     pub yield_strain: Vec<f64>,
+    /// Net equivalent plastic strain per particle (in `γ`), the failure criterion's measure.
+    pub net_plastic: Vec<f64>,
     /// Return ratio `r` of the last step per particle (1: elastic).
     ratio: Vec<f64>,
     /// Inverse fabric per particle (the upper triangle of the 6 × 6 inverse, row by row),
@@ -160,6 +162,7 @@ impl ParticleYieldState {
         self.bond_slots = bond_slots;
         self.accumulated.resize(n, 0.0);
         self.yield_strain.resize(n, law.yield_strain);
+        self.net_plastic.resize(n, 0.0);
         self.ratio.resize(n, 1.0);
         self.inverse_fabric = (0..n)
             .into_par_iter()
@@ -196,6 +199,55 @@ struct Slots<'a> {
     bond: &'a [u32],
     other: &'a [u32],
     rest_length: &'a [f64],
+}
+
+/// `√(3/2 D:D)` of the deviator `D` of the strain `inv · rhs` fitted by a particle's inverse
+/// fabric `inv` to the right-hand side `rhs = Σ_b L0_b x_b v_b` of extensions `x_b`.
+fn fitted_equivalent(inv: &[f64; 21], rhs: &[f64; 6]) -> f64 {
+    let mut e = [0.0; 6];
+    for (r, er) in e.iter_mut().enumerate() {
+        for (c, rc) in rhs.iter().enumerate() {
+            *er += inv[upper(r.min(c), r.max(c))] * rc;
+        }
+    }
+    let mean = (e[0] + e[1] + e[2]) / 3.0;
+    let (dx, dy, dz) = (e[0] - mean, e[1] - mean, e[2] - mean);
+    let dd = dx * dx + dy * dy + dz * dz + 2.0 * (e[3] * e[3] + e[4] * e[4] + e[5] * e[5]);
+    (1.5 * dd).sqrt()
+}
+
+/// A particle's net equivalent plastic strain: `√(3/2 D:D)` of the deviator of the plastic
+/// strain its halves `half` make (fitted like the elastic one; Mitchell's isotropic estimate
+/// without a fit). Unlike α it does not grow when a particle flows back and forth.
+fn net_plastic(
+    bonds: &Bonds,
+    particles: &Particles,
+    me: usize,
+    slots: Slots<'_>,
+    half: &[f64],
+    fabric: Option<&[f64; 21]>,
+) -> f64 {
+    let pos = &particles.position;
+    let (mut rhs, mut norm2, mut weight) = ([0.0; 6], 0.0, 0.0);
+    for (k, &h) in half.iter().enumerate() {
+        if !bonds.is_intact(slots.bond[k] as usize) {
+            continue;
+        }
+        let l0 = slots.rest_length[k];
+        if fabric.is_some() {
+            let v = products((pos[me] - pos[slots.other[k] as usize]).normalize_or_zero());
+            for (r, vr) in rhs.iter_mut().zip(v) {
+                *r += l0 * h * vr;
+            }
+        }
+        norm2 += h * h;
+        weight += l0 * l0;
+    }
+    match fabric {
+        Some(inv) => fitted_equivalent(inv, &rhs),
+        None if weight > 0.0 => 1.5 * (5.0 * norm2 / weight).sqrt(),
+        None => 0.0,
+    }
 }
 
 /// One particle's (`me`) yield test and return over its slots, updating its halves in
@@ -255,18 +307,7 @@ fn particle_return(
         norm2
     };
     let gamma = match fabric {
-        Some(inv) => {
-            let mut e = [0.0; 6];
-            for (r, er) in e.iter_mut().enumerate() {
-                for (c, rc) in rhs.iter().enumerate() {
-                    *er += inv[upper(r.min(c), r.max(c))] * rc;
-                }
-            }
-            let mean = (e[0] + e[1] + e[2]) / 3.0;
-            let (dx, dy, dz) = (e[0] - mean, e[1] - mean, e[2] - mean);
-            let dd = dx * dx + dy * dy + dz * dz + 2.0 * (e[3] * e[3] + e[4] * e[4] + e[5] * e[5]);
-            (1.5 * dd).sqrt()
-        }
+        Some(inv) => fitted_equivalent(inv, &rhs),
         None => 1.5 * (5.0 * deviatoric(elastic) / weight).sqrt(),
     };
     if gamma <= yield_now {
@@ -290,7 +331,7 @@ fn particle_return(
 /// test and return, then each bond's plastic stretch (the mean of its halves) and its shear
 /// spring's return. With a volumetric modulus `K_v` (Pa, 0: off) it is also the volumetric
 /// term's first pass, on the dilatation it takes anyway (each particle's own halves as the
-/// plastic part). A bond one of whose members has passed the accumulated plastic strain
+/// plastic part). A bond one of whose members has passed the net equivalent plastic strain
 /// `failure` breaks, marked with `step`. Returns the number of particles that yielded, the
 /// volumetric energy (J) and the number of bonds that broke.
 pub(crate) fn particle_yield_pass(
@@ -323,14 +364,16 @@ pub(crate) fn particle_yield_pass(
         let alphas = state.accumulated.chunks_mut(CHUNK);
         let yields = state.yield_strain.chunks_mut(CHUNK);
         let ratios = state.ratio.chunks_mut(CHUNK);
+        let mut nets = state.net_plastic.chunks_mut(CHUNK);
         let mut volumetric = coefficients.chunks_mut(CHUNK);
         for (c, ((a, y), r)) in alphas.zip(yields).zip(ratios).enumerate() {
             let v = volumetric.next().unwrap_or_default();
+            let net = nets.next().unwrap_or_default();
             let first = c * CHUNK;
             let end = state.offsets[(first + CHUNK).min(n)] as usize;
             let (piece, rest) = std::mem::take(&mut half).split_at_mut(end - taken);
             half = rest;
-            pieces.push((first, taken, piece, a, y, r, v));
+            pieces.push((first, taken, piece, a, y, r, (v, net)));
             taken = end;
         }
     }
@@ -341,55 +384,68 @@ pub(crate) fn particle_yield_pass(
     let shared: &Bonds = bonds;
     let partial: Vec<(usize, f64)> = pieces
         .into_par_iter()
-        .map(|(first, base, piece, alphas, yields, ratios, volumetric)| {
-            let mut buffer = Vec::new();
-            let (mut count, mut energy) = (0, 0.0);
-            for k in 0..alphas.len() {
-                let i = first + k;
-                let (a, b) = (offsets[i] as usize, offsets[i + 1] as usize);
-                let (delta, ratio, theta, weight) = particle_return(
-                    shared,
-                    particles,
-                    law,
-                    i,
-                    Slots {
+        .map(
+            |(first, base, piece, alphas, yields, ratios, (volumetric, nets))| {
+                let mut buffer = Vec::new();
+                let (mut count, mut energy) = (0, 0.0);
+                for k in 0..alphas.len() {
+                    let i = first + k;
+                    let (a, b) = (offsets[i] as usize, offsets[i + 1] as usize);
+                    let slots = Slots {
                         bond: &slot_bond[a..b],
                         other: &slot_other[a..b],
                         rest_length: &slot_l0[a..b],
-                    },
-                    &mut piece[a - base..b - base],
-                    alphas[k],
-                    yields[k],
-                    fabric[i].as_ref(),
-                    &mut buffer,
-                );
-                ratios[k] = ratio;
-                if let Some(c) = volumetric.get_mut(k) {
-                    // As the volumetric pass: `c_i = 3 K_v V_i θ_i / m_i`.
-                    let r = particles.radius[i];
-                    let volume = 4.0 / 3.0 * std::f64::consts::PI * r * r * r;
-                    *c = if weight > 0.0 {
-                        3.0 * volumetric_modulus * volume * theta / weight
-                    } else {
-                        0.0
                     };
-                    energy += 0.5 * volumetric_modulus * volume * theta * theta;
+                    let (delta, ratio, theta, weight) = particle_return(
+                        shared,
+                        particles,
+                        law,
+                        i,
+                        slots,
+                        &mut piece[a - base..b - base],
+                        alphas[k],
+                        yields[k],
+                        fabric[i].as_ref(),
+                        &mut buffer,
+                    );
+                    ratios[k] = ratio;
+                    if let Some(c) = volumetric.get_mut(k) {
+                        // As the volumetric pass: `c_i = 3 K_v V_i θ_i / m_i`.
+                        let r = particles.radius[i];
+                        let volume = 4.0 / 3.0 * std::f64::consts::PI * r * r * r;
+                        *c = if weight > 0.0 {
+                            3.0 * volumetric_modulus * volume * theta / weight
+                        } else {
+                            0.0
+                        };
+                        energy += 0.5 * volumetric_modulus * volume * theta * theta;
+                    }
+                    if delta > 0.0 {
+                        alphas[k] += delta;
+                        yields[k] = law.yield_strain_at(alphas[k]);
+                        if failure.is_finite() {
+                            nets[k] = net_plastic(
+                                shared,
+                                particles,
+                                i,
+                                slots,
+                                &piece[a - base..b - base],
+                                fabric[i].as_ref(),
+                            );
+                        }
+                        count += 1;
+                    }
                 }
-                if delta > 0.0 {
-                    alphas[k] += delta;
-                    yields[k] = law.yield_strain_at(alphas[k]);
-                    count += 1;
-                }
-            }
-            (count, energy)
-        })
+                (count, energy)
+            },
+        )
         .collect();
     let yielded: usize = partial.iter().map(|p| p.0).sum();
     let energy: f64 = partial.iter().map(|p| p.1).sum();
     let mut broken = 0;
     if yielded > 0 {
         let (half, ratio, slots) = (&state.half, &state.ratio, &state.bond_slots);
-        let alpha = &state.accumulated;
+        let net = &state.net_plastic;
         let pairs = &bonds.pairs;
         let plastic = &mut bonds.plastic;
         let [ux, uy, uz] = &mut bonds.shear;
@@ -411,7 +467,7 @@ pub(crate) fn particle_yield_pass(
                     if ri == 1.0 && rj == 1.0 {
                         continue;
                     }
-                    if marks[k] == super::INTACT && alpha[i].max(alpha[j]) > failure {
+                    if marks[k] == super::INTACT && net[i].max(net[j]) > failure {
                         marks[k] = step;
                         broken += 1;
                         continue;

@@ -99,6 +99,7 @@ fn simd_paths_agree_bit_for_bit() {
         saturation_strain: 0.002,
         saturation_scale: 0.01,
         softening_from: 0.3,
+        plateau_strain: 0.0,
     };
     let law = BondLaw::new(
         &BondParams {
