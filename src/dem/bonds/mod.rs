@@ -732,6 +732,21 @@ pub(crate) fn bond_pass(
 /// depend on the thread count).
 const VOLUMETRIC_CHUNK: usize = 1024;
 
+/// One particle's part of the volumetric term: its coefficient `c_i = 3 K_v V_i θ_i / m_i`
+/// and energy `½ K_v V_i θ_i²` (J) for the modulus `K_v` (Pa), its radius (m), its
+/// volumetric strain θ_i and its weight `m_i = Σ L0²` (both 0 without intact bonds).
+#[inline]
+pub(crate) fn volumetric_share(modulus: f64, radius: f64, theta: f64, weight: f64) -> (f64, f64) {
+    if weight <= 0.0 {
+        return (0.0, 0.0);
+    }
+    let volume = 4.0 / 3.0 * PI * radius * radius * radius;
+    (
+        3.0 * modulus * volume * theta / weight,
+        0.5 * modulus * volume * theta * theta,
+    )
+}
+
 /// The volumetric term's first pass (see [`BondParams::volumetric_modulus`]): each particle's
 /// volumetric strain θ_i from the elastic stretch of its intact bonds, stored as the coefficient
 /// `c_i = 3 K_v V_i θ_i / m_i` that the bond pass turns into forces (`−L0 (c_i + c_j)` along
@@ -760,15 +775,15 @@ pub(crate) fn volumetric_pass(bonds: &mut Bonds, particles: &Particles, modulus:
                     extension += l0 * ((pos[a] - pos[e]).length() - l0 - set);
                     weight += l0 * l0;
                 }
-                if weight > 0.0 {
-                    let r = particles.radius[i];
-                    let volume = 4.0 / 3.0 * PI * r * r * r;
-                    let theta = 3.0 * extension / weight;
-                    *c = 3.0 * modulus * volume * theta / weight;
-                    energy += 0.5 * modulus * volume * theta * theta;
+                let theta = if weight > 0.0 {
+                    3.0 * extension / weight
                 } else {
-                    *c = 0.0;
-                }
+                    0.0
+                };
+                let (coefficient, share) =
+                    volumetric_share(modulus, particles.radius[i], theta, weight);
+                *c = coefficient;
+                energy += share;
             }
             energy
         })

@@ -216,6 +216,13 @@ fn fitted_equivalent(inv: &[f64; 21], rhs: &[f64; 6]) -> f64 {
     (1.5 * dd).sqrt()
 }
 
+/// Mitchell's isotropic estimate of `√(3/2 D:D)` from the squared norm `Σ_b x_b²` of
+/// deviatoric extensions and the weight `m = Σ_b L0²`: exact only for an isotropic
+/// neighbourhood, for particles without a fit.
+fn isotropic_equivalent(norm2: f64, weight: f64) -> f64 {
+    1.5 * (5.0 * norm2 / weight).sqrt()
+}
+
 /// A particle's net equivalent plastic strain: `√(3/2 D:D)` of the deviator of the plastic
 /// strain its halves `half` make (fitted like the elastic one; Mitchell's isotropic estimate
 /// without a fit). Unlike α it does not grow when a particle flows back and forth.
@@ -245,7 +252,7 @@ fn net_plastic(
     }
     match fabric {
         Some(inv) => fitted_equivalent(inv, &rhs),
-        None if weight > 0.0 => 1.5 * (5.0 * norm2 / weight).sqrt(),
+        None if weight > 0.0 => isotropic_equivalent(norm2, weight),
         None => 0.0,
     }
 }
@@ -308,7 +315,7 @@ fn particle_return(
     };
     let gamma = match fabric {
         Some(inv) => fitted_equivalent(inv, &rhs),
-        None => 1.5 * (5.0 * deviatoric(elastic) / weight).sqrt(),
+        None => isotropic_equivalent(deviatoric(elastic), weight),
     };
     if gamma <= yield_now {
         return (0.0, 1.0, theta, weight);
@@ -410,15 +417,14 @@ pub(crate) fn particle_yield_pass(
                     );
                     ratios[k] = ratio;
                     if let Some(c) = volumetric.get_mut(k) {
-                        // As the volumetric pass: `c_i = 3 K_v V_i θ_i / m_i`.
-                        let r = particles.radius[i];
-                        let volume = 4.0 / 3.0 * std::f64::consts::PI * r * r * r;
-                        *c = if weight > 0.0 {
-                            3.0 * volumetric_modulus * volume * theta / weight
-                        } else {
-                            0.0
-                        };
-                        energy += 0.5 * volumetric_modulus * volume * theta * theta;
+                        let (coefficient, share) = super::volumetric_share(
+                            volumetric_modulus,
+                            particles.radius[i],
+                            theta,
+                            weight,
+                        );
+                        *c = coefficient;
+                        energy += share;
                     }
                     if delta > 0.0 {
                         alphas[k] += delta;
