@@ -307,6 +307,17 @@ fn bad_experiment_files_name_the_file_and_field() {
             "bond.failure_plastic_strain",
         ),
         (
+            TENSILE.replace("max_strain = 0.002", "max_strain = 0.002\nplateau_strain = 0.01"),
+            "bond.plateau_strain: a yield plateau needs elastic-plastic bonds",
+        ),
+        (
+            TENSILE.replace(
+                "max_strain = 0.002",
+                "max_strain = 0.002\nyield_strain = 0.001\nplateau_strain = 2",
+            ),
+            "bond.plateau_strain",
+        ),
+        (
             TENSILE.replace(
                 "max_strain = 0.002",
                 "max_strain = 0.002\nvolumetric_ratio = 50",
