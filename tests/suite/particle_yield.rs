@@ -133,9 +133,32 @@ fn interior_particles_yield_where_the_equivalent_strain_reaches_the_yield_strain
     }
 }
 
+/// Particle `i`'s elastic dilatation `(3/m) Σ_b L0_b (d_b − L0_b − p_ib)` over its intact
+/// bonds, with its own halves `p_ib`.
+fn elastic_dilatation(sim: &Simulation, i: usize) -> f64 {
+    let (mut extension, mut weight) = (0.0, 0.0);
+    for b in sim.bonds.of_particle(i) {
+        if !sim.bonds.is_intact(b) {
+            continue;
+        }
+        let [p, q] = sim.bonds.pair(b);
+        let d = sim.particles.position[p].distance(sim.particles.position[q]);
+        let l0 = sim.bonds.rest_length[b];
+        extension += l0 * (d - l0 - sim.bonds.particle_yield.half_of(b, i));
+        weight += l0 * l0;
+    }
+    3.0 * extension / weight
+}
+
+/// An isochoric stretch `λ` along z: `det F = 1`.
+fn isochoric(stretch: f64) -> DMat3 {
+    let lateral = 1.0 / stretch.sqrt();
+    DMat3::from_diagonal(DVec3::new(lateral, lateral, stretch))
+}
+
 #[test]
-fn plastic_flow_keeps_each_particles_volume_and_a_pure_dilatation_never_yields() {
-    let (mut sim, reference, interior) = block(law(0.0), f64::INFINITY);
+fn a_pure_dilatation_never_yields() {
+    let (mut sim, reference, _) = block(law(0.0), f64::INFINITY);
     // A dilatation ten times the yield strain: no deviator, no yield anywhere.
     for k in 1..=10 {
         let e = YIELD * k as f64;
@@ -146,29 +169,72 @@ fn plastic_flow_keeps_each_particles_volume_and_a_pure_dilatation_never_yields()
         );
     }
     assert_eq!(sim.bonds.particle_yield.yielded_count(), 0);
-    // Pulled at constant volume to 5 ε_y: every particle that yielded keeps
-    // Σ_b L0_b p_b = 0, the plastic part of its dilatation, to rounding.
-    for k in 1..=50 {
-        let e = 0.1 * YIELD * k as f64;
-        deform(&mut sim, &reference, uniaxial(e, 0.5));
-    }
-    let state = &sim.bonds.particle_yield;
-    let mut checked = 0;
-    for &i in &interior {
-        let (mut volume, mut scale) = (0.0, 0.0);
-        for b in sim.bonds.of_particle(i) {
-            let p = state.half_of(b, i);
-            volume += sim.bonds.rest_length[b] * p;
-            scale += sim.bonds.rest_length[b] * p.abs();
+}
+
+#[test]
+fn isochoric_flow_to_a_stretch_of_one_and_a_half_keeps_the_volume() {
+    // Pulled at constant volume (det F = 1) to λ = 1.5 in steps of 0.5 ε_y, perfectly
+    // plastic: the volume does not change, so every interior particle's elastic dilatation
+    // must stay zero, within 1e-3 of its plastic strain (ln λ). The bonds' linear dilatation
+    // (3/m) Σ L0 e alone is +0.22 there: a flow that kept its halves' linear dilatation at
+    // zero would leave that much as an elastic dilatation, and the volumetric term would
+    // squeeze a free bar by a quarter of its volume.
+    let (mut sim, reference, interior) = block(law(0.0), f64::INFINITY);
+    deform(&mut sim, &reference, DMat3::IDENTITY);
+    let step = 0.5 * YIELD;
+    let last = (0.5 / step).round() as usize;
+    let mut worst: f64 = 0.0;
+    for k in 1..=last {
+        let stretch = 1.0 + step * k as f64;
+        deform(&mut sim, &reference, isochoric(stretch));
+        if k % 50 == 0 {
+            for &i in &interior {
+                let bound = 1e-3 * stretch.ln();
+                let theta = elastic_dilatation(&sim, i);
+                assert!(
+                    theta.abs() < bound,
+                    "λ {stretch:.3}, particle {i}: elastic dilatation {theta:.3e}, bound {bound:.1e}"
+                );
+                worst = worst.max(theta.abs() / stretch.ln());
+            }
         }
-        assert!(scale > 0.0, "particle {i} did not flow");
-        assert!(
-            volume.abs() < 1e-9 * scale,
-            "particle {i}: {volume:e} of {scale:e}"
-        );
-        checked += 1;
     }
-    assert!(checked >= 20);
+    assert!(interior.iter().all(|&i| alpha(&sim, i) > 0.5));
+    eprintln!("largest elastic dilatation: {worst:.2e} of ln λ");
+}
+
+#[test]
+fn the_failure_measure_reads_the_applied_log_strain_at_every_particle_that_flows() {
+    // Perfectly plastic, pulled at constant volume to λ = 1.2: the deformation gradient each
+    // particle fits over its bonds is exact under a uniform F, however few bonds it has, so
+    // every particle that flows, on a face or an edge as well as inside, reads the applied
+    // equivalent log strain √(3/2 D:D) = 1.5 ln λ less its elastic part ε_y.
+    let (mut sim, reference, interior) = block(law(0.0), 10.0);
+    deform(&mut sim, &reference, DMat3::IDENTITY);
+    let step = 0.5 * YIELD;
+    let last = (0.2 / step).round() as usize;
+    for k in 1..=last {
+        deform(&mut sim, &reference, isochoric(1.0 + step * k as f64));
+    }
+    let expected = 1.5 * 1.2f64.ln() - YIELD;
+    let state = &sim.bonds.particle_yield;
+    let flowed: Vec<usize> = (0..reference.len())
+        .filter(|&i| alpha(&sim, i) > 0.0)
+        .collect();
+    assert!(
+        flowed.len() > 2 * interior.len(),
+        "{} flowed, {} interior",
+        flowed.len(),
+        interior.len()
+    );
+    for &i in &flowed {
+        let net = state.net_plastic[i];
+        assert!(
+            (net - expected).abs() < 1e-9 * expected,
+            "particle {i}: {net:.12e} against {expected:.12e}"
+        );
+    }
+    assert_eq!(sim.bonds.intact_count(), sim.bonds.len());
 }
 
 #[test]
@@ -245,8 +311,7 @@ fn a_pulled_block_under_the_particle_rule_is_bit_identical_on_one_and_two_thread
 fn bonds_break_once_a_member_passes_the_failure_plastic_strain() {
     // Perfectly plastic, failing at a net plastic strain of 2 ε_y, pulled at constant volume
     // to γ = 6 ε_y: in every step a bond is broken only if one of its members has passed
-    // it, and a bond one of whose members had passed it a step before is broken. Under this
-    // monotonic pull an interior particle's net plastic strain is its α.
+    // it, and a bond one of whose members had passed it a step before is broken.
     let failure = 2.0 * YIELD;
     let (mut sim, reference, _) = block(law(0.0), failure);
     let net = |sim: &Simulation, i: usize| sim.bonds.particle_yield.net_plastic[i];

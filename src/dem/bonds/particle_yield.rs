@@ -21,8 +21,13 @@
 //! [`BondPlasticity`], with `α_i` the accumulated plastic `γ`); the return is radial: every
 //! `ε_b` is scaled by `r = e_y(α_i + Δα)/γ_i`, the rest going into `p_ib`. The plastic
 //! extensions so added sum to nothing under the dilatation's weights (`Σ_b L0_b Δp_ib =
-//! (1 − r) Σ_b L0_b ε_b = 0`), so the flow keeps the particle's volume exactly, and a pure
-//! dilatation (all `ε_b = 0`) never yields.
+//! (1 − r) Σ_b L0_b ε_b = 0`), and a pure dilatation (all `ε_b = 0`) never yields. The linear
+//! dilatation is not the volume change at finite strain (+0.22 for an isochoric stretch of
+//! 1.5), so a particle that has yielded also sets its halves' linear dilatation to the
+//! second-order excess of the one over the other, from the deformation gradient it fits
+//! over its bonds (see [`dilatation_excess`]): its flow keeps its volume at any strain. The
+//! same gradient's deviatoric log strain, less the yield strain, is its net plastic strain,
+//! on which its bonds break.
 //!
 //! A bond's normal spring then acts on `d − L0 − (p_ib + p_jb)/2`: each member contributes the
 //! half of the force its own state gives, as a peridynamic bond force is the sum of its two
@@ -49,6 +54,9 @@ pub struct ParticleYieldState {
     slot_other: Vec<u32>,
     /// The bond's rest length per slot, m (a copy, read in slot order).
     slot_rest_length: Vec<f64>,
+    /// The bond's unit direction per slot when the slots were laid out (the reference
+    /// configuration of the fabric and of the fitted stretch tensor).
+    slot_direction: Vec<glam::DVec3>,
     /// The particle's half `p_ib` of the bond's plastic extension, m, per slot.
     pub half: Vec<f64>,
     /// Slots of each bond's first and second member.
@@ -61,6 +69,9 @@ pub struct ParticleYieldState {
     pub net_plastic: Vec<f64>,
     /// Return ratio `r` of the last step per particle (1: elastic).
     ratio: Vec<f64>,
+    /// Whether the particle's halves changed in the last step (a return or a shift of the
+    /// plastic dilatation).
+    moved: Vec<bool>,
     /// Inverse fabric per particle (the upper triangle of the 6 × 6 inverse, row by row),
     /// None where it is singular.
     inverse_fabric: Vec<Option<[f64; 21]>>,
@@ -136,6 +147,8 @@ impl ParticleYieldState {
         let mut offsets = Vec::with_capacity(n + 1);
         let mut slot_bond = Vec::new();
         let (mut slot_other, mut slot_rest_length) = (Vec::new(), Vec::new());
+        let mut slot_direction = Vec::new();
+        let pos = &particles.position;
         let mut bond_slots = vec![[0u32; 2]; bonds.pairs.len()];
         offsets.push(0u32);
         for i in 0..n {
@@ -145,6 +158,8 @@ impl ParticleYieldState {
                 slot_bond.push(b as u32);
                 slot_other.push(bonds.pairs[b][1 - side]);
                 slot_rest_length.push(bonds.rest_length[b]);
+                let other = bonds.pairs[b][1 - side] as usize;
+                slot_direction.push((pos[i] - pos[other]).normalize_or_zero());
             }
             offsets.push(slot_bond.len() as u32);
         }
@@ -158,12 +173,14 @@ impl ParticleYieldState {
         self.slot_bond = slot_bond;
         self.slot_other = slot_other;
         self.slot_rest_length = slot_rest_length;
+        self.slot_direction = slot_direction;
         self.half = half;
         self.bond_slots = bond_slots;
         self.accumulated.resize(n, 0.0);
         self.yield_strain.resize(n, law.yield_strain);
         self.net_plastic.resize(n, 0.0);
         self.ratio.resize(n, 1.0);
+        self.moved.resize(n, false);
         self.inverse_fabric = (0..n)
             .into_par_iter()
             .with_min_len(CHUNK)
@@ -193,23 +210,30 @@ impl ParticleYieldState {
     }
 }
 
-/// A particle's slots: bond, other member and rest length of each.
+/// A particle's slots: bond, other member, rest length and reference direction of each.
 #[derive(Clone, Copy)]
 struct Slots<'a> {
     bond: &'a [u32],
     other: &'a [u32],
     rest_length: &'a [f64],
+    direction: &'a [glam::DVec3],
 }
 
-/// `√(3/2 D:D)` of the deviator `D` of the strain `inv · rhs` fitted by a particle's inverse
-/// fabric `inv` to the right-hand side `rhs = Σ_b L0_b x_b v_b` of extensions `x_b`.
-fn fitted_equivalent(inv: &[f64; 21], rhs: &[f64; 6]) -> f64 {
+/// The six components `inv · rhs` of a tensor fitted by a particle's inverse fabric.
+fn solve(inv: &[f64; 21], rhs: &[f64; 6]) -> [f64; 6] {
     let mut e = [0.0; 6];
     for (r, er) in e.iter_mut().enumerate() {
         for (c, rc) in rhs.iter().enumerate() {
             *er += inv[upper(r.min(c), r.max(c))] * rc;
         }
     }
+    e
+}
+
+/// `√(3/2 D:D)` of the deviator `D` of the strain `inv · rhs` fitted by a particle's inverse
+/// fabric `inv` to the right-hand side `rhs = Σ_b L0_b x_b v_b` of extensions `x_b`.
+fn fitted_equivalent(inv: &[f64; 21], rhs: &[f64; 6]) -> f64 {
+    let e = solve(inv, rhs);
     let mean = (e[0] + e[1] + e[2]) / 3.0;
     let (dx, dy, dz) = (e[0] - mean, e[1] - mean, e[2] - mean);
     let dd = dx * dx + dy * dy + dz * dz + 2.0 * (e[3] * e[3] + e[4] * e[4] + e[5] * e[5]);
@@ -257,9 +281,153 @@ fn net_plastic(
     }
 }
 
+/// A particle's deformation gradient `F = (Σ_b y_b ⊗ x_b) K⁻¹` fitted to its intact bonds'
+/// current vectors `y_b` over their reference vectors `x_b = L0_b n0_b`, `K = Σ_b x_b ⊗ x_b`
+/// (the correspondence fit of peridynamics), with the sums `Σ_b e_b²` and `Σ_b L0_b²` of
+/// the same bonds. The 3 × 3 shape tensor `K` is far better conditioned than the strain
+/// fit's 6 × 6 fabric: a particle with six bonds fits its strain exactly, noise and all.
+struct Fitted {
+    /// The deformation gradient.
+    gradient: glam::DMat3,
+    /// `Σ_b e_b²`, m².
+    squares: f64,
+    /// `Σ_b L0_b²`, m².
+    weight: f64,
+}
+
+/// [`Fitted`] over the intact bonds of `me` (None where they lie near a plane or a line).
+fn fitted_deformation(
+    bonds: &Bonds,
+    particles: &Particles,
+    me: usize,
+    slots: Slots<'_>,
+) -> Option<Fitted> {
+    let pos = &particles.position;
+    let (mut n, mut k) = (glam::DMat3::ZERO, glam::DMat3::ZERO);
+    let (mut squares, mut weight) = (0.0, 0.0);
+    for (s, &b) in slots.bond.iter().enumerate() {
+        if !bonds.is_intact(b as usize) {
+            continue;
+        }
+        let l0 = slots.rest_length[s];
+        let x = l0 * slots.direction[s];
+        let y = pos[me] - pos[slots.other[s] as usize];
+        n += glam::DMat3::from_cols(y * x.x, y * x.y, y * x.z);
+        k += glam::DMat3::from_cols(x * x.x, x * x.y, x * x.z);
+        let e = y.length() - l0;
+        squares += e * e;
+        weight += l0 * l0;
+    }
+    // det K against the cube of its mean eigenvalue: 1 for an isotropic neighbourhood.
+    let mean = (k.x_axis.x + k.y_axis.y + k.z_axis.z) / 3.0;
+    if !(weight > 0.0 && k.determinant() > 1e-3 * mean * mean * mean) {
+        return None;
+    }
+    Some(Fitted {
+        gradient: n * k.inverse(),
+        squares,
+        weight,
+    })
+}
+
+/// The second-order excess `κ` of a particle's linear dilatation `(3/m) Σ_b L0_b e_b` over
+/// the logarithm of its volume ratio: `κ = tr E − ln J − (3/2m) Σ_b e_b²`, with `F` the
+/// fitted deformation gradient ([`Fitted`]), `E = (FᵀF − I)/2` and `J = det F`. Where the
+/// particle's second-order fabric is isotropic and its neighbourhood deforms affinely,
+/// `(3/m) Σ L0 e − κ = ln J` exactly: an isochoric stretch of 1.5 gives `κ` = 0.22, the
+/// linear dilatation the flow would otherwise keep as a volume loss. `κ` is of second order
+/// in the strain, so it leaves small-strain elasticity alone. None for a fit that turned a
+/// particle inside out.
+fn dilatation_excess(fitted: &Fitted) -> Option<f64> {
+    let f = fitted.gradient;
+    let det = f.determinant();
+    if !(det > 0.0 && det.is_finite()) {
+        return None;
+    }
+    let trace_c = f.x_axis.length_squared() + f.y_axis.length_squared() + f.z_axis.length_squared();
+    Some(0.5 * (trace_c - 3.0) - det.ln() - 1.5 * fitted.squares / fitted.weight)
+}
+
+/// Eigenvalues of a symmetric 3 × 3 matrix, in closed form (the trigonometric solution of
+/// its characteristic cubic).
+fn symmetric_eigenvalues(a: glam::DMat3) -> [f64; 3] {
+    let (xx, yy, zz) = (a.x_axis.x, a.y_axis.y, a.z_axis.z);
+    let (xy, yz, zx) = (a.y_axis.x, a.z_axis.y, a.x_axis.z);
+    let off = xy * xy + yz * yz + zx * zx;
+    let q = (xx + yy + zz) / 3.0;
+    let p2 = (xx - q).powi(2) + (yy - q).powi(2) + (zz - q).powi(2) + 2.0 * off;
+    if p2 <= 1e-30 * q * q {
+        return [q; 3];
+    }
+    let p = (p2 / 6.0).sqrt();
+    let b = (a - glam::DMat3::from_diagonal(glam::DVec3::splat(q))) * (1.0 / p);
+    let phi = (0.5 * b.determinant()).clamp(-1.0, 1.0).acos() / 3.0;
+    let first = q + 2.0 * p * phi.cos();
+    let third = q + 2.0 * p * (phi + 2.0 * std::f64::consts::FRAC_PI_3).cos();
+    [first, 3.0 * q - first - third, third]
+}
+
+/// `√(3/2 D:D)` of the deviator `D` of the logarithmic strain `½ ln(FᵀF)` of a fitted
+/// deformation gradient: the particle's equivalent strain at any stretch (elastic part
+/// included, a few ε_y), which returns to zero when a particle flows back.
+fn equivalent_log_strain(fitted: &Fitted) -> f64 {
+    let f = fitted.gradient;
+    let logs = symmetric_eigenvalues(f.transpose() * f).map(|l| 0.5 * l.max(1e-300).ln());
+    let mean = (logs[0] + logs[1] + logs[2]) / 3.0;
+    (1.5 * logs.iter().map(|l| (l - mean) * (l - mean)).sum::<f64>()).sqrt()
+}
+
+/// Set the linear dilatation of a plastic particle's halves to its excess `κ`
+/// ([`dilatation_excess`]) by adding the same `c L0_b` to each over its intact bonds: the
+/// elastic dilatation the springs and the volumetric term see is then the volume change
+/// itself, and isochoric flow keeps the volume at any strain. Deviatoric extensions are
+/// unchanged. Returns the elastic dilatation after the shift and whether the halves changed.
+fn shift_plastic_dilatation(
+    bonds: &Bonds,
+    slots: Slots<'_>,
+    half: &mut [f64],
+    kappa: f64,
+    theta: f64,
+    weight: f64,
+) -> (f64, bool) {
+    let intact = |k: usize| bonds.is_intact(slots.bond[k] as usize);
+    let plastic: f64 = (0..half.len())
+        .filter(|&k| intact(k))
+        .map(|k| half[k] * slots.rest_length[k])
+        .sum::<f64>()
+        * 3.0
+        / weight;
+    let c = (kappa - plastic) / 3.0;
+    if c == 0.0 {
+        return (theta, false);
+    }
+    for k in (0..half.len()).filter(|&k| intact(k)) {
+        half[k] += c * slots.rest_length[k];
+    }
+    (theta - 3.0 * c, true)
+}
+
+/// What one particle's yield test and return gave.
+struct Outcome {
+    /// The plastic increment Δα.
+    delta: f64,
+    /// The return ratio `r` (1: elastic).
+    ratio: f64,
+    /// The elastic dilatation after the step.
+    theta: f64,
+    /// `Σ L0²` over its intact bonds, m² (0 without).
+    weight: f64,
+    /// Whether its halves changed.
+    moved: bool,
+    /// Its equivalent logarithmic strain ([`equivalent_log_strain`]), where it yielded, the
+    /// failure measure is wanted, and its deformation could be fitted.
+    strain: Option<f64>,
+}
+
 /// One particle's (`me`) yield test and return over its slots, updating its halves in
-/// place; returns `(Δα, r, θ, m)`: the plastic increment, the return ratio, the elastic
-/// dilatation and the weight `Σ L0²` (0 without intact bonds).
+/// place. A particle that has yielded, now or before, has its plastic dilatation shifted
+/// ([`shift_plastic_dilatation`]); one that yields now and whose bonds can break
+/// (`failing`) has its equivalent strain taken.
 #[allow(clippy::too_many_arguments)]
 fn particle_return(
     bonds: &Bonds,
@@ -271,8 +439,9 @@ fn particle_return(
     alpha: f64,
     yield_now: f64,
     fabric: Option<&[f64; 21]>,
+    failing: bool,
     elastic: &mut Vec<f64>,
-) -> (f64, f64, f64, f64) {
+) -> Outcome {
     let pos = &particles.position;
     let here = pos[me];
     elastic.clear();
@@ -298,10 +467,19 @@ fn particle_return(
         extension += l0 * e;
         weight += l0 * l0;
     }
+    let mut out = Outcome {
+        delta: 0.0,
+        ratio: 1.0,
+        theta: 0.0,
+        weight,
+        moved: false,
+        strain: None,
+    };
     if weight <= 0.0 {
-        return (0.0, 1.0, 0.0, 0.0);
+        return out;
     }
-    let theta = 3.0 * extension / weight;
+    out.theta = 3.0 * extension / weight;
+    let theta = out.theta;
     // The deviatoric elastic extensions (in place), and their norm.
     let deviatoric = |elastic: &mut Vec<f64>| {
         let mut norm2 = 0.0;
@@ -317,21 +495,34 @@ fn particle_return(
         Some(inv) => fitted_equivalent(inv, &rhs),
         None => isotropic_equivalent(deviatoric(elastic), weight),
     };
-    if gamma <= yield_now {
-        return (0.0, 1.0, theta, weight);
+    let yields = gamma > yield_now;
+    if !yields && alpha == 0.0 {
+        return out;
     }
-    if fabric.is_some() {
-        deviatoric(elastic);
-    }
-    let delta = law.return_mapping(gamma, alpha);
-    let ratio = (gamma - delta) / gamma;
-    for (k, h) in half.iter_mut().enumerate() {
-        if bonds.is_intact(slots.bond[k] as usize) {
-            *h += (1.0 - ratio) * elastic[k];
+    if yields {
+        if fabric.is_some() {
+            deviatoric(elastic);
         }
+        out.delta = law.return_mapping(gamma, alpha);
+        out.ratio = (gamma - out.delta) / gamma;
+        for (k, h) in half.iter_mut().enumerate() {
+            if bonds.is_intact(slots.bond[k] as usize) {
+                *h += (1.0 - out.ratio) * elastic[k];
+            }
+        }
+        // The flow keeps the dilatation: θ is the same after the return, until the shift.
+        out.moved = true;
     }
-    // The flow keeps the dilatation: θ is the same after the return.
-    (delta, ratio, theta, weight)
+    let fitted = fitted_deformation(bonds, particles, me, slots);
+    if let Some(kappa) = fitted.as_ref().and_then(dilatation_excess) {
+        let (theta, shifted) = shift_plastic_dilatation(bonds, slots, half, kappa, theta, weight);
+        out.theta = theta;
+        out.moved |= shifted;
+    }
+    if yields && failing {
+        out.strain = fitted.as_ref().map(equivalent_log_strain);
+    }
+    out
 }
 
 /// The particle yield rule's pass, before the bond pass of a step: every particle's yield
@@ -372,29 +563,32 @@ pub(crate) fn particle_yield_pass(
         let yields = state.yield_strain.chunks_mut(CHUNK);
         let ratios = state.ratio.chunks_mut(CHUNK);
         let mut nets = state.net_plastic.chunks_mut(CHUNK);
+        let mut moved = state.moved.chunks_mut(CHUNK);
         let mut volumetric = coefficients.chunks_mut(CHUNK);
         for (c, ((a, y), r)) in alphas.zip(yields).zip(ratios).enumerate() {
             let v = volumetric.next().unwrap_or_default();
             let net = nets.next().unwrap_or_default();
+            let m = moved.next().unwrap_or_default();
             let first = c * CHUNK;
             let end = state.offsets[(first + CHUNK).min(n)] as usize;
             let (piece, rest) = std::mem::take(&mut half).split_at_mut(end - taken);
             half = rest;
-            pieces.push((first, taken, piece, a, y, r, (v, net)));
+            pieces.push((first, taken, piece, a, y, (r, m), (v, net)));
             taken = end;
         }
     }
     let offsets = &state.offsets;
     let (slot_bond, slot_other, slot_l0) =
         (&state.slot_bond, &state.slot_other, &state.slot_rest_length);
+    let slot_direction = &state.slot_direction;
     let fabric = &state.inverse_fabric;
     let shared: &Bonds = bonds;
-    let partial: Vec<(usize, f64)> = pieces
+    let partial: Vec<(usize, f64, usize)> = pieces
         .into_par_iter()
         .map(
-            |(first, base, piece, alphas, yields, ratios, (volumetric, nets))| {
+            |(first, base, piece, alphas, yields, (ratios, moved), (volumetric, nets))| {
                 let mut buffer = Vec::new();
-                let (mut count, mut energy) = (0, 0.0);
+                let (mut count, mut energy, mut changed) = (0, 0.0, 0);
                 for k in 0..alphas.len() {
                     let i = first + k;
                     let (a, b) = (offsets[i] as usize, offsets[i + 1] as usize);
@@ -402,8 +596,9 @@ pub(crate) fn particle_yield_pass(
                         bond: &slot_bond[a..b],
                         other: &slot_other[a..b],
                         rest_length: &slot_l0[a..b],
+                        direction: &slot_direction[a..b],
                     };
-                    let (delta, ratio, theta, weight) = particle_return(
+                    let outcome = particle_return(
                         shared,
                         particles,
                         law,
@@ -413,9 +608,15 @@ pub(crate) fn particle_yield_pass(
                         alphas[k],
                         yields[k],
                         fabric[i].as_ref(),
+                        failure.is_finite(),
                         &mut buffer,
                     );
+                    let (delta, ratio) = (outcome.delta, outcome.ratio);
+                    let (theta, weight) = (outcome.theta, outcome.weight);
+                    let halves_moved = outcome.moved;
                     ratios[k] = ratio;
+                    moved[k] = halves_moved;
+                    changed += halves_moved as usize;
                     if let Some(c) = volumetric.get_mut(k) {
                         let (coefficient, share) = super::volumetric_share(
                             volumetric_modulus,
@@ -430,27 +631,36 @@ pub(crate) fn particle_yield_pass(
                         alphas[k] += delta;
                         yields[k] = law.yield_strain_at(alphas[k]);
                         if failure.is_finite() {
-                            nets[k] = net_plastic(
-                                shared,
-                                particles,
-                                i,
-                                slots,
-                                &piece[a - base..b - base],
-                                fabric[i].as_ref(),
+                            // The equivalent strain less its elastic part on the yield
+                            // surface; the halves' own fit where there is no gradient.
+                            nets[k] = outcome.strain.map_or_else(
+                                || {
+                                    net_plastic(
+                                        shared,
+                                        particles,
+                                        i,
+                                        slots,
+                                        &piece[a - base..b - base],
+                                        fabric[i].as_ref(),
+                                    )
+                                },
+                                |strain| (strain - yields[k]).max(0.0),
                             );
                         }
                         count += 1;
                     }
                 }
-                (count, energy)
+                (count, energy, changed)
             },
         )
         .collect();
     let yielded: usize = partial.iter().map(|p| p.0).sum();
     let energy: f64 = partial.iter().map(|p| p.1).sum();
+    let changed: usize = partial.iter().map(|p| p.2).sum();
     let mut broken = 0;
-    if yielded > 0 {
+    if changed > 0 {
         let (half, ratio, slots) = (&state.half, &state.ratio, &state.bond_slots);
+        let moved = &state.moved;
         let net = &state.net_plastic;
         let pairs = &bonds.pairs;
         let plastic = &mut bonds.plastic;
@@ -469,10 +679,10 @@ pub(crate) fn particle_yield_pass(
                 for k in 0..stretch.len() {
                     let b = c * CHUNK + k;
                     let [i, j] = pairs[b].map(|v| v as usize);
-                    let (ri, rj) = (ratio[i], ratio[j]);
-                    if ri == 1.0 && rj == 1.0 {
+                    if !moved[i] && !moved[j] {
                         continue;
                     }
+                    let (ri, rj) = (ratio[i], ratio[j]);
                     if marks[k] == super::INTACT && net[i].max(net[j]) > failure {
                         marks[k] = step;
                         broken += 1;
