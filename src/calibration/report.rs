@@ -185,6 +185,10 @@ pub struct Report {
     /// Share of the target's band strains at which the best trial's curve lies inside the
     /// specimens' band widened by its tolerance.
     pub band_share: Option<f64>,
+    /// The best trial's ratio of plastic lateral to plastic axial strain from 2 % strain to Ag
+    /// (0.5 at constant volume).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub plastic_lateral_ratio: Option<f64>,
     /// The best trial's tensile test: E and ν in E's window against their values below the
     /// first yield.
     pub elastic_range: Option<ElasticRange>,
@@ -801,6 +805,9 @@ pub async fn build(
         sensor_disagreement: tensile_metrics.as_ref().and_then(|m| m.sensor_disagreement),
         quasi_static: tensile_metrics.as_ref().and_then(|m| m.quasi_static),
         band_share: tensile_metrics.as_ref().and_then(|m| m.band_share),
+        plastic_lateral_ratio: tensile_metrics
+            .as_ref()
+            .and_then(|m| m.plastic_lateral_ratio),
         elastic_range: tensile_metrics.as_ref().and_then(|m| {
             Some(ElasticRange {
                 modulus_pa: m.youngs_modulus_pa?,
@@ -976,6 +983,13 @@ impl Report {
         }
         if let Some(r) = &self.elastic_range {
             let _ = writeln!(t, "{}", r.line());
+        }
+        if let Some(ratio) = self.plastic_lateral_ratio {
+            let _ = writeln!(
+                t,
+                "plastic flow: lateral over axial plastic (log) strain {ratio:.3} from 2 % strain to Ag \
+                 (0.5 at constant volume)"
+            );
         }
         for line in &self.rock {
             let _ = writeln!(t, "{line}");

@@ -204,6 +204,8 @@ pub fn mean_series<T>(replicas: &[&T], series: impl Fn(&T) -> &[f64]) -> Vec<f64
 
 /// What one trial of one test measured (means over replicas); its JSON is the test's entry
 /// in the trial's stored metrics.
+// One value a test a trial, never in a loop over particles: its size does not matter.
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Debug, PartialEq)]
 pub enum Metrics {
     /// A tensile test's.

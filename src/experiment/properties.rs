@@ -257,6 +257,11 @@ pub struct TensileProperties {
     /// Percentage reduction of area Z at fracture, `1 − S_u/S_0`, from the narrowest layer of
     /// the gauge section just before fracture (None: no fracture in the gauge).
     pub reduction_of_area: Option<f64>,
+    /// Ratio of plastic lateral to plastic axial logarithmic strain over the uniform part of
+    /// the pull, from [`PLASTIC_FLOW_FROM`] to Ag ([`plastic_lateral_ratio`]): 0.5 for flow at
+    /// constant volume (None: the bar did not pull uniformly that far).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub plastic_lateral_ratio: Option<f64>,
     /// Largest relative difference of the sensors from the gauge sensor at the peak.
     pub sensor_disagreement: f64,
     /// Sensors agreed within 2 % at the peak.
@@ -265,6 +270,43 @@ pub struct TensileProperties {
 
 /// Fall that makes a yield point, as a fraction of the stress before it.
 pub const YIELD_DROP: f64 = 0.01;
+
+/// Extensometer strain from which [`plastic_lateral_ratio`] regresses: past the yield
+/// plateau of a steel, where the plastic strain is many times the elastic.
+pub const PLASTIC_FLOW_FROM: f64 = 0.02;
+
+/// Ratio of plastic lateral to plastic axial strain over the samples from
+/// [`PLASTIC_FLOW_FROM`] to the peak `peak` (Ag): minus the regression slope of
+/// `ln(1 + ε_l) + ν σ/E` on `ln(1 + ε) − σ/E`, logarithmic so that flow at constant volume
+/// gives 0.5 at any strain (`ε` the extensometer strain, `ε_l` the lateral strain, `σ` the
+/// engineering stress; the elastic parts are small there). None with fewer than five
+/// samples in that range or without a finite, positive E.
+pub fn plastic_lateral_ratio(
+    strain: &[f64],
+    lateral: &[f64],
+    stress: &[f64],
+    modulus: f64,
+    poisson: f64,
+    peak: usize,
+) -> Option<f64> {
+    if !(modulus.is_finite() && modulus > 0.0 && poisson.is_finite()) {
+        return None;
+    }
+    let end = (peak + 1)
+        .min(strain.len())
+        .min(lateral.len())
+        .min(stress.len());
+    let (mut xs, mut ys) = (Vec::new(), Vec::new());
+    for k in (0..end).filter(|&k| strain[k] >= PLASTIC_FLOW_FROM && lateral[k] > -1.0) {
+        let elastic = stress[k] / modulus;
+        xs.push(strain[k].ln_1p() - elastic);
+        ys.push(lateral[k].ln_1p() + poisson * elastic);
+    }
+    if xs.len() < 5 {
+        return None;
+    }
+    linear_fit(&xs, &ys).map(|(slope, _)| -slope)
+}
 
 /// Share of the peak stress below which the start of a curve is its initial transient: a
 /// measured curve that unloads and reloads there is seating in its grips or extensometer,
@@ -423,5 +465,40 @@ mod tests {
         let fit = fit_of(&c);
         assert_eq!(fit.reference, ModulusReference::Rp02, "{fit:?}");
         assert!(fit.curvature < -ModulusFit::BEND, "{fit:?}");
+    }
+
+    #[test]
+    fn the_plastic_lateral_ratio_is_one_half_at_constant_volume_at_any_strain() {
+        // A bar of E 200 GPa, ν 0.3 that flows at 400 MPa plus linear hardening to a peak at
+        // 15 % strain, whose sections keep (1 + ε)(1 + ε_l)² = 1 in the plastic part: the
+        // ratio is 0.5 though the engineering strains' is 0.42–0.49 over that range; a bar
+        // whose section shrinks at 0.3 of the axial log strain reads 0.3.
+        let (e, nu) = (200e9, 0.3);
+        let strain: Vec<f64> = (0..=1500).map(|k| 1e-4 * k as f64).collect();
+        let stress: Vec<f64> = strain
+            .iter()
+            .map(|&x| (e * x).min(400e6 + 1e9 * x))
+            .collect();
+        let lateral_for = |ratio: f64| -> Vec<f64> {
+            strain
+                .iter()
+                .zip(&stress)
+                .map(|(&x, &s)| {
+                    let elastic = s / e;
+                    (-ratio * (x.ln_1p() - elastic) - nu * elastic).exp_m1()
+                })
+                .collect()
+        };
+        let peak = strain.len() - 1;
+        for ratio in [0.5, 0.3] {
+            let got = plastic_lateral_ratio(&strain, &lateral_for(ratio), &stress, e, nu, peak)
+                .expect("a ratio");
+            assert!((got - ratio).abs() < 1e-9, "{got} against {ratio}");
+        }
+        // A bar that never pulled past 2 % has none.
+        assert_eq!(
+            plastic_lateral_ratio(&strain, &lateral_for(0.5), &stress, e, nu, 150),
+            None
+        );
     }
 }

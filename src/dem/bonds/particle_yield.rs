@@ -295,7 +295,58 @@ struct Fitted {
     weight: f64,
 }
 
-/// [`Fitted`] over the intact bonds of `me` (None where they lie near a plane or a line).
+/// The sums a [`Fitted`] is made of, bond by bond.
+struct GradientSums {
+    /// `Σ_b y_b ⊗ x_b`, m².
+    n: glam::DMat3,
+    /// `Σ_b x_b ⊗ x_b`, m².
+    k: glam::DMat3,
+    /// `Σ_b e_b²`, m².
+    squares: f64,
+    /// `Σ_b L0_b²`, m².
+    weight: f64,
+}
+
+impl GradientSums {
+    /// No bonds yet (not `Default`: glam's default matrix is the identity).
+    fn empty() -> Self {
+        Self {
+            n: glam::DMat3::ZERO,
+            k: glam::DMat3::ZERO,
+            squares: 0.0,
+            weight: 0.0,
+        }
+    }
+
+    /// Add a bond of rest length `l0`, reference direction `n0` and current vector `y`
+    /// (from the other member to this one).
+    #[inline]
+    fn add(&mut self, l0: f64, n0: glam::DVec3, y: glam::DVec3, length: f64) {
+        let x = l0 * n0;
+        self.n += glam::DMat3::from_cols(y * x.x, y * x.y, y * x.z);
+        self.k += glam::DMat3::from_cols(x * x.x, x * x.y, x * x.z);
+        let e = length - l0;
+        self.squares += e * e;
+        self.weight += l0 * l0;
+    }
+
+    /// The fit (None where the bonds lie near a plane or a line: det K below 1e-3 of the
+    /// cube of its mean eigenvalue, which is 1 for an isotropic neighbourhood).
+    fn finish(self) -> Option<Fitted> {
+        let k = self.k;
+        let mean = (k.x_axis.x + k.y_axis.y + k.z_axis.z) / 3.0;
+        if !(self.weight > 0.0 && k.determinant() > 1e-3 * mean * mean * mean) {
+            return None;
+        }
+        Some(Fitted {
+            gradient: self.n * k.inverse(),
+            squares: self.squares,
+            weight: self.weight,
+        })
+    }
+}
+
+/// [`Fitted`] over the intact bonds of `me`.
 fn fitted_deformation(
     bonds: &Bonds,
     particles: &Particles,
@@ -303,31 +354,14 @@ fn fitted_deformation(
     slots: Slots<'_>,
 ) -> Option<Fitted> {
     let pos = &particles.position;
-    let (mut n, mut k) = (glam::DMat3::ZERO, glam::DMat3::ZERO);
-    let (mut squares, mut weight) = (0.0, 0.0);
+    let mut sums = GradientSums::empty();
     for (s, &b) in slots.bond.iter().enumerate() {
-        if !bonds.is_intact(b as usize) {
-            continue;
+        if bonds.is_intact(b as usize) {
+            let y = pos[me] - pos[slots.other[s] as usize];
+            sums.add(slots.rest_length[s], slots.direction[s], y, y.length());
         }
-        let l0 = slots.rest_length[s];
-        let x = l0 * slots.direction[s];
-        let y = pos[me] - pos[slots.other[s] as usize];
-        n += glam::DMat3::from_cols(y * x.x, y * x.y, y * x.z);
-        k += glam::DMat3::from_cols(x * x.x, x * x.y, x * x.z);
-        let e = y.length() - l0;
-        squares += e * e;
-        weight += l0 * l0;
     }
-    // det K against the cube of its mean eigenvalue: 1 for an isotropic neighbourhood.
-    let mean = (k.x_axis.x + k.y_axis.y + k.z_axis.z) / 3.0;
-    if !(weight > 0.0 && k.determinant() > 1e-3 * mean * mean * mean) {
-        return None;
-    }
-    Some(Fitted {
-        gradient: n * k.inverse(),
-        squares,
-        weight,
-    })
+    sums.finish()
 }
 
 /// The second-order excess `κ` of a particle's linear dilatation `(3/m) Σ_b L0_b e_b` over
@@ -448,6 +482,8 @@ fn particle_return(
     let (mut weight, mut extension) = (0.0, 0.0);
     // Right-hand side of the elastic strain's fit, Σ_b L0_b (e_b − p_ib) v_b.
     let mut rhs = [0.0; 6];
+    // A particle that has yielded before fits its deformation gradient in the same walk.
+    let mut sums = (alpha > 0.0).then(GradientSums::empty);
     for (k, &h) in half.iter().enumerate() {
         if !bonds.is_intact(slots.bond[k] as usize) {
             elastic.push(0.0);
@@ -456,6 +492,9 @@ fn particle_return(
         let l0 = slots.rest_length[k];
         let delta = here - pos[slots.other[k] as usize];
         let d = delta.length();
+        if let Some(sums) = sums.as_mut() {
+            sums.add(l0, slots.direction[k], delta, d);
+        }
         let e = d - l0 - h;
         if fabric.is_some() {
             let v = products(delta / d);
@@ -513,7 +552,10 @@ fn particle_return(
         // The flow keeps the dilatation: θ is the same after the return, until the shift.
         out.moved = true;
     }
-    let fitted = fitted_deformation(bonds, particles, me, slots);
+    let fitted = match sums {
+        Some(sums) => sums.finish(),
+        None => fitted_deformation(bonds, particles, me, slots),
+    };
     if let Some(kappa) = fitted.as_ref().and_then(dilatation_excess) {
         let (theta, shifted) = shift_plastic_dilatation(bonds, slots, half, kappa, theta, weight);
         out.theta = theta;

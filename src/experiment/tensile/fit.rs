@@ -137,6 +137,10 @@ pub struct TensileMetrics {
     /// Reduction of area Z.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub reduction_of_area: Option<f64>,
+    /// The first replica's ratio of plastic lateral to plastic axial strain from 2 % strain to
+    /// Ag (0.5 at constant volume).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub plastic_lateral_ratio: Option<f64>,
     /// Share of the target's band strains at which the first replica's curve lies inside
     /// the specimens' band widened by its tolerance (None: the target has no specimens).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -220,6 +224,7 @@ impl TensileMetrics {
             lower_yield_pa: mean(Property::LowerYield),
             uniform_elongation: mean(Property::UniformElongation),
             reduction_of_area: mean(Property::ReductionOfArea),
+            plastic_lateral_ratio: first.and_then(|p| p.plastic_lateral_ratio),
             band_share: None,
             sensor_disagreement: mean(Property::SensorDisagreement),
             quasi_static: first.map(|p| p.quasi_static),

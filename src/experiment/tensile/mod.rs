@@ -324,6 +324,14 @@ pub fn extract(
         None
     };
     let yield_pt = yield_point(&strain, &stress, peak);
+    let plastic_lateral = crate::experiment::properties::plastic_lateral_ratio(
+        &strain,
+        &column(|s| s.lateral_strain),
+        &stress,
+        e,
+        nu,
+        peak,
+    );
     let strain_at_peak = curve.get(peak).map_or(0.0, |s| s.strain);
     TensileProperties {
         youngs_modulus_pa: e,
@@ -349,6 +357,7 @@ pub fn extract(
         } else {
             f64::NAN
         },
+        plastic_lateral_ratio: plastic_lateral,
         reduction_of_area: at_fracture
             .filter(|_| in_gauge == Some(true))
             .map(|s| 1.0 - s.neck_area_ratio),
