@@ -256,6 +256,7 @@ pub fn extract(
     let column = |x: fn(&TensileSample) -> f64| curve.iter().map(x).collect::<Vec<f64>>();
     let strain = column(|s| s.strain);
     let stress = column(|s| s.stress_pa);
+    let lateral = column(|s| s.lateral_strain);
     // A window the spec fixes replaces the one below yield, which is then not taken.
     let modulus_fit = spec
         .modulus_window
@@ -278,7 +279,7 @@ pub fn extract(
             (
                 modulus_fit.as_ref().map_or(f64::NAN, |f| f.modulus_pa),
                 over_window(&column(|s| s.clamp_strain), &stress),
-                -over_window(&strain, &column(|s| s.lateral_strain)),
+                -over_window(&strain, &lateral),
             )
         }
     };
@@ -325,12 +326,7 @@ pub fn extract(
     };
     let yield_pt = yield_point(&strain, &stress, peak);
     let plastic_lateral = crate::experiment::properties::plastic_lateral_ratio(
-        &strain,
-        &column(|s| s.lateral_strain),
-        &stress,
-        e,
-        nu,
-        peak,
+        &strain, &lateral, &stress, e, nu, peak,
     );
     let strain_at_peak = curve.get(peak).map_or(0.0, |s| s.strain);
     TensileProperties {
