@@ -250,15 +250,7 @@ fn isotropic_equivalent(norm2: f64, weight: f64) -> f64 {
 /// A particle's net equivalent plastic strain: `√(3/2 D:D)` of the deviator of the plastic
 /// strain its halves `half` make (fitted like the elastic one; Mitchell's isotropic estimate
 /// without a fit). Unlike α it does not grow when a particle flows back and forth.
-fn net_plastic(
-    bonds: &Bonds,
-    particles: &Particles,
-    me: usize,
-    slots: Slots<'_>,
-    half: &[f64],
-    fabric: Option<&[f64; 21]>,
-) -> f64 {
-    let pos = &particles.position;
+fn net_plastic(bonds: &Bonds, slots: Slots<'_>, half: &[f64], fabric: Option<&[f64; 21]>) -> f64 {
     let (mut rhs, mut norm2, mut weight) = ([0.0; 6], 0.0, 0.0);
     for (k, &h) in half.iter().enumerate() {
         if !bonds.is_intact(slots.bond[k] as usize) {
@@ -266,7 +258,7 @@ fn net_plastic(
         }
         let l0 = slots.rest_length[k];
         if fabric.is_some() {
-            let v = products((pos[me] - pos[slots.other[k] as usize]).normalize_or_zero());
+            let v = products(slots.direction[k]);
             for (r, vr) in rhs.iter_mut().zip(v) {
                 *r += l0 * h * vr;
             }
@@ -497,7 +489,13 @@ fn particle_return(
         }
         let e = d - l0 - h;
         if fabric.is_some() {
-            let v = products(delta / d);
+            // The reference direction, as the fabric's: the fit of `L0_b` is then exactly the
+            // identity and the radial return scales the fitted deviator by `r` exactly. The
+            // current direction against the reference fabric made the fit of the dilatation's
+            // share `θ L0/3` carry a spurious deviator (the direction change amplified by the
+            // fabric's condition, up to 1e3), and a particle with six bonds then could not
+            // return to its surface.
+            let v = products(slots.direction[k]);
             for (r, vr) in rhs.iter_mut().zip(v) {
                 *r += l0 * e * vr;
             }
@@ -679,8 +677,6 @@ pub(crate) fn particle_yield_pass(
                                 || {
                                     net_plastic(
                                         shared,
-                                        particles,
-                                        i,
                                         slots,
                                         &piece[a - base..b - base],
                                         fabric[i].as_ref(),
