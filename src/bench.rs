@@ -3,6 +3,7 @@
 
 use crate::dem::{
     BondParams, BondPlasticity, Bonds, ContactParams, Particles, SimParams, Simulation, YieldRule,
+    YieldStress,
 };
 use crate::specimen::module::Module;
 use crate::specimen::packing::{pack, PackSpec};
@@ -56,6 +57,9 @@ pub enum BenchLaw {
     /// As `Particle` with a yield strain (1e-7) below the load's, so that every loaded
     /// particle yields in most steps: its returns at their worst.
     ParticleYielding,
+    /// As `ParticleYielding` on the true stress (`bond.yield_stress = "true"`): every yielded
+    /// particle fits its deformation gradient before its yield test.
+    ParticleTrueYielding,
 }
 
 /// Measured speed.
@@ -154,16 +158,28 @@ pub fn run(spec: &BenchSpec) -> Result<BenchReport, String> {
             BenchLaw::Yielding => plastic(1e-7, max_strain),
             BenchLaw::Softening => plastic(1e-7, 2e-5),
             BenchLaw::Particle => plastic(1e-3, max_strain),
-            BenchLaw::ParticleYielding => plastic(1e-7, max_strain),
+            BenchLaw::ParticleYielding | BenchLaw::ParticleTrueYielding => {
+                plastic(1e-7, max_strain)
+            }
             BenchLaw::Elastic | BenchLaw::Volumetric => None,
         },
         yield_rule: match spec.law {
-            BenchLaw::Particle | BenchLaw::ParticleYielding => YieldRule::Particle,
+            BenchLaw::Particle | BenchLaw::ParticleYielding | BenchLaw::ParticleTrueYielding => {
+                YieldRule::Particle
+            }
             _ => YieldRule::Bond,
+        },
+        yield_stress: if spec.law == BenchLaw::ParticleTrueYielding {
+            YieldStress::True
+        } else {
+            YieldStress::Nominal
         },
         volumetric_modulus: if matches!(
             spec.law,
-            BenchLaw::Volumetric | BenchLaw::Particle | BenchLaw::ParticleYielding
+            BenchLaw::Volumetric
+                | BenchLaw::Particle
+                | BenchLaw::ParticleYielding
+                | BenchLaw::ParticleTrueYielding
         ) {
             210e9
         } else {

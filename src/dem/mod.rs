@@ -16,6 +16,7 @@ pub use bonds::{Bonds, PlasticState, INTACT};
 pub use contacts::Contacts;
 pub use params::{
     BondParams, BondPlasticity, BondStrength, ContactLaw, ContactParams, SimParams, YieldRule,
+    YieldStress,
 };
 pub use particles::{Group, Particles, FREE};
 pub use sim::{Diverged, Divergence, Energy, PassTimes, Simulation, StepInfo};

@@ -32,6 +32,8 @@ pub struct BondParams {
     /// of either member passes this (a ductile-fracture strain in the rule's equivalent
     /// measure; `f64::INFINITY`: never, bonds break on `max_strain` alone).
     pub failure_plastic_strain: f64,
+    /// Under [`YieldRule::Particle`]: which stress the yield strain `e_y(α)` bounds.
+    pub yield_stress: YieldStress,
     /// Many-body volumetric stiffness `K_v`, Pa; 0 switches the term off. Each particle gets
     /// the volumetric strain of its intact bonds, `θ_i = (3/m_i) Σ_j L0 (d − L0 − ε_p L0)`
     /// with `m_i = Σ_j L0²` (the dilatation of the linear peridynamic solid, Silling et al.
@@ -62,6 +64,26 @@ pub enum YieldRule {
     /// the flow keeps each particle's volume. `BondPlasticity::yield_strain` is then the
     /// equivalent deviatoric strain `√(3/2 D:D)` at first yield, `(1 + ν) σ_y / E`.
     Particle,
+}
+
+/// Which stress the particle yield rule's surface bounds.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum YieldStress {
+    /// The bond network's own measure: at the surface each bond carries the force set by
+    /// `e_y(α)`, and as the number of bonds across a material section does not change with
+    /// the stretch, that is a force per *initial* area (the nominal stress). A bar's nominal
+    /// stress then follows the hardening law and never falls: no Considère instability.
+    #[default]
+    Nominal,
+    /// The force per *current* area: a particle that has yielded bounds its elastic
+    /// equivalent strain by `s · e_y(α)`, `s = exp(−ε̄)`, `ε̄` its equivalent logarithmic
+    /// strain over 1.5 (`ln λ` in an isochoric pull, where `s = 1/λ` turns the nominal
+    /// stress into the true one), and `α` accumulates its plastic strain per current length
+    /// (`s` times the plastic extension over `L0`). The hardening law is then the true
+    /// stress against the true plastic strain, as a metal's is written, and a bar necks
+    /// where `dσ/dε = σ`. The stretch factor is that of uniaxial tension; in shear it
+    /// lowers the surface where the true stress would not.
+    True,
 }
 
 /// Strength envelope of a bond on the stresses of its springs, after the parallel bond of
@@ -182,8 +204,16 @@ impl BondPlasticity {
     /// On the plateau the return is exact (`e_y = ε_y`) as long as it ends there; one that
     /// would pass its end restarts from it. Zero when `trial ≤ e_y(α)`.
     pub fn return_mapping(&self, trial: f64, alpha: f64) -> f64 {
+        self.compliant_return_mapping(trial, alpha, 1.0)
+    }
+
+    /// [`BondPlasticity::return_mapping`] where the trial measure falls by `Δα / q` for a
+    /// plastic increment `Δα` (solves `trial − Δα/q = e_y(α + Δα)`, `q > 0`): the particle
+    /// rule's return on the true stress, whose trial is `γ/s` and `q = s²` for a stretch
+    /// factor `s` ([`YieldStress::True`]). `q = 1` is the plain mapping, bit for bit.
+    pub fn compliant_return_mapping(&self, trial: f64, alpha: f64, q: f64) -> f64 {
         if alpha < self.plateau_strain {
-            let flat = trial - self.yield_strain;
+            let flat = (trial - self.yield_strain) * q;
             if flat <= 0.0 {
                 return 0.0;
             }
@@ -191,21 +221,22 @@ impl BondPlasticity {
             if flat <= to_end {
                 return flat;
             }
-            // The elastic strain after the plateau's part of the flow, ε_y + (flat − to_end).
-            return to_end + self.hardening_return(trial - to_end, self.plateau_strain);
+            // The trial after the plateau's part of the flow, ε_y + (flat − to_end)/q.
+            return to_end + self.hardening_return(trial - to_end / q, self.plateau_strain, q);
         }
-        self.hardening_return(trial, alpha)
+        self.hardening_return(trial, alpha, q)
     }
 
-    /// [`BondPlasticity::return_mapping`] from a state `alpha` at or past the plateau's end.
-    fn hardening_return(&self, trial: f64, alpha: f64) -> f64 {
+    /// [`BondPlasticity::compliant_return_mapping`] from a state `alpha` at or past the
+    /// plateau's end.
+    fn hardening_return(&self, trial: f64, alpha: f64, q: f64) -> f64 {
         let mut delta = 0.0;
         for _ in 0..RETURN_ITERATIONS {
-            let residual = trial - delta - self.yield_strain_at(alpha + delta);
+            let residual = trial - delta / q - self.yield_strain_at(alpha + delta);
             if residual <= 0.0 {
                 break;
             }
-            delta += residual / (1.0 + self.hardening_slope_at(alpha + delta));
+            delta += residual / (1.0 / q + self.hardening_slope_at(alpha + delta));
         }
         delta
     }
@@ -350,6 +381,7 @@ impl Default for BondParams {
             plasticity: None,
             yield_rule: YieldRule::Bond,
             failure_plastic_strain: f64::INFINITY,
+            yield_stress: YieldStress::Nominal,
             volumetric_modulus: 0.0,
             rebond_overlap: None,
         }

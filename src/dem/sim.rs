@@ -486,6 +486,7 @@ impl Simulation {
                     &mut s.bonds,
                     &s.particles,
                     &law,
+                    s.params.bond.yield_stress,
                     bond_law.volumetric_modulus,
                     s.params.bond.failure_plastic_strain,
                     step_mark,

@@ -255,6 +255,11 @@ pub struct BondConfig {
     /// equivalent deviatoric strain at first yield, `(1 + ν) σ_y / E`).
     #[serde(default = "bond_rule", skip_serializing_if = "is_bond_rule")]
     pub yield_rule: String,
+    /// Particle yield rule: which stress the hardening law bounds, `"nominal"` (force per
+    /// initial area, the default) or `"true"` (force per current area: the yield strain of
+    /// a particle that has yielded is scaled by `exp(−ε̄)`, and a bar necks by itself).
+    #[serde(default = "nominal", skip_serializing_if = "is_nominal")]
+    pub yield_stress: String,
     /// Particle yield rule: a bond breaks once either member's net equivalent plastic strain
     /// (in the rule's equivalent measure) passes this (absent: on `max_strain` alone).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -346,6 +351,14 @@ fn is_bond_rule(v: &str) -> bool {
     v == "bond"
 }
 
+fn nominal() -> String {
+    "nominal".to_string()
+}
+
+fn is_nominal(v: &str) -> bool {
+    v == "nominal"
+}
+
 impl BondConfig {
     /// The yield rule `bond.yield_rule` names (a field error for any other name).
     pub fn yield_rule_name(&self) -> Result<YieldRuleName, FieldError> {
@@ -355,6 +368,18 @@ impl BondConfig {
             other => Err(FieldError::new(
                 "bond.yield_rule",
                 format!("give \"bond\" or \"particle\", got \"{other}\""),
+            )),
+        }
+    }
+
+    /// The stress `bond.yield_stress` names (a field error for any other name).
+    pub fn yield_stress(&self) -> Result<crate::dem::YieldStress, FieldError> {
+        match self.yield_stress.as_str() {
+            "nominal" => Ok(crate::dem::YieldStress::Nominal),
+            "true" => Ok(crate::dem::YieldStress::True),
+            other => Err(FieldError::new(
+                "bond.yield_stress",
+                format!("give \"nominal\" or \"true\", got \"{other}\""),
             )),
         }
     }
@@ -665,6 +690,12 @@ impl BondConfig {
             return Err(FieldError::new(
                 "bond.yield_rule",
                 "the particle rule yields elastic-plastic bonds only: give bond.yield_strain too",
+            ));
+        }
+        if b.yield_stress()? == crate::dem::YieldStress::True && rule != YieldRuleName::Particle {
+            return Err(FieldError::new(
+                "bond.yield_stress",
+                "a yield surface on the true stress is built for the particle rule only: give bond.yield_rule = \"particle\" too",
             ));
         }
         if let Some(f) = b.failure_plastic_strain {

@@ -138,6 +138,7 @@ fn interaction_laws(cfg: &ExperimentFile) -> (BondParams, ContactParams) {
             _ => crate::dem::YieldRule::Bond,
         },
         failure_plastic_strain: b.failure_plastic_strain.unwrap_or(f64::INFINITY),
+        yield_stress: b.yield_stress().unwrap_or_default(),
         volumetric_modulus: b.volumetric_ratio * b.micro_modulus_pa,
         rebond_overlap: b.rebond_overlap,
     };

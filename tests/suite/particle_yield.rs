@@ -5,7 +5,7 @@
 //! compared with the law's closed form.
 
 use crate::util::bonded;
-use demcal::dem::{BondParams, BondPlasticity, Simulation, YieldRule};
+use demcal::dem::{BondParams, BondPlasticity, Simulation, YieldRule, YieldStress};
 use demcal::specimen::lattice::{lattice_positions, LatticeKind};
 use glam::{DMat3, DVec3};
 
@@ -201,6 +201,104 @@ fn isochoric_flow_to_a_stretch_of_one_and_a_half_keeps_the_volume() {
     }
     assert!(interior.iter().all(|&i| alpha(&sim, i) > 0.5));
     eprintln!("largest elastic dilatation: {worst:.2e} of ln λ");
+}
+
+/// The largest elastic extension over the rest length, `(d − L0 − (p_i + p_j)/2)/L0`, of
+/// the bonds whose members both have all 12 bonds: a measure of the force each bond carries.
+fn largest_interior_elastic_strain(sim: &Simulation) -> f64 {
+    let full = |p: usize| sim.bonds.of_particle(p).count() == 12;
+    let state = &sim.bonds.particle_yield;
+    (0..sim.bonds.len())
+        .filter_map(|b| {
+            let [p, q] = sim.bonds.pair(b);
+            (full(p) && full(q)).then(|| {
+                let d = sim.particles.position[p].distance(sim.particles.position[q]);
+                let l0 = sim.bonds.rest_length[b];
+                (d - l0 - 0.5 * (state.half_of(b, p) + state.half_of(b, q))) / l0
+            })
+        })
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn on_the_true_stress_each_bond_carries_a_force_falling_as_one_over_the_stretch() {
+    // Perfectly plastic, pulled at constant volume to λ = 1.3. On the nominal surface every
+    // interior bond carries the force ε_y sets whatever the stretch; as the number of bonds
+    // across a material section does not change, the force per current area (the true
+    // stress) rises as λ. On the true surface the bonds' forces fall as 1/λ (−23 % at 1.3),
+    // so the true stress stays at the yield stress. And α accumulates the plastic strain per
+    // current length: each step's increment is the nominal surface's (per rest length) over
+    // λ, 11 % less at 1.3 in all; within a few % of 1.5 ln λ less the elastic part.
+    let interior_alpha = |sim: &Simulation| {
+        let interior: Vec<usize> = (0..sim.particles.len())
+            .filter(|&i| sim.bonds.of_particle(i).count() == 12)
+            .collect();
+        interior.iter().map(|&i| alpha(sim, i)).sum::<f64>() / interior.len() as f64
+    };
+    let run = |surface: YieldStress| {
+        let pos = lattice_positions(LatticeKind::Fcc, [4, 4, 4], 1e-3);
+        let bond = BondParams {
+            yield_stress: surface,
+            ..particle_bond(law(0.0), 0.0, f64::INFINITY)
+        };
+        let mut sim = bonded(&pos, &vec![1e-3; pos.len()], bond, 1.05, None, 0.0);
+        for i in 0..pos.len() {
+            sim.set_group(i, 1);
+        }
+        deform(&mut sim, &pos, DMat3::IDENTITY);
+        let step = 0.5 * YIELD;
+        let (mut strains, mut alphas) = (Vec::new(), Vec::new());
+        for k in 1..=(0.3 / step).round() as usize {
+            let stretch = 1.0 + step * k as f64;
+            deform(&mut sim, &pos, isochoric(stretch));
+            alphas.push((stretch, interior_alpha(&sim)));
+            // From 10 ε_y on, every 0.02 of stretch.
+            if k % 20 == 0 {
+                strains.push((stretch, largest_interior_elastic_strain(&sim)));
+            }
+        }
+        (strains, alphas)
+    };
+    let (nominal_strains, nominal_alphas) = run(YieldStress::Nominal);
+    let (true_strains, true_alphas) = run(YieldStress::True);
+    // At yield the elastic strain is the deviator ε (1, −½, −½) with γ = 1.5 ε = ε_y; the
+    // FCC bonds (along ⟨110⟩) that take the most of it read n·D·n = ε/4 = ε_y/6.
+    let at_yield = nominal_strains[0].1;
+    assert!(
+        (at_yield / (YIELD / 6.0) - 1.0).abs() < 0.01,
+        "{at_yield:.4e} against {:.4e}",
+        YIELD / 6.0
+    );
+    for (&(stretch, on_nominal), &(_, on_true)) in nominal_strains.iter().zip(&true_strains) {
+        assert!(
+            (on_nominal / at_yield - 1.0).abs() < 0.02,
+            "λ {stretch:.3}: the nominal surface's bond strain is {:.4} of that at yield",
+            on_nominal / at_yield
+        );
+        assert!(
+            (on_true * stretch / on_nominal - 1.0).abs() < 0.01,
+            "λ {stretch:.3}: the true surface's bond strain × λ is {:.4} of the nominal's",
+            on_true * stretch / on_nominal
+        );
+    }
+    let mut expected = 0.0;
+    let mut before = 0.0;
+    for &(stretch, a) in &nominal_alphas {
+        expected += (a - before) / stretch;
+        before = a;
+    }
+    let (stretch, on_true) = *true_alphas.last().unwrap();
+    let on_nominal = before;
+    assert!(
+        (on_true / expected - 1.0).abs() < 0.005,
+        "α {on_true:.5e} against {expected:.5e} (nominal {on_nominal:.5e})"
+    );
+    let log = 1.5 * stretch.ln() - YIELD / stretch;
+    eprintln!("α {on_true:.5e} (from the nominal increments {expected:.5e}, nominal {on_nominal:.5e}, 1.5 ln λ − e {log:.5e})");
+    assert!(
+        on_nominal > 1.1 * on_true && (on_true / log - 1.0).abs() < 0.05,
+        "α {on_true:.5e}, nominal {on_nominal:.5e}, 1.5 ln λ − e {log:.5e}"
+    );
 }
 
 #[test]

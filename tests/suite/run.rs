@@ -295,6 +295,20 @@ fn bad_experiment_files_name_the_file_and_field() {
         (
             TENSILE.replace(
                 "max_strain = 0.002",
+                "max_strain = 0.002\nyield_strain = 0.001\nyield_rule = \"particle\"\nyield_stress = \"engineering\"",
+            ),
+            "bond.yield_stress: give \"nominal\" or \"true\", got \"engineering\"",
+        ),
+        (
+            TENSILE.replace(
+                "max_strain = 0.002",
+                "max_strain = 0.002\nyield_strain = 0.001\nyield_stress = \"true\"",
+            ),
+            "bond.yield_stress: a yield surface on the true stress is built for the particle rule only",
+        ),
+        (
+            TENSILE.replace(
+                "max_strain = 0.002",
                 "max_strain = 0.002\nyield_strain = 0.001\nfailure_plastic_strain = 0.1",
             ),
             "bond.failure_plastic_strain: breaks bonds of the particle yield rule only",

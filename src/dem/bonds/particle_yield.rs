@@ -36,7 +36,7 @@
 //! stretch and never yields on its own.
 
 use super::{Bonds, Particles};
-use crate::dem::params::BondPlasticity;
+use crate::dem::params::{BondPlasticity, YieldStress};
 use rayon::prelude::*;
 
 /// Particles per task (fixed, so that nothing depends on the thread count).
@@ -448,17 +448,29 @@ struct Outcome {
     /// Its equivalent logarithmic strain ([`equivalent_log_strain`]), where it yielded, the
     /// failure measure is wanted, and its deformation could be fitted.
     strain: Option<f64>,
+    /// The factor `s` on its yield strain (1 but on the true stress, [`YieldStress::True`]).
+    scale: f64,
+}
+
+/// The factor `s = exp(−ε̄)` of [`YieldStress::True`] on the yield strain of a particle
+/// whose deformation is `fitted` (`ε̄` its equivalent log strain over 1.5: `ln λ` in an
+/// isochoric pull).
+fn true_stress_scale(fitted: &Fitted) -> f64 {
+    (-equivalent_log_strain(fitted) / 1.5).exp()
 }
 
 /// One particle's (`me`) yield test and return over its slots, updating its halves in
 /// place. A particle that has yielded, now or before, has its plastic dilatation shifted
 /// ([`shift_plastic_dilatation`]); one that yields now and whose bonds can break
-/// (`failing`) has its equivalent strain taken.
+/// (`failing`) has its equivalent strain taken. On the true stress (`surface`), a particle
+/// that has yielded before bounds its equivalent strain by `s e_y(α)` ([`true_stress_scale`]);
+/// one that has not (its strain is of the order of `ε_y`) by `e_y(α)`.
 #[allow(clippy::too_many_arguments)]
 fn particle_return(
     bonds: &Bonds,
     particles: &Particles,
     law: &BondPlasticity,
+    surface: YieldStress,
     me: usize,
     slots: Slots<'_>,
     half: &mut [f64],
@@ -511,10 +523,20 @@ fn particle_return(
         weight,
         moved: false,
         strain: None,
+        scale: 1.0,
     };
     if weight <= 0.0 {
         return out;
     }
+    // The gradient's sums do not depend on the halves: a particle that has yielded before
+    // has its fit before its yield test.
+    let mut fitted = sums.and_then(GradientSums::finish);
+    if surface == YieldStress::True {
+        if let Some(f) = fitted.as_ref() {
+            out.scale = true_stress_scale(f);
+        }
+    }
+    let scale = out.scale;
     out.theta = 3.0 * extension / weight;
     let theta = out.theta;
     // The deviatoric elastic extensions (in place), and their norm.
@@ -532,7 +554,7 @@ fn particle_return(
         Some(inv) => fitted_equivalent(inv, &rhs),
         None => isotropic_equivalent(deviatoric(elastic), weight),
     };
-    let yields = gamma > yield_now;
+    let yields = gamma > scale * yield_now;
     if !yields && alpha == 0.0 {
         return out;
     }
@@ -540,8 +562,9 @@ fn particle_return(
         if fabric.is_some() {
             deviatoric(elastic);
         }
-        out.delta = law.return_mapping(gamma, alpha);
-        out.ratio = (gamma - out.delta) / gamma;
+        // On the surface `γ − Δα/s = s e_y(α + Δα)`: plain where s = 1.
+        out.delta = law.compliant_return_mapping(gamma / scale, alpha, scale * scale);
+        out.ratio = (gamma - out.delta / scale) / gamma;
         for (k, h) in half.iter_mut().enumerate() {
             if bonds.is_intact(slots.bond[k] as usize) {
                 *h += (1.0 - out.ratio) * elastic[k];
@@ -550,10 +573,9 @@ fn particle_return(
         // The flow keeps the dilatation: θ is the same after the return, until the shift.
         out.moved = true;
     }
-    let fitted = match sums {
-        Some(sums) => sums.finish(),
-        None => fitted_deformation(bonds, particles, me, slots),
-    };
+    if alpha == 0.0 {
+        fitted = fitted_deformation(bonds, particles, me, slots);
+    }
     if let Some(kappa) = fitted.as_ref().and_then(dilatation_excess) {
         let (theta, shifted) = shift_plastic_dilatation(bonds, slots, half, kappa, theta, weight);
         out.theta = theta;
@@ -576,6 +598,7 @@ pub(crate) fn particle_yield_pass(
     bonds: &mut Bonds,
     particles: &Particles,
     law: &BondPlasticity,
+    surface: YieldStress,
     volumetric_modulus: f64,
     failure: f64,
     step: u32,
@@ -642,6 +665,7 @@ pub(crate) fn particle_yield_pass(
                         shared,
                         particles,
                         law,
+                        surface,
                         i,
                         slots,
                         &mut piece[a - base..b - base],
@@ -651,7 +675,7 @@ pub(crate) fn particle_yield_pass(
                         failure.is_finite(),
                         &mut buffer,
                     );
-                    let (delta, ratio) = (outcome.delta, outcome.ratio);
+                    let (delta, ratio, scale) = (outcome.delta, outcome.ratio, outcome.scale);
                     let (theta, weight) = (outcome.theta, outcome.weight);
                     let halves_moved = outcome.moved;
                     ratios[k] = ratio;
@@ -682,7 +706,7 @@ pub(crate) fn particle_yield_pass(
                                         fabric[i].as_ref(),
                                     )
                                 },
-                                |strain| (strain - yields[k]).max(0.0),
+                                |strain| (strain - scale * yields[k]).max(0.0),
                             );
                         }
                         count += 1;
