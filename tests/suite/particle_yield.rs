@@ -373,11 +373,15 @@ fn unloading_is_elastic_and_reverse_yield_waits_for_twice_the_yield_strain() {
 #[test]
 fn a_pulled_block_under_the_particle_rule_is_bit_identical_on_one_and_two_threads() {
     // 7 × 7 × 7 cells (1 688 spheres, several particle tasks), bottom layer held, top layer
-    // pulled past yield; positions and plastic state compared bit for bit.
-    let run = |threads: usize| {
+    // pulled past yield; positions and plastic state compared bit for bit, on the nominal
+    // and on the true stress.
+    let run = |threads: usize, surface: YieldStress| {
         let r = 1e-3;
         let pos = lattice_positions(LatticeKind::Fcc, [7, 7, 7], r);
-        let bond = particle_bond(law(0.05), 0.1, f64::INFINITY);
+        let bond = BondParams {
+            yield_stress: surface,
+            ..particle_bond(law(0.05), 0.1, f64::INFINITY)
+        };
         let sim = bonded(&pos, &vec![r; pos.len()], bond, 1.05, None, 0.3);
         let mut sim = sim.with_pool(crate::util::pool(threads));
         let top = pos.iter().map(|p| p.z).fold(f64::MIN, f64::max);
@@ -400,9 +404,14 @@ fn a_pulled_block_under_the_particle_rule_is_bit_identical_on_one_and_two_thread
             .collect();
         (bits, sim.bonds.particle_yield.yielded_count())
     };
-    let (one, yielded) = run(1);
-    assert!(yielded > 100, "{yielded} particles yielded");
-    assert!(one == run(2).0, "1 and 2 threads differ");
+    for surface in [YieldStress::Nominal, YieldStress::True] {
+        let (one, yielded) = run(1, surface);
+        assert!(yielded > 100, "{surface:?}: {yielded} particles yielded");
+        assert!(
+            one == run(2, surface).0,
+            "{surface:?}: 1 and 2 threads differ"
+        );
+    }
 }
 
 #[test]
