@@ -70,13 +70,23 @@ impl ForcePlane {
     }
 }
 
-/// Mean displacement of a set of particles from their reference positions, m.
+/// Whether particle `i` still has an intact bond.
+pub(crate) fn attached(sim: &Simulation, i: usize) -> bool {
+    sim.bonds.of_particle(i).any(|b| sim.bonds.is_intact(b))
+}
+
+/// Mean displacement of a set of particles from their reference positions, m. A particle
+/// that was bonded when the sensor was made and has lost every bond since is debris, not
+/// the body: it is left out (a sphere that left a 1045 bar at 285 m/s had made the lateral
+/// strain read +0.37).
 #[derive(Clone, Debug)]
 pub struct DisplacementSensor {
     /// Particle ids.
     pub particles: Vec<usize>,
     /// Their positions when the sensor was made, m.
     pub reference: Vec<DVec3>,
+    /// Whether each had a bond when the sensor was made.
+    bonded: Vec<bool>,
 }
 
 impl DisplacementSensor {
@@ -86,25 +96,35 @@ impl DisplacementSensor {
             .iter()
             .map(|&i| sim.particles.position[i])
             .collect();
+        let bonded = particles.iter().map(|&i| attached(sim, i)).collect();
         Self {
             particles,
             reference,
+            bonded,
         }
+    }
+
+    /// The particles it reads now, with their reference positions: all but the debris.
+    fn members<'a>(&'a self, sim: &'a Simulation) -> impl Iterator<Item = (usize, DVec3)> + 'a {
+        self.particles
+            .iter()
+            .zip(&self.reference)
+            .zip(&self.bonded)
+            .filter(move |((&i, _), &bonded)| !bonded || attached(sim, i))
+            .map(|((&i, &r), _)| (i, r))
     }
 
     /// Mean displacement, m.
     pub fn read(&self, sim: &Simulation) -> DVec3 {
-        if self.particles.is_empty() {
+        let (mut sum, mut n) = (DVec3::ZERO, 0usize);
+        for (i, r) in self.members(sim) {
+            sum += sim.particles.position[i] - r;
+            n += 1;
+        }
+        if n == 0 {
             return DVec3::ZERO;
         }
-        let sum = self
-            .particles
-            .iter()
-            .zip(&self.reference)
-            .fold(DVec3::ZERO, |acc, (&i, r)| {
-                acc + (sim.particles.position[i] - *r)
-            });
-        sum / self.particles.len() as f64
+        sum / n as f64
     }
 
     /// Uniform lateral strain of the set about its own axis: as
@@ -112,20 +132,13 @@ impl DisplacementSensor {
     /// x–y and displacements less their mean, so that a body that drifts sideways (between
     /// frictionless platens) is not read as one that widens or narrows.
     pub fn lateral_strain_of_the_set(&self, sim: &Simulation) -> f64 {
-        let n = self.particles.len().max(1) as f64;
-        let c0 = self.reference.iter().fold(DVec3::ZERO, |s, r| s + *r) / n;
-        let u = self
-            .particles
-            .iter()
-            .zip(&self.reference)
-            .fold(DVec3::ZERO, |s, (&i, r)| {
-                s + (sim.particles.position[i] - *r)
-            })
-            / n;
+        let n = self.members(sim).count().max(1) as f64;
+        let c0 = self.members(sim).fold(DVec3::ZERO, |s, (_, r)| s + r) / n;
+        let u = self.read(sim);
         let (mut num, mut den) = (0.0, 0.0);
-        for (&i, r) in self.particles.iter().zip(&self.reference) {
-            let r0 = *r - c0;
-            let d = sim.particles.position[i] - *r - u;
+        for (i, r) in self.members(sim) {
+            let r0 = r - c0;
+            let d = sim.particles.position[i] - r - u;
             num += r0.x * d.x + r0.y * d.y;
             den += r0.x * r0.x + r0.y * r0.y;
         }
@@ -140,9 +153,9 @@ impl DisplacementSensor {
     /// of `Δr = ε r` to the x–y displacements).
     pub fn lateral_strain(&self, sim: &Simulation, centre: DVec3) -> f64 {
         let (mut num, mut den) = (0.0, 0.0);
-        for (&i, r) in self.particles.iter().zip(&self.reference) {
-            let r0 = *r - centre;
-            let d = sim.particles.position[i] - *r;
+        for (i, r) in self.members(sim) {
+            let r0 = r - centre;
+            let d = sim.particles.position[i] - r;
             num += r0.x * d.x + r0.y * d.y;
             den += r0.x * r0.x + r0.y * r0.y;
         }

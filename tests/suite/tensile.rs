@@ -255,3 +255,50 @@ fn the_micro_modulus_is_scale_free() {
     );
     assert!(rel(ef, ec) < 0.05, "E {ec} vs {ef}");
 }
+
+#[test]
+fn a_sphere_that_has_lost_every_bond_is_left_out_of_the_displacement_sensors() {
+    // A simple-cubic block stretched laterally by a uniform 1e-3 (positions set, no step):
+    // its sensor over every sphere reads that strain. A sphere whose bonds have all broken
+    // and that has flown 0.5 m away is debris; the sensor leaves it out and still reads
+    // 1e-3, and a mean displacement of the order of one sphere's 1e-3 strain share (not the
+    // 3.5 mm the debris would add).
+    use demcal::experiment::sensors::DisplacementSensor;
+    let r = 1e-3;
+    let pos = centred(lattice_positions(LatticeKind::Sc, [6, 6, 4], r));
+    let mut sim = bonded(
+        &pos,
+        &vec![r; pos.len()],
+        elastic(1e11, 0.5),
+        1.1,
+        None,
+        0.0,
+    );
+    let all: Vec<usize> = (0..pos.len()).collect();
+    let sensor = DisplacementSensor::new(&sim, all);
+    for (x, x0) in sim.particles.position.iter_mut().zip(&pos) {
+        *x = DVec3::new(x0.x * 1.001, x0.y * 1.001, x0.z);
+    }
+    let before = sensor.lateral_strain(&sim, DVec3::ZERO);
+    assert!(rel(before, 1e-3) < 1e-9, "{before}");
+    // The corner sphere farthest out along +x +y.
+    let debris = (0..pos.len())
+        .max_by(|&a, &b| (pos[a].x + pos[a].y).total_cmp(&(pos[b].x + pos[b].y)))
+        .unwrap();
+    let bonds: Vec<usize> = sim.bonds.of_particle(debris).collect();
+    assert!(!bonds.is_empty());
+    for b in bonds {
+        sim.bonds.broken_step[b] = 1;
+    }
+    sim.particles.position[debris] += DVec3::new(0.3, 0.4, 0.0);
+    let after = sensor.lateral_strain(&sim, DVec3::ZERO);
+    assert!(
+        rel(after, 1e-3) < 1e-9,
+        "lateral strain {after} with the debris"
+    );
+    let mean = sensor.read(&sim);
+    assert!(
+        mean.length() < 1e-7,
+        "mean displacement {mean:?} with the debris"
+    );
+}

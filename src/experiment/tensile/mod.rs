@@ -20,7 +20,7 @@ use crate::experiment::properties::{
     modulus_below_yield, peak_index, rp02, slope_over, window_slope, yield_point,
     TensileProperties, INITIAL_WINDOW,
 };
-use crate::experiment::sensors::{DisplacementSensor, ForcePlane};
+use crate::experiment::sensors::{attached, DisplacementSensor, ForcePlane};
 use glam::DVec3;
 use serde::Serialize;
 
@@ -154,7 +154,9 @@ impl NeckGauge {
     fn new(sim: &Simulation, gauge: &[usize]) -> Self {
         let width = 2.0 * sim.particles.mean_radius();
         let mut by_layer: std::collections::BTreeMap<i64, Vec<usize>> = Default::default();
-        for &i in gauge {
+        // Only bonded spheres: one that loses every bond is debris, left out of the section
+        // (`moment`), and one never bonded could not be told from it.
+        for &i in gauge.iter().filter(|&&i| attached(sim, i)) {
             let z = sim.particles.position[i].z;
             by_layer
                 .entry((z / width).floor() as i64)
@@ -169,16 +171,24 @@ impl NeckGauge {
         Self { layers, initial }
     }
 
-    /// Mean squared distance of the layer's particles from their centroid in x–y, m².
+    /// Mean squared distance of the layer's particles that still have a bond from their
+    /// centroid in x–y, m² (NaN when fewer than [`NeckGauge::MIN_LAYER`] have).
     fn moment(sim: &Simulation, layer: &[usize]) -> f64 {
         let p = &sim.particles.position;
-        let n = layer.len() as f64;
-        let (cx, cy) = layer
+        let body: Vec<usize> = layer
+            .iter()
+            .copied()
+            .filter(|&i| attached(sim, i))
+            .collect();
+        if body.len() < Self::MIN_LAYER {
+            return f64::NAN;
+        }
+        let n = body.len() as f64;
+        let (cx, cy) = body
             .iter()
             .fold((0.0, 0.0), |(x, y), &i| (x + p[i].x, y + p[i].y));
         let (cx, cy) = (cx / n, cy / n);
-        layer
-            .iter()
+        body.iter()
             .map(|&i| (p[i].x - cx).powi(2) + (p[i].y - cy).powi(2))
             .sum::<f64>()
             / n
@@ -191,6 +201,7 @@ impl NeckGauge {
             .zip(&self.initial)
             .filter(|(_, &i0)| i0 > 0.0)
             .map(|(l, &i0)| Self::moment(sim, l) / i0)
+            .filter(|ratio| ratio.is_finite())
             .fold(1.0, f64::min)
     }
 }
