@@ -132,11 +132,14 @@ impl DisplacementSensor {
     /// x–y and displacements less their mean, so that a body that drifts sideways (between
     /// frictionless platens) is not read as one that widens or narrows.
     pub fn lateral_strain_of_the_set(&self, sim: &Simulation) -> f64 {
-        let n = self.members(sim).count().max(1) as f64;
-        let c0 = self.members(sim).fold(DVec3::ZERO, |s, (_, r)| s + r) / n;
-        let u = self.read(sim);
+        let members: Vec<(usize, DVec3)> = self.members(sim).collect();
+        let n = members.len().max(1) as f64;
+        let c0 = members.iter().fold(DVec3::ZERO, |s, (_, r)| s + *r) / n;
+        let u = members.iter().fold(DVec3::ZERO, |s, &(i, r)| {
+            s + (sim.particles.position[i] - r)
+        }) / n;
         let (mut num, mut den) = (0.0, 0.0);
-        for (i, r) in self.members(sim) {
+        for &(i, r) in &members {
             let r0 = r - c0;
             let d = sim.particles.position[i] - r - u;
             num += r0.x * d.x + r0.y * d.y;

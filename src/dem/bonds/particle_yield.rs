@@ -452,11 +452,11 @@ struct Outcome {
     scale: f64,
 }
 
-/// The factor `s = exp(−ε̄)` of [`YieldStress::True`] on the yield strain of a particle
-/// whose deformation is `fitted` (`ε̄` its equivalent log strain over 1.5: `ln λ` in an
-/// isochoric pull).
-fn true_stress_scale(fitted: &Fitted) -> f64 {
-    (-equivalent_log_strain(fitted) / 1.5).exp()
+/// The factor `s = exp(−ε̄)` of [`YieldStress::True`] on the yield strain of a particle of
+/// equivalent log strain `strain` ([`equivalent_log_strain`]; `ε̄ = strain/1.5`, `ln λ` in
+/// an isochoric pull).
+fn true_stress_scale(strain: f64) -> f64 {
+    (-strain / 1.5).exp()
 }
 
 /// One particle's (`me`) yield test and return over its slots, updating its halves in
@@ -531,10 +531,11 @@ fn particle_return(
     // The gradient's sums do not depend on the halves: a particle that has yielded before
     // has its fit before its yield test.
     let mut fitted = sums.and_then(GradientSums::finish);
+    // Its equivalent log strain, where the true stress took it already.
+    let mut strain = None;
     if surface == YieldStress::True {
-        if let Some(f) = fitted.as_ref() {
-            out.scale = true_stress_scale(f);
-        }
+        strain = fitted.as_ref().map(equivalent_log_strain);
+        out.scale = strain.map_or(1.0, true_stress_scale);
     }
     let scale = out.scale;
     out.theta = 3.0 * extension / weight;
@@ -582,7 +583,7 @@ fn particle_return(
         out.moved |= shifted;
     }
     if yields && failing {
-        out.strain = fitted.as_ref().map(equivalent_log_strain);
+        out.strain = strain.or_else(|| fitted.as_ref().map(equivalent_log_strain));
     }
     out
 }
