@@ -17,7 +17,10 @@ pub struct Contacts {
     /// Particle pair `[i, j]`, `i < j`, sorted.
     pub pairs: Vec<[u32; 2]>,
     /// Centre distance below which the pair is in contact, m: `r_i + r_j`, or for a pair
-    /// whose bond broke `min(r_i + r_j, L0)` so that breaking never causes a sudden push.
+    /// whose bond broke `min(r_i + r_j, L0 + p)`, `p` the bond's plastic stretch, so that
+    /// breaking never causes a sudden push: a bond that flowed in compression (the lateral
+    /// bonds of a neck, shortened by a third) leaves its pair overlapping by as much, and an
+    /// elastic contact on that overlap threw spheres out of a fracturing bar at 150 m/s.
     pub reference: Vec<f64>,
     /// Cundall–Strack tangential spring elongation, m.
     pub tangential: Vec<DVec3>,
@@ -59,7 +62,8 @@ impl Contacts {
                 if bonds.is_intact(b) {
                     return None;
                 }
-                reference = reference.min(bonds.rest_length[b]);
+                let plastic = bonds.plastic.stretch.get(b).copied().unwrap_or(0.0);
+                reference = reference.min(bonds.rest_length[b] + plastic).max(0.0);
             }
             let cut = reference + skin;
             (d2 < cut * cut).then_some(reference)

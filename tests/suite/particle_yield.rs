@@ -5,7 +5,7 @@
 //! compared with the law's closed form.
 
 use crate::util::bonded;
-use demcal::dem::{BondParams, BondPlasticity, Simulation, YieldRule, YieldStress};
+use demcal::dem::{BondParams, BondPlasticity, ContactParams, Simulation, YieldRule, YieldStress};
 use demcal::specimen::lattice::{lattice_positions, LatticeKind};
 use glam::{DMat3, DVec3};
 
@@ -44,10 +44,19 @@ fn particle_bond(plasticity: BondPlasticity, damping: f64, failure: f64) -> Bond
 /// clamp group 1 (at rest): the simulation, the reference positions and the particles
 /// with all 12 bonds.
 fn block(plasticity: BondPlasticity, failure: f64) -> (Simulation, Vec<DVec3>, Vec<usize>) {
+    block_with_contacts(plasticity, failure, None)
+}
+
+/// [`block`] with the contact law `contact` between spheres without an intact bond.
+fn block_with_contacts(
+    plasticity: BondPlasticity,
+    failure: f64,
+    contact: Option<ContactParams>,
+) -> (Simulation, Vec<DVec3>, Vec<usize>) {
     let r = 1e-3;
     let pos = lattice_positions(LatticeKind::Fcc, [4, 4, 4], r);
     let bond = particle_bond(plasticity, 0.0, failure);
-    let mut sim = bonded(&pos, &vec![r; pos.len()], bond, 1.05, None, 0.0);
+    let mut sim = bonded(&pos, &vec![r; pos.len()], bond, 1.05, contact, 0.0);
     for i in 0..pos.len() {
         sim.set_group(i, 1);
     }
@@ -304,9 +313,10 @@ fn on_the_true_stress_each_bond_carries_a_force_falling_as_one_over_the_stretch(
 #[test]
 fn the_failure_measure_reads_the_applied_log_strain_at_every_particle_that_flows() {
     // Perfectly plastic, pulled at constant volume to λ = 1.2: the deformation gradient each
-    // particle fits over its bonds is exact under a uniform F, however few bonds it has, so
-    // every particle that flows, on a face or an edge as well as inside, reads the applied
-    // equivalent log strain √(3/2 D:D) = 1.5 ln λ less its elastic part ε_y.
+    // particle fits over its bonds (four or more: the block's corners have three and fit
+    // none) is exact under a uniform F, so every particle that flows and fits one, on a face
+    // or an edge as well as inside, reads the applied equivalent log strain
+    // √(3/2 D:D) = 1.5 ln λ less its elastic part ε_y.
     let (mut sim, reference, interior) = block(law(0.0), 10.0);
     deform(&mut sim, &reference, DMat3::IDENTITY);
     let step = 0.5 * YIELD;
@@ -317,7 +327,7 @@ fn the_failure_measure_reads_the_applied_log_strain_at_every_particle_that_flows
     let expected = 1.5 * 1.2f64.ln() - YIELD;
     let state = &sim.bonds.particle_yield;
     let flowed: Vec<usize> = (0..reference.len())
-        .filter(|&i| alpha(&sim, i) > 0.0)
+        .filter(|&i| alpha(&sim, i) > 0.0 && sim.bonds.of_particle(i).count() >= 4)
         .collect();
     assert!(
         flowed.len() > 2 * interior.len(),
@@ -523,4 +533,138 @@ fn a_particle_flowing_back_and_forth_does_not_break_its_bonds() {
     let net = sim.bonds.particle_yield.net_plastic[probe];
     assert!(net < 0.75 * failure, "net plastic strain {net:.3e}");
     assert_eq!(sim.bonds.intact_count(), sim.bonds.len(), "a bond broke");
+}
+
+#[test]
+fn a_broken_bond_hands_its_pair_to_a_contact_at_the_length_it_flowed_to() {
+    // Pulled at constant volume, the lateral bonds flow shorter (by 1 − 1/√λ). Perfectly
+    // plastic, failing at a net plastic strain of 0.2 (γ = 1.5 ln λ: λ ≈ 1.14, the lateral
+    // bonds 6 % short). A contact that took such a pair over at its touching distance
+    // r_i + r_j would start 6 % overlapped: an elastic push of a whole plastic strain, which
+    // threw spheres out of a fracturing bar at 150 m/s. It must start where the bond broke,
+    // `L0 + p`, with `p` the plastic stretch the bond broke with, kept as it was while the
+    // pair's members flow on.
+    let failure = 0.2;
+    let contact = Some(ContactParams::default());
+    let (mut sim, reference, _) = block_with_contacts(law(0.0), failure, contact);
+    let r: f64 = 1e-3;
+    // Per bond: its plastic stretch and its members' distance in the step it broke.
+    let mut at_break: Vec<Option<(f64, f64)>> = vec![None; sim.bonds.len()];
+    for k in 1..=250 {
+        deform(&mut sim, &reference, isochoric(1.0 + 1e-3 * k as f64));
+        for (b, seen) in at_break.iter_mut().enumerate() {
+            if seen.is_none() && !sim.bonds.is_intact(b) {
+                let [i, j] = sim.bonds.pair(b);
+                let d = (sim.particles.position[i] - sim.particles.position[j]).length();
+                *seen = Some((sim.bonds.plastic.stretch[b], d));
+            }
+        }
+    }
+    let mut flowed_short = 0;
+    for (b, seen) in at_break.iter().enumerate() {
+        let Some((stretch, d)) = *seen else { continue };
+        assert_eq!(
+            sim.bonds.plastic.stretch[b], stretch,
+            "bond {b}: its plastic stretch changed after it broke"
+        );
+        let [i, j] = sim.bonds.pair(b).map(|p| p as u32);
+        let Ok(c) = sim.contacts.pairs.binary_search(&[i, j]) else {
+            continue;
+        };
+        let start = sim.contacts.reference[c];
+        let l0 = sim.bonds.rest_length[b];
+        assert_eq!(start, (2.0 * r).min(l0 + stretch), "bond {b}");
+        if d < 0.97 * 2.0 * r {
+            // The contact's overlap when it takes over is the bond's elastic compression (a
+            // few ε_y, more where a member lost bonds before and its dilatation stopped
+            // following the volume), under half the overlap on the touching distance.
+            assert!(
+                start - d < 0.5 * (2.0 * r - d),
+                "bond {b}: the contact starts at {start:.6e} m, the pair was {d:.6e} m apart"
+            );
+            flowed_short += 1;
+        }
+    }
+    assert!(
+        flowed_short > 100,
+        "{flowed_short} broken pairs had flowed more than 3 % shorter (of {} bonds)",
+        sim.bonds.len()
+    );
+}
+
+/// Particle `i`'s intact bonds and the linear dilatation `(3/m) Σ_b L0_b p_ib` of its halves
+/// over them, `m = Σ_b L0_b²` (None without intact bonds).
+fn plastic_dilatation(sim: &Simulation, i: usize) -> (usize, Option<f64>) {
+    let (mut intact, mut sum, mut weight) = (0, 0.0, 0.0);
+    for b in sim.bonds.of_particle(i).filter(|&b| sim.bonds.is_intact(b)) {
+        let l0 = sim.bonds.rest_length[b];
+        sum += l0 * sim.bonds.particle_yield.half_of(b, i);
+        weight += l0 * l0;
+        intact += 1;
+    }
+    (intact, (weight > 0.0).then(|| 3.0 * sum / weight))
+}
+
+#[test]
+fn a_particle_that_has_lost_a_bond_keeps_its_plastic_dilatation() {
+    // While its bonds are intact, a particle that flows shifts its halves' linear dilatation
+    // to the second-order excess of its fitted gradient, which grows with the stretch (0.02
+    // at λ = 1.2). Once it has lost a bond that fit no longer measures the volume around it,
+    // and shifting to it did work on the bonds still loaded (bursts that flung the spheres
+    // of a fracturing bar out at up to 240 m/s). Then only its returns change its halves,
+    // and they leave its dilatation alone. Perfectly plastic, failing at a net plastic
+    // strain of 0.2, pulled at constant volume along z, 20 % less at the bottom than at the
+    // top (to λ = 1.25 there): the top layers break first, and the layers below flow on
+    // with the bonds to them lost until they reach the failure strain in turn.
+    let (mut sim, reference, _) = block(law(0.0), 0.2);
+    let n = reference.len();
+    let total: Vec<usize> = (0..n).map(|i| sim.bonds.of_particle(i).count()).collect();
+    let mut last: Vec<(usize, Option<f64>)> = vec![(0, None); n];
+    let (mut held, mut shifted) = (0, 0);
+    for k in 1..=250 {
+        pull_graded(&mut sim, &reference, 1e-3 * k as f64);
+        for (i, previous) in last.iter_mut().enumerate() {
+            let now = plastic_dilatation(&sim, i);
+            if let ((was, Some(before)), (intact, Some(after))) = (*previous, now) {
+                if was == intact && intact < total[i] {
+                    assert!(
+                        (after - before).abs() < 1e-12,
+                        "step {k}, particle {i} ({intact} of {} bonds): {before:.6e} → {after:.6e}",
+                        total[i]
+                    );
+                    held += 1;
+                } else if intact == total[i] && (after - before).abs() > 1e-6 {
+                    shifted += 1;
+                }
+            }
+            *previous = now;
+        }
+    }
+    assert!(held > 1000, "{held} particle steps with a bond lost");
+    assert!(
+        shifted > 1000,
+        "{shifted} particle steps of an intact shift"
+    );
+}
+
+/// Put every sphere where an isochoric pull along z of local stretch
+/// `λ(Z) = 1 + e (0.8 + 0.2 t)`, `t` the sphere's height in the block from 0 to 1, sends it
+/// (z integrated from the bottom, lateral contraction `1/√λ` about the axis), and take one
+/// step.
+fn pull_graded(sim: &mut Simulation, reference: &[DVec3], e: f64) {
+    let (lo, hi) = demcal::util::bounding_box(reference);
+    let centre = 0.5 * (lo + hi);
+    let height = hi.z - lo.z;
+    for (x, &x0) in sim.particles.position.iter_mut().zip(reference) {
+        let h = x0.z - lo.z;
+        let stretch = 1.0 + e * (0.8 + 0.2 * h / height);
+        let z = lo.z + h + e * (0.8 * h + 0.1 * h * h / height);
+        let lateral = 1.0 / stretch.sqrt();
+        *x = DVec3::new(
+            centre.x + lateral * (x0.x - centre.x),
+            centre.y + lateral * (x0.y - centre.y),
+            z,
+        );
+    }
+    sim.step().unwrap();
 }

@@ -297,7 +297,16 @@ struct GradientSums {
     squares: f64,
     /// `Σ_b L0_b²`, m².
     weight: f64,
+    /// Bonds summed.
+    count: usize,
 }
+
+/// Fewest bonds a deformation gradient is fitted over. Three bonds determine `F` exactly:
+/// it then follows the particle's own motion against its three neighbours, not the
+/// deformation around it (a surface sphere of the 1045 bar held by three bonds read a net
+/// plastic strain of 0.54 at α = 0.30, vibrated at 4 m/s and was thrown off at 11 m/s when
+/// its bonds broke on that reading). The fourth bond is the first redundant one.
+const MIN_FITTED_BONDS: usize = 4;
 
 impl GradientSums {
     /// No bonds yet (not `Default`: glam's default matrix is the identity).
@@ -307,6 +316,7 @@ impl GradientSums {
             k: glam::DMat3::ZERO,
             squares: 0.0,
             weight: 0.0,
+            count: 0,
         }
     }
 
@@ -320,14 +330,19 @@ impl GradientSums {
         let e = length - l0;
         self.squares += e * e;
         self.weight += l0 * l0;
+        self.count += 1;
     }
 
-    /// The fit (None where the bonds lie near a plane or a line: det K below 1e-3 of the
-    /// cube of its mean eigenvalue, which is 1 for an isotropic neighbourhood).
+    /// The fit (None over fewer than [`MIN_FITTED_BONDS`] bonds, or where the bonds lie
+    /// near a plane or a line: det K below 1e-3 of the cube of its mean eigenvalue, which is
+    /// 1 for an isotropic neighbourhood).
     fn finish(self) -> Option<Fitted> {
         let k = self.k;
         let mean = (k.x_axis.x + k.y_axis.y + k.z_axis.z) / 3.0;
-        if !(self.weight > 0.0 && k.determinant() > 1e-3 * mean * mean * mean) {
+        if !(self.count >= MIN_FITTED_BONDS
+            && self.weight > 0.0
+            && k.determinant() > 1e-3 * mean * mean * mean)
+        {
             return None;
         }
         Some(Fitted {
@@ -577,7 +592,17 @@ fn particle_return(
     if alpha == 0.0 {
         fitted = fitted_deformation(bonds, particles, me, slots);
     }
-    if let Some(kappa) = fitted.as_ref().and_then(dilatation_excess) {
+    // A particle that has lost a bond keeps its shift: the gradient fitted over what is left
+    // of its neighbourhood (one side of a crack) no longer measures the volume around it,
+    // and its excess jumped as the bonds went. Shifting the halves to it moved the rest
+    // lengths of bonds under load, which did work: bursts that flung the neck's spheres
+    // out of a fracturing 1045 bar at up to 240 m/s, and none once the shift stopped there.
+    let damaged = slots.bond.iter().any(|&b| !bonds.is_intact(b as usize));
+    if let Some(kappa) = fitted
+        .as_ref()
+        .filter(|_| !damaged)
+        .and_then(dilatation_excess)
+    {
         let (theta, shifted) = shift_plastic_dilatation(bonds, slots, half, kappa, theta, weight);
         out.theta = theta;
         out.moved |= shifted;
@@ -745,8 +770,13 @@ pub(crate) fn particle_yield_pass(
                     if !moved[i] && !moved[j] {
                         continue;
                     }
+                    // A broken bond keeps the plastic stretch it broke with: the contact
+                    // that takes over its pair starts from that length (`Contacts`).
+                    if marks[k] != super::INTACT {
+                        continue;
+                    }
                     let (ri, rj) = (ratio[i], ratio[j]);
-                    if marks[k] == super::INTACT && net[i].max(net[j]) > failure {
+                    if net[i].max(net[j]) > failure {
                         marks[k] = step;
                         broken += 1;
                         continue;
@@ -766,4 +796,43 @@ pub(crate) fn particle_yield_pass(
     bonds.particle_yield = state;
     bonds.volumetric = coefficients;
     (yielded, energy, broken)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The sums of bonds of rest length 1 mm along `directions`, deformed by `f`.
+    fn sums(directions: &[glam::DVec3], f: glam::DMat3) -> GradientSums {
+        let mut sums = GradientSums::empty();
+        for &n in directions {
+            let n = n.normalize();
+            let y = f * (1e-3 * n);
+            sums.add(1e-3, n, y, y.length());
+        }
+        sums
+    }
+
+    #[test]
+    fn three_bonds_fit_no_gradient_and_four_fit_an_affine_one_exactly() {
+        let f =
+            glam::DMat3::from_cols_array(&[1.01, 0.002, 0.0, -0.001, 0.995, 0.003, 0.0, 0.0, 1.02]);
+        let three = [
+            glam::DVec3::X,
+            glam::DVec3::new(0.5, 0.8, 0.0),
+            glam::DVec3::new(0.3, 0.2, 0.9),
+        ];
+        // Three independent directions make K invertible, but the fit is then exact for
+        // any motion of the particle: no gradient.
+        assert!(sums(&three, f).finish().is_none());
+        let four = [
+            three[0],
+            three[1],
+            three[2],
+            glam::DVec3::new(-0.4, 0.6, 0.7),
+        ];
+        let fitted = sums(&four, f).finish().expect("four bonds fit");
+        let error = (fitted.gradient - f).to_cols_array();
+        assert!(error.iter().all(|e| e.abs() < 1e-12), "{error:?}");
+    }
 }
