@@ -200,6 +200,22 @@ impl Surroundings {
     }
 }
 
+/// The box, m, that the spheres of a test on a fixed specimen must stay in: the cut body's
+/// bounding box widened on every side by the body's largest extent. Clamps, platens and
+/// the specimen's own stretch stay well inside it; a sphere outside it was thrown off (a
+/// fragment flung from a fracture, a blow-up), and the engine stops the run and reports it
+/// as a divergence instead of a result. None for an empty body.
+pub fn escape_box(body: &Module) -> Option<(glam::DVec3, glam::DVec3)> {
+    let first = *body.positions.first()?;
+    let (mut lo, mut hi) = (first, first);
+    for (x, r) in body.positions.iter().zip(&body.radii) {
+        lo = lo.min(*x - glam::DVec3::splat(*r));
+        hi = hi.max(*x + glam::DVec3::splat(*r));
+    }
+    let margin = glam::DVec3::splat((hi - lo).max_element());
+    Some((lo - margin, hi + margin))
+}
+
 /// What one replica's run hands a test: the simulation of its cut body, a way to make fresh
 /// copies of it (for tests that run several bodies side by side), the worker's thread pool,
 /// the body and shape it was cut to, and ParaView frames when wanted.
@@ -254,10 +270,43 @@ pub trait VirtualTest: Sync {
         Surroundings::none()
     }
 
+    /// The box, m, that every sphere must stay in (see [`escape_box`]); None for a test
+    /// whose spheres travel by design (a dropped or launched sphere).
+    fn escape_box(&self, body: &Module) -> Option<(glam::DVec3, glam::DVec3)> {
+        escape_box(body)
+    }
+
     /// Run the test on one replica.
     fn run(&self, bench: Bench<'_>) -> Result<Outcome, String>;
 
     /// Why a run of this test may have given no value for `property`, or what to do about
     /// it, from what its replicas measured.
     fn missing_hint(&self, property: Property, replicas: &[&Measured]) -> String;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use glam::DVec3;
+
+    #[test]
+    fn the_escape_box_is_the_bodys_box_widened_by_its_largest_extent() {
+        // A 2 × 4 × 10 mm bar of 1 mm spheres (centres 1 mm inside its faces).
+        let (lo, hi) = (
+            DVec3::new(-1e-3, -2e-3, -5e-3),
+            DVec3::new(1e-3, 2e-3, 5e-3),
+        );
+        let r = 1e-3;
+        let positions = vec![lo + DVec3::splat(r), hi - DVec3::splat(r)];
+        let body = Module::new(positions, vec![r; 2], [lo, hi], serde_json::Value::Null);
+        let (a, b) = escape_box(&body).expect("a body has a box");
+        let expected = (lo - DVec3::splat(10e-3), hi + DVec3::splat(10e-3));
+        assert!(
+            (a - expected.0).abs().max_element() < 1e-15
+                && (b - expected.1).abs().max_element() < 1e-15,
+            "{a} {b}"
+        );
+        let empty = Module::new(vec![], vec![], [lo, hi], serde_json::Value::Null);
+        assert_eq!(escape_box(&empty), None);
+    }
 }

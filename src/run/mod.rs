@@ -187,6 +187,7 @@ fn run_replica(
         local_damping: cfg.engine.local_damping,
         mass_scale: cfg.engine.mass_scale,
         safety_factor: cfg.engine.safety_factor,
+        domain: test.escape_box(body),
         ..SimParams::default()
     };
     let walls = surroundings.walls;

@@ -1,7 +1,7 @@
 //! Energy conservation of an undamped bonded body and tightness of the stability bound.
 
 use crate::util::STEEL;
-use demcal::dem::{BondParams, Bonds, Particles, SimParams, Simulation};
+use demcal::dem::{BondParams, Bonds, Divergence, Particles, SimParams, Simulation};
 use demcal::specimen::lattice::{lattice_positions, LatticeKind};
 use demcal::specimen::packing::{pack, PackSpec};
 use demcal::util::Rng;
@@ -128,4 +128,74 @@ fn the_stability_bound_is_tight() {
         v1 < 10.0 * v0,
         "0.95× the bound stays bounded: max speed {v0:.3e} → {v1:.3e} m/s"
     );
+}
+
+/// Two free 1 mm steel spheres 5 mm apart, no bonds, no contacts, the second moving along
+/// +x at `speed` m/s, time step 1 µs, under `params`.
+fn two_loose_spheres(speed: f64, params: SimParams) -> Simulation {
+    let r = 1e-3;
+    let pos = [DVec3::ZERO, DVec3::new(5.0 * r, 0.0, 0.0)];
+    let particles = Particles::from_spheres(&pos, &[r, r], STEEL);
+    let mut sim = Simulation::new(
+        particles,
+        Bonds::default(),
+        vec![],
+        SimParams {
+            contact: None,
+            ..params
+        },
+    );
+    sim.particles.velocity[1] = DVec3::new(speed, 0.0, 0.0);
+    sim.set_time_step(1e-6);
+    sim
+}
+
+#[test]
+fn a_sphere_leaving_the_domain_stops_the_run_in_the_step_it_crosses_naming_it() {
+    // The box ends at x = 10 mm; the sphere starts at 5 mm at 1 m/s: it crosses in step 5000.
+    let edge = 1e-2;
+    let domain = Some((DVec3::splat(-edge), DVec3::splat(edge)));
+    let mut sim = two_loose_spheres(
+        1.0,
+        SimParams {
+            domain,
+            ..SimParams::default()
+        },
+    );
+    let stop = (0..10_000)
+        .find_map(|_| sim.step().err())
+        .expect("the sphere leaves the box");
+    match stop.reason {
+        Divergence::Escaped { particle, position } => {
+            assert_eq!(particle, 1);
+            assert!(
+                position[0] > edge && position[0] < edge + 2e-6,
+                "{position:?}"
+            );
+        }
+        other => panic!("stopped for {other}"),
+    }
+    assert!((4_999..=5_001).contains(&stop.step), "step {}", stop.step);
+}
+
+#[test]
+fn a_sphere_faster_than_the_limit_stops_the_run_and_a_non_finite_one_is_named() {
+    let mut sim = two_loose_spheres(
+        3.0,
+        SimParams {
+            max_speed: 2.0,
+            ..SimParams::default()
+        },
+    );
+    match sim.step().map_err(|e| e.reason) {
+        Err(Divergence::Runaway {
+            particle, speed, ..
+        }) => assert_eq!((particle, speed), (1, 3.0)),
+        other => panic!("{other:?}"),
+    }
+    let mut sim = two_loose_spheres(f64::NAN, SimParams::default());
+    match sim.step().map_err(|e| e.reason) {
+        Err(Divergence::NonFinite { particle }) => assert_eq!(particle, 1),
+        other => panic!("{other:?}"),
+    }
 }

@@ -158,6 +158,11 @@ impl VirtualTest for DropConfig {
         Ok(())
     }
 
+    /// The sphere is launched at the floor and flies off it by design.
+    fn escape_box(&self, _body: &Module) -> Option<(glam::DVec3, glam::DVec3)> {
+        None
+    }
+
     fn surroundings(&self, _body: &crate::specimen::module::Module) -> Surroundings {
         Surroundings::floor(DROP_GRAVITY)
     }

@@ -109,6 +109,14 @@ impl VirtualTest for ObliqueConfig {
         Ok(())
     }
 
+    /// The sphere is launched at the floor and flies off it by design.
+    fn escape_box(
+        &self,
+        _body: &crate::specimen::module::Module,
+    ) -> Option<(glam::DVec3, glam::DVec3)> {
+        None
+    }
+
     fn surroundings(&self, _body: &crate::specimen::module::Module) -> Surroundings {
         Surroundings::floor(0.0)
     }
