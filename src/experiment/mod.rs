@@ -201,17 +201,18 @@ impl Surroundings {
 }
 
 /// The box, m, that the spheres of a test on a fixed specimen must stay in: the cut body's
-/// bounding box widened on every side by the body's largest extent. Clamps, platens and
-/// the specimen's own stretch stay well inside it; a sphere outside it was thrown off (a
-/// fragment flung from a fracture, a blow-up), and the engine stops the run and reports it
-/// as a divergence instead of a result. None for an empty body.
+/// bounding box (its centres' box grown by the largest radius) widened on every side by the
+/// body's largest extent. Clamps, platens and the specimen's own stretch stay well inside
+/// it; a sphere outside it was thrown off (a fragment flung from a fracture, a blow-up), and
+/// the engine stops the run and reports it as a divergence instead of a result. None for an
+/// empty body.
 pub fn escape_box(body: &Module) -> Option<(glam::DVec3, glam::DVec3)> {
-    let first = *body.positions.first()?;
-    let (mut lo, mut hi) = (first, first);
-    for (x, r) in body.positions.iter().zip(&body.radii) {
-        lo = lo.min(*x - glam::DVec3::splat(*r));
-        hi = hi.max(*x + glam::DVec3::splat(*r));
+    if body.positions.is_empty() {
+        return None;
     }
+    let (centres_lo, centres_hi) = crate::util::bounding_box(&body.positions);
+    let largest = glam::DVec3::splat(body.radii.iter().copied().fold(0.0, f64::max));
+    let (lo, hi) = (centres_lo - largest, centres_hi + largest);
     let margin = glam::DVec3::splat((hi - lo).max_element());
     Some((lo - margin, hi + margin))
 }

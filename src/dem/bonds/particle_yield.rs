@@ -503,9 +503,12 @@ fn particle_return(
     let mut rhs = [0.0; 6];
     // A particle that has yielded before fits its deformation gradient in the same walk.
     let mut sums = (alpha > 0.0).then(GradientSums::empty);
+    // Whether it has lost a bond (it then keeps its dilatation shift, below).
+    let mut damaged = false;
     for (k, &h) in half.iter().enumerate() {
         if !bonds.is_intact(slots.bond[k] as usize) {
             elastic.push(0.0);
+            damaged = true;
             continue;
         }
         let l0 = slots.rest_length[k];
@@ -597,7 +600,6 @@ fn particle_return(
     // and its excess jumped as the bonds went. Shifting the halves to it moved the rest
     // lengths of bonds under load, which did work: bursts that flung the neck's spheres
     // out of a fracturing 1045 bar at up to 240 m/s, and none once the shift stopped there.
-    let damaged = slots.bond.iter().any(|&b| !bonds.is_intact(b as usize));
     if let Some(kappa) = fitted
         .as_ref()
         .filter(|_| !damaged)
