@@ -15,6 +15,7 @@ pub mod bench;
 pub mod calibration;
 pub mod dem;
 pub mod experiment;
+pub mod export;
 pub mod output;
 pub mod run;
 pub mod specimen;

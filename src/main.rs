@@ -57,6 +57,13 @@ enum Command {
     /// numbered run folder.
     #[command(after_help = "Example:\n  demcal run examples/tensile-steel.toml --out runs")]
     Run(RunArgs),
+    /// Export an experiment's bonded specimen and test for LAMMPS's BPM package (a data file
+    /// and an input script), or its spheres alone; `--read` turns the curve of such a run
+    /// into demcal's properties.
+    #[command(
+        after_help = "Examples:\n  demcal export examples/tensile-steel.toml --format lammps --out lammps-tensile\n  demcal export --read lammps-tensile"
+    )]
+    Export(ExportArgs),
     /// Calibrate micro-parameters against a target material (continues a stored study of
     /// the same name and configuration).
     #[command(
@@ -214,6 +221,30 @@ struct RunArgs {
     #[arg(long, default_value = "runs")]
     out: PathBuf,
     /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+}
+
+/// Arguments of `demcal export`.
+#[derive(clap::Args)]
+struct ExportArgs {
+    /// Experiment file (TOML) to export.
+    #[arg(required_unless_present = "read", conflicts_with = "read")]
+    experiment: Option<PathBuf>,
+    /// Target engine (only `lammps`).
+    #[arg(long, default_value = "lammps")]
+    format: String,
+    /// Folder for the exported files.
+    #[arg(long, required_unless_present = "read")]
+    out: Option<PathBuf>,
+    /// The specimen's spheres alone (positions, radii, masses), for your own model.
+    #[arg(long)]
+    specimen_only: bool,
+    /// Read the curve an exported run wrote into this folder and print its properties
+    /// (JSON, the keys of `summary.json`).
+    #[arg(long)]
+    read: Option<PathBuf>,
+    /// Worker threads for packing (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
 }
@@ -447,6 +478,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
         Command::Info(a) => info_command(a),
         Command::Bench(a) => bench_command(a),
         Command::Run(a) => run_command(a),
+        Command::Export(a) => export_command(a),
         Command::Calibrate(a) => calibrate_command(a),
         Command::Resume(a) => resume_command(a),
         Command::History(a) => history_command(a),
@@ -646,6 +678,39 @@ fn run_command(a: RunArgs) -> Result<(), Failure> {
             Err(demcal::run::RunError::Config(e)) => return Err(bad(e.to_string())),
             Err(e) => return Err(failed(e)),
         }
+    }
+    Ok(())
+}
+
+fn export_command(a: ExportArgs) -> Result<(), Failure> {
+    use demcal::export::lammps;
+    use demcal::run::RunError;
+    check_threads(a.threads)?;
+    let failure = |e: RunError| match e {
+        RunError::Config(e) => bad(e.to_string()),
+        e => failed(e),
+    };
+    if let Some(dir) = &a.read {
+        let properties = lammps::read_tensile(dir).map_err(failure)?;
+        say!(
+            "{}",
+            serde_json::to_string_pretty(&properties).map_err(failed)?
+        );
+        return Ok(());
+    }
+    if a.format != "lammps" {
+        return Err(bad(format!(
+            "--format: only lammps is built, got {}",
+            a.format
+        )));
+    }
+    let (Some(file), Some(out)) = (&a.experiment, &a.out) else {
+        return Err(bad("give an experiment file and --out"));
+    };
+    let written = lammps::export_file(file, out, a.specimen_only, a.threads).map_err(failure)?;
+    say!("{}: {}", file.display(), written.summary);
+    for f in &written.files {
+        say!("  wrote {}", f.display());
     }
     Ok(())
 }

@@ -20,6 +20,8 @@ mod friction;
 mod fuzz;
 #[path = "suite/kinds.rs"]
 mod kinds;
+#[path = "suite/lammps.rs"]
+mod lammps;
 #[path = "suite/lattice.rs"]
 mod lattice;
 #[path = "suite/oblique.rs"]

@@ -164,15 +164,14 @@ fn interaction_laws(cfg: &ExperimentFile) -> (BondParams, ContactParams) {
     (bond, contact)
 }
 
-/// Build the simulation of one cut body and run the experiment on it. `frames` names a
-/// folder for ParaView frames when the file asks for them.
-fn run_replica(
+/// What the engine is built from for one cut body, as a run of `cfg` builds it: the
+/// spheres, the bonds at the search radius, the test's walls and the engine's settings
+/// (laws, damping, mass scale, escape box).
+fn engine_parts(
     cfg: &ExperimentFile,
     body: &Module,
-    shape: &Shape,
-    pool: &Arc<rayon::ThreadPool>,
-    frames_dir: Option<PathBuf>,
-) -> Result<Replica, String> {
+    pool: &rayon::ThreadPool,
+) -> (Particles, Bonds, Vec<crate::dem::Wall>, SimParams) {
     let test = cfg.experiment.test();
     let particles =
         Particles::from_spheres(&body.positions, &body.radii, cfg.material.density_kg_per_m3);
@@ -190,7 +189,27 @@ fn run_replica(
         domain: test.escape_box(body),
         ..SimParams::default()
     };
-    let walls = surroundings.walls;
+    (particles, bonds, surroundings.walls, params)
+}
+
+/// The simulation a run of `cfg` starts its test on for `body`, before the test sets its
+/// clamps or platens (an exporter reads the engine's own numbers from it).
+pub fn simulation(cfg: &ExperimentFile, body: &Module, pool: &rayon::ThreadPool) -> Simulation {
+    let (particles, bonds, walls, params) = engine_parts(cfg, body, pool);
+    Simulation::new(particles, bonds, walls, params)
+}
+
+/// Build the simulation of one cut body and run the experiment on it. `frames` names a
+/// folder for ParaView frames when the file asks for them.
+fn run_replica(
+    cfg: &ExperimentFile,
+    body: &Module,
+    shape: &Shape,
+    pool: &Arc<rayon::ThreadPool>,
+    frames_dir: Option<PathBuf>,
+) -> Result<Replica, String> {
+    let test = cfg.experiment.test();
+    let (particles, bonds, walls, params) = engine_parts(cfg, body, pool);
     let (n_particles, n_bonds) = (particles.len(), bonds.len());
     let fresh = || {
         Simulation::new(

@@ -1,0 +1,721 @@
+//! Export to LAMMPS's BPM package (bonded-particle models; Clemmer et al. 2024, Soft Matter
+//! 20:1702): a data file of the bonded specimen, an input script that runs the same virtual
+//! test, and the reading of the curve that script writes (docs/lammps.md).
+//!
+//! Mapping of demcal's bond (docs/model.md, "Bonds"):
+//!
+//! | demcal | LAMMPS | match |
+//! | --- | --- | --- |
+//! | normal spring `k_t = E_b π r̄²/L0` per bond | `K_r` (bpm/rotational) or `k` (bpm/spring) per bond type, one type a bond | exact |
+//! | normal dashpot `γ = 2ζ√(k_t m*)` per bond | `γ_n` / `γ` | exact |
+//! | break on `(d − L0)/L0 > ε_max`, or on `σ > σ_t` | `F_r,c = k_t ε_c L0` (bpm/rotational), `ε_c` (bpm/spring), smoothing off | exact in tension; bpm/spring also breaks a bond compressed past `ε_c` |
+//! | incremental shear spring `κ k_t` at the contact points (lever `r_i`) | `K_s` of bpm/rotational, from the rotation of the bond in each particle's frame (lever `r/2`) | first order, where `r_i = L0/2`; differs in rotations otherwise |
+//! | shear dashpot `√κ γ` | `γ_s` (sliding damping of the objective velocity) | approximate, as the spring |
+//! | no bending or twisting spring | `K_b = K_t = 0`, `γ_r = γ_t = 0` | exact |
+//! | contacts of unbonded pairs | `pair_style granular` at the mean radius | approximate (they act after fracture only: before it every touching pair is bonded) |
+//!
+//! Refused, by the key that sets them: the elastic–plastic bond and the particle yield rule,
+//! the volumetric term, re-bonding, a compression spring stiffer or softer than the tension
+//! spring, the Mohr–Coulomb shear strength, Cundall's local damping, viscoelastic contact
+//! damping and a tensile pace switch.
+
+use crate::dem::{ContactLaw, Simulation};
+use crate::experiment::clamps::{self, layer_pair, BOTTOM, TOP};
+use crate::experiment::properties::TensileProperties;
+use crate::experiment::tensile::{self, TensileSample, TensileSpec};
+use crate::experiment::Experiment;
+use crate::run::{self, ExperimentFile, RunError};
+use crate::util::check::{ConfigError, FieldError};
+use glam::DVec3;
+use serde::{Deserialize, Serialize};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// The data file the export writes.
+pub const DATA_FILE: &str = "data.lammps";
+/// The input script the export writes.
+pub const INPUT_FILE: &str = "in.lammps";
+/// The bonds' coefficients, one `bond_coeff` a bond type, which the script includes (a
+/// data file's coefficients need the bond style before the box, which BPM styles refuse).
+pub const BOND_COEFF_FILE: &str = "bond-coeffs.lammps";
+/// What a reading of the run's curve needs (geometry of the test), written beside them.
+pub const META_FILE: &str = "export.json";
+/// The curve the input script writes.
+pub const CURVE_FILE: &str = "lammps-curve.txt";
+
+/// A force or moment limit that never acts (bpm/rotational divides by its limits).
+const NEVER: f64 = 1e300;
+
+/// LAMMPS bond style of an export.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum BondStyle {
+    /// `bpm/spring`: central springs and dashpots only (a bond without a shear spring).
+    Spring,
+    /// `bpm/rotational`: normal and shear springs and dashpots, bending and twisting off.
+    Rotational,
+}
+
+impl BondStyle {
+    /// The style's LAMMPS name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Spring => "bpm/spring",
+            Self::Rotational => "bpm/rotational",
+        }
+    }
+}
+
+/// What a reading of the exported run's curve needs, m and m² (written as [`META_FILE`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TensileExport {
+    /// The experiment file exported.
+    pub source: PathBuf,
+    /// Bond style of the script.
+    pub bond_style: BondStyle,
+    /// Spheres and bonds exported.
+    pub particles: usize,
+    /// Bonds exported (all intact).
+    pub bonds: usize,
+    /// Time step, s (the engine's own).
+    pub time_step_s: f64,
+    /// Steps between the curve's samples.
+    pub sample_every: u64,
+    /// Initial cross-section S0 of the gauge section, m².
+    pub area_m2: f64,
+    /// Extensometer gauge length, m.
+    pub gauge_length_m: f64,
+    /// Distance between the extensometer layers' mean reference heights, m.
+    pub gauge_span_m: f64,
+    /// Mean reference heights of the lower and upper extensometer layers, m.
+    pub layer_heights_m: [f64; 2],
+    /// Length of each clamp zone, m.
+    pub clamp_length_m: f64,
+    /// Free length between the clamp zones, m.
+    pub free_length_m: f64,
+}
+
+/// Which bond style the experiment's laws map to, or the first setting without a LAMMPS
+/// counterpart (its field and why).
+pub fn bond_style(cfg: &ExperimentFile) -> Result<BondStyle, FieldError> {
+    let b = &cfg.bond;
+    let refuse = |field: &str, why: &str| Err(FieldError::new(field, why));
+    if b.yield_strain.is_some() {
+        return refuse(
+            "bond.yield_strain",
+            "the elastic–plastic bond has no counterpart in LAMMPS's BPM bonds, which are \
+             elastic to breakage; only elastic–brittle experiments are exported",
+        );
+    }
+    if b.volumetric_ratio != 0.0 {
+        return refuse(
+            "bond.volumetric_ratio",
+            "the many-body volumetric term has no counterpart among LAMMPS's pairwise BPM bonds",
+        );
+    }
+    if b.rebond_overlap.is_some() {
+        return refuse(
+            "bond.rebond_overlap",
+            "re-bonding during a run has no counterpart in the exported script",
+        );
+    }
+    if b.compression_ratio != 1.0 {
+        return refuse(
+            "bond.compression_ratio",
+            "LAMMPS's BPM bonds have one normal stiffness in tension and compression (set 1)",
+        );
+    }
+    if b.cohesion_pa.is_some() {
+        return refuse(
+            "bond.cohesion_pa",
+            "bpm/rotational breaks on a sum of force ratios, not on a Mohr–Coulomb line: the \
+             bond's shear strength has no counterpart",
+        );
+    }
+    if cfg.engine.local_damping != 0.0 {
+        return refuse(
+            "engine.local_damping",
+            "Cundall's local damping has no counterpart in LAMMPS",
+        );
+    }
+    if cfg.contact.viscoelastic_time_s.is_some() {
+        return refuse(
+            "contact.viscoelastic_time_s",
+            "viscoelastic contact damping is not exported",
+        );
+    }
+    Ok(if b.shear_ratio > 0.0 {
+        BondStyle::Rotational
+    } else {
+        BondStyle::Spring
+    })
+}
+
+/// The tensile settings of an experiment that is exported as a test, or why it is not.
+fn exported_test(cfg: &ExperimentFile) -> Result<&tensile::TensileConfig, FieldError> {
+    let Experiment::Tensile(t) = &cfg.experiment else {
+        return Err(FieldError::new(
+            "experiment",
+            format!(
+                "the export of a {} test is not built (tensile only); --specimen-only exports \
+                 any specimen's spheres",
+                cfg.experiment.kind()
+            ),
+        ));
+    };
+    if t.fast_velocity_m_per_s.is_some() {
+        return Err(FieldError::new(
+            "tensile.fast_velocity_m_per_s",
+            "a pace switch is not exported; export the test at one pace",
+        ));
+    }
+    Ok(t)
+}
+
+/// What `demcal export --format lammps` wrote.
+#[derive(Debug)]
+pub struct Written {
+    /// The files, in the order written.
+    pub files: Vec<PathBuf>,
+    /// One line for the user.
+    pub summary: String,
+}
+
+fn config(file: &Path) -> impl Fn(FieldError) -> RunError + '_ {
+    move |e| RunError::Config(e.in_file(file, ""))
+}
+
+/// Export the experiment in `file` into the folder `out`: the bonded specimen (first
+/// replica) as a LAMMPS data file and its test as an input script, or with
+/// `specimen_only` the spheres alone (positions, radii, masses; no bonds, no script).
+pub fn export_file(
+    file: &Path,
+    out: &Path,
+    specimen_only: bool,
+    threads: Option<usize>,
+) -> Result<Written, RunError> {
+    let cfg = ExperimentFile::load(file)?;
+    // Refuse before any packing: a setting without counterpart is bad input.
+    let style = if specimen_only {
+        None
+    } else {
+        exported_test(&cfg).map_err(config(file))?;
+        Some(bond_style(&cfg).map_err(config(file))?)
+    };
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads.unwrap_or(0))
+        .build()
+        .map_err(|e| RunError::Failed(e.to_string()))?;
+    let prep = run::prepare(cfg, file, &pool)?;
+    let body = &prep.bodies[0];
+    let io = |e: std::io::Error| RunError::Failed(format!("{}: {e}", out.display()));
+    std::fs::create_dir_all(out).map_err(io)?;
+    let mut sim = run::simulation(&prep.cfg, body, &pool);
+    let (Some(style), Experiment::Tensile(t)) = (style, &prep.cfg.experiment) else {
+        let path = out.join(DATA_FILE);
+        std::fs::write(&path, spheres_data(&sim, file)).map_err(io)?;
+        return Ok(Written {
+            summary: format!("{} spheres", sim.particles.len()),
+            files: vec![path],
+        });
+    };
+    let (area, gauge_default, _) = prep.shape.gauge().expect("a tensile test's shape");
+    let gauge_length = t.gauge_length_mm.map_or(gauge_default, |g| g * 1e-3);
+    let clamp_length = t.clamp_length_mm * 1e-3;
+    let (z, free_length) = clamps::clamp_ends(&mut sim, clamp_length);
+    let (lower, upper, span) = layer_pair(&sim, &z, 0.5 * gauge_length);
+    let mean_z = |ids: &[usize]| ids.iter().map(|&i| z[i]).sum::<f64>() / ids.len().max(1) as f64;
+    let mut layer = vec![0u8; sim.particles.len()];
+    for &i in &lower.particles {
+        layer[i] = 1;
+    }
+    for &i in &upper.particles {
+        layer[i] = 2;
+    }
+    let meta = TensileExport {
+        source: file.to_path_buf(),
+        bond_style: style,
+        particles: sim.particles.len(),
+        bonds: sim.bonds.len(),
+        time_step_s: sim.dt(),
+        sample_every: t.sample_every,
+        area_m2: area,
+        gauge_length_m: gauge_length,
+        gauge_span_m: span,
+        layer_heights_m: [mean_z(&lower.particles), mean_z(&upper.particles)],
+        clamp_length_m: clamp_length,
+        free_length_m: free_length,
+    };
+    let data = bonded_data(&sim, &layer, style, file);
+    let coefficients = bond_coeff_commands(&sim, style, &prep.cfg);
+    let script = tensile_script(&sim, t, &prep.cfg, &meta);
+    let mut files = Vec::new();
+    for (name, text) in [
+        (DATA_FILE, data),
+        (BOND_COEFF_FILE, coefficients),
+        (INPUT_FILE, script),
+        (
+            META_FILE,
+            serde_json::to_string_pretty(&meta).expect("serialises"),
+        ),
+    ] {
+        let path = out.join(name);
+        std::fs::write(&path, text).map_err(io)?;
+        files.push(path);
+    }
+    Ok(Written {
+        summary: format!(
+            "tensile test: {} spheres, {} bonds ({}), time step {:.4e} s",
+            meta.particles,
+            meta.bonds,
+            style.name(),
+            meta.time_step_s
+        ),
+        files,
+    })
+}
+
+/// The box of a data file: the engine's escape box where the test sets one (a sphere
+/// outside it is lost to LAMMPS as it fails a demcal run), else the spheres' box widened by
+/// its largest extent.
+fn data_box(sim: &Simulation) -> (DVec3, DVec3) {
+    sim.params().domain.unwrap_or_else(|| {
+        let (lo, hi) = crate::util::bounding_box(&sim.particles.position);
+        let margin = (hi - lo).max_element() + 2.0 * sim.particles.mean_radius();
+        (lo - DVec3::splat(margin), hi + DVec3::splat(margin))
+    })
+}
+
+/// Density that gives sphere `i` the engine's mass (mass scale included), kg/m³.
+fn density_of(sim: &Simulation, i: usize) -> f64 {
+    let r = sim.particles.radius[i];
+    sim.particles.mass[i] / (4.0 / 3.0 * std::f64::consts::PI * r * r * r)
+}
+
+/// Header lines and the Atoms section (`atom_style bpm/sphere`: id, molecule, type,
+/// diameter, density, x, y, z) of `sim`'s spheres, types and molecules given.
+fn atoms(
+    out: &mut String,
+    sim: &Simulation,
+    kind: impl Fn(usize) -> (u8, u8),
+    bonds: usize,
+    bond_types: usize,
+) {
+    let n = sim.particles.len();
+    let (lo, hi) = data_box(sim);
+    let _ = writeln!(out, "{n} atoms\n3 atom types");
+    if bonds > 0 {
+        let _ = writeln!(out, "{bonds} bonds\n{bond_types} bond types");
+        // Room for the special lists that bonds build.
+        let most = (0..n)
+            .map(|i| sim.bonds.of_particle(i).count())
+            .max()
+            .unwrap_or(0);
+        let _ = writeln!(out, "{most} extra bond per atom");
+    }
+    let _ = writeln!(out);
+    for (axis, (a, b)) in ["x", "y", "z"]
+        .iter()
+        .zip([(lo.x, hi.x), (lo.y, hi.y), (lo.z, hi.z)])
+    {
+        let _ = writeln!(out, "{a:.17e} {b:.17e} {axis}lo {axis}hi");
+    }
+    let _ = writeln!(out, "\nAtoms # bpm/sphere\n");
+    let p = &sim.particles;
+    for i in 0..n {
+        let (t, m) = kind(i);
+        let x = p.position[i];
+        let _ = writeln!(
+            out,
+            "{} {m} {t} {:.17e} {:.17e} {:.17e} {:.17e} {:.17e}",
+            i + 1,
+            2.0 * p.radius[i],
+            density_of(sim, i),
+            x.x,
+            x.y,
+            x.z
+        );
+    }
+}
+
+/// A data file of the spheres alone (type 1, molecule 0): for users who bring their own
+/// model.
+fn spheres_data(sim: &Simulation, source: &Path) -> String {
+    let mut out = format!(
+        "LAMMPS data file: the spheres of {} (demcal {}), SI units, atom_style bpm/sphere\n\n",
+        source.display(),
+        env!("CARGO_PKG_VERSION")
+    );
+    atoms(&mut out, sim, |_| (1, 0), 0, 0);
+    out
+}
+
+/// The coefficients of bond `b` under `style`, in the order of its `bond_coeff`.
+fn bond_coefficients(sim: &Simulation, b: usize, style: BondStyle, cfg: &ExperimentFile) -> String {
+    let [i, j] = sim.bonds.pair(b);
+    let p = &sim.particles;
+    let l0 = sim.bonds.rest_length[b];
+    let k = cfg.bond.micro_modulus_pa * crate::dem::bonds::bond_area(p.radius[i], p.radius[j]) / l0;
+    let gamma = sim.bonds.damping[b];
+    // The strain at which the bond breaks in tension: the strain limit, or the tensile
+    // strength's strain where it is lower (elastic bonds: σ = E_b ε).
+    let strength_strain = cfg
+        .bond
+        .tensile_strength_pa
+        .map_or(f64::INFINITY, |s| s / cfg.bond.micro_modulus_pa);
+    let break_strain = cfg.bond.max_strain.min(strength_strain);
+    let finite = |x: f64| if x.is_finite() { x.min(NEVER) } else { NEVER };
+    match style {
+        BondStyle::Spring => format!("{k:.17e} {:.17e} {gamma:.17e}", finite(break_strain)),
+        BondStyle::Rotational => {
+            let kappa = cfg.bond.shear_ratio;
+            format!(
+                "{k:.17e} {:.17e} 0 0 {:.17e} {NEVER:e} {NEVER:e} {NEVER:e} {gamma:.17e} {:.17e} 0 0",
+                kappa * k,
+                finite(k * break_strain * l0),
+                kappa.sqrt() * gamma,
+            )
+        }
+    }
+}
+
+/// The data file of a bonded specimen: types 1 (free), 2 (bottom clamp), 3 (top clamp);
+/// molecules 1 and 2 the lower and upper extensometer layers; one bond type a bond (the
+/// coefficients are in [`BOND_COEFF_FILE`]).
+fn bonded_data(sim: &Simulation, layer: &[u8], style: BondStyle, source: &Path) -> String {
+    let nb = sim.bonds.len();
+    let mut out = format!(
+        "LAMMPS data file: the bonded specimen of {} (demcal {}), SI units, atom_style \
+         bpm/sphere, bond_style {}\n\n",
+        source.display(),
+        env!("CARGO_PKG_VERSION"),
+        style.name()
+    );
+    let group = &sim.particles.group;
+    let kind = |i: usize| {
+        let t = match group[i] {
+            BOTTOM => 2,
+            TOP => 3,
+            _ => 1,
+        };
+        (t, layer[i])
+    };
+    atoms(&mut out, sim, kind, nb, nb);
+    let _ = writeln!(out, "\nBonds\n");
+    for b in 0..nb {
+        let [i, j] = sim.bonds.pair(b);
+        let _ = writeln!(out, "{} {} {} {}", b + 1, b + 1, i + 1, j + 1);
+    }
+    out
+}
+
+/// The `bond_coeff` commands of every bond type (one a bond).
+fn bond_coeff_commands(sim: &Simulation, style: BondStyle, cfg: &ExperimentFile) -> String {
+    let mut out = format!("# bond_style {}: one bond type a bond\n", style.name());
+    for b in 0..sim.bonds.len() {
+        let _ = writeln!(
+            out,
+            "bond_coeff {} {}",
+            b + 1,
+            bond_coefficients(sim, b, style, cfg)
+        );
+    }
+    out
+}
+
+/// `pair_style granular` coefficients for demcal's contact law at the mean radius and mass.
+fn contact_coefficients(sim: &Simulation, cfg: &ExperimentFile) -> (String, String) {
+    let r = sim.particles.mean_radius();
+    let n = sim.particles.len().max(1) as f64;
+    let m = sim.particles.mass.iter().sum::<f64>() / n;
+    let m_eff = 0.5 * m;
+    let c = &cfg.contact;
+    let modulus = c.modulus_pa.unwrap_or(cfg.bond.micro_modulus_pa);
+    let zeta = c.damping_ratio;
+    match sim.params().contact.as_ref().map(|c| &c.law) {
+        Some(ContactLaw::Hertz { .. }) => {
+            // Two spheres of one material (docs/model.md): the reference stiffness for the
+            // dashpot is the Hertz stiffness at an overlap of 2 % of R*.
+            let k = modulus * r;
+            let eta = 2.0 * zeta * (k * m_eff).sqrt();
+            (
+                format!(
+                    "hertz/material {modulus:.6e} {eta:.6e} {} tangential mindlin NULL 0.0 {} \
+                     damping velocity",
+                    c.poisson_ratio, c.friction
+                ),
+                format!(
+                    "Hertz, E {modulus:.4e} Pa, ν {}; dashpot at the mean radius",
+                    c.poisson_ratio
+                ),
+            )
+        }
+        _ => {
+            let k = modulus * std::f64::consts::PI * r * r / (2.0 * r);
+            let eta = 2.0 * zeta * (k * m_eff).sqrt();
+            let kt = c.tangential_ratio * k;
+            (
+                format!(
+                    "hooke {k:.6e} {eta:.6e} tangential linear_history {kt:.6e} 0.0 {} damping \
+                     velocity",
+                    c.friction
+                ),
+                format!("linear, k_n {k:.4e} N/m at the mean radius {r:.4e} m"),
+            )
+        }
+    }
+}
+
+/// The input script of the tensile test: the clamps as moving groups with the engine's
+/// half-cosine ramp, the engine's time step, and a curve of clamp displacement, clamp
+/// forces, extensometer layers and intact bonds every `sample_every` steps.
+fn tensile_script(
+    sim: &Simulation,
+    t: &tensile::TensileConfig,
+    cfg: &ExperimentFile,
+    meta: &TensileExport,
+) -> String {
+    let v = DVec3::from(t.velocity_m_per_s);
+    let ramp = t.ramp_s;
+    let longest = sim.bonds.rest_length.iter().cloned().fold(0.0, f64::max);
+    let r_max = sim.particles.radius.iter().cloned().fold(0.0, f64::max);
+    let skin = sim.params().skin_ratio * sim.particles.mean_radius();
+    let (pair, contact_note) = contact_coefficients(sim, cfg);
+    let style = meta.bond_style;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "# demcal {}: the tensile test of {}, for LAMMPS's BPM package.",
+        env!("CARGO_PKG_VERSION"),
+        meta.source.display()
+    );
+    let _ = writeln!(
+        s,
+        "# Units SI (m, kg, s, N). Run: lmp -in {INPUT_FILE}; it writes {CURVE_FILE}, which\n\
+         # `demcal export --read <this folder>` turns into demcal's tensile properties.\n\
+         #\n\
+         # Mapping (docs/lammps.md):\n\
+         # - one bond type a bond: normal spring k_t = E_b pi rbar^2 / L0 and dashpot exact;\n\
+         #   break at the tensile strain {} (smoothing off) exact in tension{};\n\
+         # - shear spring kappa = {}: {};\n\
+         # - contacts of unbonded pairs ({contact_note}): approximate;\n\
+         # - clamps: types 2 (bottom, held) and 3 (top, pulled at ({}, {}, {}) m/s after a\n\
+         #   half-cosine ramp of {ramp:e} s); spheres of type 1 are free;\n\
+         # - extensometer: molecules 1 and 2, the layers {:.6e} m apart at the start;\n\
+         # - masses: each sphere's density gives the engine's mass (mass scale {}).",
+        cfg.bond.max_strain.min(
+            cfg.bond
+                .tensile_strength_pa
+                .map_or(f64::INFINITY, |x| x / cfg.bond.micro_modulus_pa)
+        ),
+        match style {
+            BondStyle::Spring => "; bpm/spring also breaks a bond compressed past it",
+            BondStyle::Rotational => "",
+        },
+        cfg.bond.shear_ratio,
+        match style {
+            BondStyle::Spring => "none (bpm/spring, central forces only)",
+            BondStyle::Rotational =>
+                "bpm/rotational's K_s, first-order equal (lever r/2 against the sphere radius)",
+        },
+        v.x,
+        v.y,
+        v.z,
+        meta.gauge_span_m,
+        cfg.engine.mass_scale,
+    );
+    let _ = writeln!(
+        s,
+        "\nunits           si\n\
+         dimension       3\n\
+         boundary        f f f\n\
+         atom_style      bpm/sphere\n\
+         special_bonds   lj 0.0 1.0 1.0 coul 1.0 1.0 1.0\n\
+         newton          on off\n\
+         comm_modify     vel yes cutoff {:.6e}\n\
+         read_data       {DATA_FILE}\n\
+         bond_style      {} smooth no\n\
+         include         {BOND_COEFF_FILE}\n\
+         pair_style      granular\n\
+         pair_coeff      * * {pair}\n\
+         neighbor        {skin:.6e} bin\n\
+         neigh_modify    every 1 delay 0 check yes\n\
+         \n\
+         group           free type 1\n\
+         group           bottom type 2\n\
+         group           top type 3\n\
+         group           lower molecule 1\n\
+         group           upper molecule 2\n\
+         \n\
+         timestep        {:.17e}\n\
+         reset_timestep  0\n\
+         variable        t equal step*dt\n\
+         variable        T equal {ramp:.17e}\n",
+        // Ghost atoms must reach every bond partner, stretched to its break.
+        2.0 * (longest + 2.0 * r_max),
+        style.name(),
+        meta.time_step_s,
+    );
+    // The clamp path: the ramp's velocity and its integral, per axis.
+    for (axis, c) in ["x", "y", "z"].iter().zip([v.x, v.y, v.z]) {
+        let _ = writeln!(
+            s,
+            "variable        v{axis} equal \"(v_t<v_T)*{c:.17e}*0.5*(1-cos(PI*v_t/v_T))+(v_t>=v_T)*{c:.17e}\"\n\
+             variable        d{axis} equal \"(v_t<v_T)*{c:.17e}*0.5*(v_t-v_T/PI*sin(PI*v_t/v_T))+(v_t>=v_T)*{c:.17e}*(v_t-0.5*v_T)\""
+        );
+    }
+    let every = t.sample_every;
+    let _ = writeln!(
+        s,
+        "\nfix             integrate free nve/bpm/sphere\n\
+         fix             hold bottom move linear 0.0 0.0 0.0\n\
+         fix             pull top move variable v_dx v_dy v_dz v_vx v_vy v_vz\n\
+         \n\
+         # The load: the specimen's pull on each clamp (its forces are ignored by fix move).\n\
+         variable        ftop equal -fcm(top,z)\n\
+         variable        fbottom equal fcm(bottom,z)\n\
+         compute         zlower lower reduce ave z\n\
+         compute         zupper upper reduce ave z\n\
+         compute         nbond all nbond/atom\n\
+         compute         bondsum all reduce sum c_nbond\n\
+         variable        zl equal c_zlower\n\
+         variable        zu equal c_zupper\n\
+         variable        bonds equal c_bondsum/2\n\
+         fix             curve all print {every} \"${{t}} ${{dz}} ${{ftop}} ${{fbottom}} ${{zl}} ${{zu}} ${{bonds}}\" file {CURVE_FILE} screen no title \"# time_s clamp_displacement_m force_top_n force_bottom_n z_lower_m z_upper_m intact_bonds\"\n\
+         \n\
+         # demcal's stop rules: after the peak, a load below {} of it; a clamp strain of {}.\n\
+         fix             history all vector {every} v_ftop\n\
+         variable        peak equal max(f_history)\n\
+         variable        stop equal \"(v_peak>0)*(v_ftop<{}*v_peak)+(v_dz>{:.17e})\"\n\
+         fix             halt all halt {every} v_stop > 0.5 error continue\n\
+         thermo          {}\n\
+         thermo_style    custom step time v_ftop v_bonds\n\
+         thermo_modify   lost ignore lost/bond ignore\n\
+         run             {}",
+        t.stop_fraction,
+        t.max_strain,
+        t.stop_fraction,
+        t.max_strain * meta.free_length_m,
+        every * 20,
+        t.max_steps,
+    );
+    s
+}
+
+/// The tensile properties of the curve an exported run wrote into `dir`, extracted as
+/// demcal extracts its own (the stress from the mean of the two clamps' loads over S0; the
+/// strain from the extensometer layers; no lateral strain, so no ν).
+pub fn read_tensile(dir: &Path) -> Result<TensileProperties, RunError> {
+    let meta_path = dir.join(META_FILE);
+    let meta: TensileExport = serde_json::from_str(
+        &crate::util::read_text_file(&meta_path)
+            .map_err(|e| RunError::Config(ConfigError::new(&meta_path, "file", e)))?,
+    )
+    .map_err(|e| RunError::Config(ConfigError::new(&meta_path, "file", e.to_string())))?;
+    let curve_path = dir.join(CURVE_FILE);
+    let text = crate::util::read_text_file(&curve_path)
+        .map_err(|e| RunError::Config(ConfigError::new(&curve_path, "file", e)))?;
+    let curve = parse_curve(&text, &meta)
+        .map_err(|(line, e)| RunError::Config(ConfigError::new(&curve_path, line, e)))?;
+    let spec = TensileSpec {
+        clamp_length: meta.clamp_length_m,
+        gauge_length: meta.gauge_length_m,
+        area: meta.area_m2,
+        sensors: vec![0.0],
+        modulus_window: None,
+        loading: clamps::Loading {
+            velocity: DVec3::ZERO,
+            ramp_time: 0.0,
+            sample_every: meta.sample_every,
+            max_steps: 0,
+            stop_fraction: 0.0,
+            max_strain: 0.0,
+            frames: None,
+            later: None,
+        },
+    };
+    Ok(tensile::extract(&curve, &spec, None))
+}
+
+/// The samples of an exported run's curve (`line N` and why, for a bad line).
+fn parse_curve(text: &str, meta: &TensileExport) -> Result<Vec<TensileSample>, (String, String)> {
+    let [z_lower0, z_upper0] = meta.layer_heights_m;
+    let mut curve = Vec::new();
+    for (k, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let values: Vec<f64> = line
+            .split_whitespace()
+            .map(|v| v.parse::<f64>())
+            .collect::<Result<_, _>>()
+            .map_err(|e| (format!("line {}", k + 1), e.to_string()))?;
+        let [time, clamp, f_top, f_bottom, z_lower, z_upper, intact] = values[..] else {
+            return Err((
+                format!("line {}", k + 1),
+                format!("expected 7 numbers, found {}", values.len()),
+            ));
+        };
+        if values.iter().any(|v| !v.is_finite()) {
+            return Err((
+                format!("line {}", k + 1),
+                "a number is not finite: the LAMMPS run failed".into(),
+            ));
+        }
+        let force = 0.5 * (f_top + f_bottom);
+        let strain = ((z_upper - z_upper0) - (z_lower - z_lower0)) / meta.gauge_span_m;
+        curve.push(TensileSample {
+            time_s: time,
+            clamp_displacement_m: clamp,
+            clamp_strain: clamp / meta.free_length_m,
+            strain,
+            lateral_strain: 0.0,
+            forces_n: vec![force],
+            stress_pa: force / meta.area_m2,
+            broken_bonds: meta.bonds.saturating_sub(intact.max(0.0) as usize),
+            neck_area_ratio: 1.0,
+        });
+    }
+    if curve.len() < 3 {
+        return Err(("file".into(), "fewer than three samples".into()));
+    }
+    Ok(curve)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn file(extra: &str) -> ExperimentFile {
+        let text = format!(
+            "experiment = \"tensile\"\n\
+             [specimen]\nparticles = 800\nmean_radius_mm = 0.5\nseed = 1\naspect = [1.0, 1.0, 4.0]\n\
+             shape = \"din50125-b\"\ndims = {{ d_mm = 3.0, h_mm = 3.0, r_mm = 2.0, b_mm = 4.0 }}\n\
+             [bond]\nsearch_radius = 1.2\nmicro_modulus_pa = 1e10\nmax_strain = 0.002\n{extra}\n\
+             [tensile]\nvelocity_m_per_s = [0.0, 0.0, 0.1]\nclamp_length_mm = 2.0\n"
+        );
+        ExperimentFile::parse(&text, Path::new("t.toml")).expect("a valid file")
+    }
+
+    #[test]
+    fn each_setting_without_a_counterpart_is_refused_by_its_key() {
+        assert_eq!(bond_style(&file("")), Ok(BondStyle::Rotational));
+        assert_eq!(
+            bond_style(&file("shear_ratio = 0.0")),
+            Ok(BondStyle::Spring)
+        );
+        for (extra, key) in [
+            ("yield_strain = 0.001", "bond.yield_strain"),
+            ("volumetric_ratio = 0.5", "bond.volumetric_ratio"),
+            ("compression_ratio = 2.0", "bond.compression_ratio"),
+            ("cohesion_pa = 1e7", "bond.cohesion_pa"),
+            ("rebond_overlap = 0.1", "bond.rebond_overlap"),
+        ] {
+            let e = bond_style(&file(extra)).expect_err(extra);
+            assert_eq!(e.field, key, "{extra}");
+        }
+        // The tensile strength alone is a strain limit: it maps.
+        assert!(bond_style(&file("tensile_strength_pa = 2e7")).is_ok());
+    }
+}
