@@ -691,10 +691,10 @@ fn export_command(a: ExportArgs) -> Result<(), Failure> {
         e => failed(e),
     };
     if let Some(dir) = &a.read {
-        let properties = lammps::read_tensile(dir).map_err(failure)?;
+        let results = lammps::read(dir).map_err(failure)?;
         say!(
             "{}",
-            serde_json::to_string_pretty(&properties).map_err(failed)?
+            serde_json::to_string_pretty(&results).map_err(failed)?
         );
         return Ok(());
     }

@@ -24,6 +24,7 @@ use crate::experiment::clamps::{self, layer_pair, BOTTOM, TOP};
 use crate::experiment::properties::TensileProperties;
 use crate::experiment::tensile::{self, TensileSample, TensileSpec};
 use crate::experiment::Experiment;
+use crate::run::file::ContactLawName;
 use crate::run::{self, ExperimentFile, RunError};
 use crate::util::check::{ConfigError, FieldError};
 use glam::DVec3;
@@ -38,13 +39,40 @@ pub const INPUT_FILE: &str = "in.lammps";
 /// The bonds' coefficients, one `bond_coeff` a bond type, which the script includes (a
 /// data file's coefficients need the bond style before the box, which BPM styles refuse).
 pub const BOND_COEFF_FILE: &str = "bond-coeffs.lammps";
-/// What a reading of the run's curve needs (geometry of the test), written beside them.
+/// What a reading of the run's results needs (the test and its geometry), written beside them.
 pub const META_FILE: &str = "export.json";
 /// The curve the input script writes.
 pub const CURVE_FILE: &str = "lammps-curve.txt";
 
 /// A force or moment limit that never acts (bpm/rotational divides by its limits).
 const NEVER: f64 = 1e300;
+
+/// What an export wrote, for reading the run's results back ([`META_FILE`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase")]
+pub enum Exported {
+    /// A tensile test.
+    Tensile(TensileExport),
+    /// Oblique impacts of one sphere.
+    Oblique(ObliqueExport),
+}
+
+fn to_json(e: &Exported) -> String {
+    serde_json::to_string_pretty(e).expect("serialises")
+}
+
+/// An exported oblique impact: what its results are read against.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ObliqueExport {
+    /// The experiment file exported.
+    pub source: PathBuf,
+    /// Impact speed, m/s.
+    pub speed_m_per_s: f64,
+    /// Impact angles from the normal, degrees.
+    pub angles_deg: Vec<f64>,
+    /// Time step, s (the engine's own, refined for a lone sphere's contact).
+    pub time_step_s: f64,
+}
 
 /// LAMMPS bond style of an export.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -151,25 +179,36 @@ pub fn bond_style(cfg: &ExperimentFile) -> Result<BondStyle, FieldError> {
     })
 }
 
-/// The tensile settings of an experiment that is exported as a test, or why it is not.
-fn exported_test(cfg: &ExperimentFile) -> Result<&tensile::TensileConfig, FieldError> {
-    let Experiment::Tensile(t) = &cfg.experiment else {
-        return Err(FieldError::new(
-            "experiment",
-            format!(
-                "the export of a {} test is not built (tensile only); --specimen-only exports \
-                 any specimen's spheres",
-                cfg.experiment.kind()
-            ),
-        ));
-    };
-    if t.fast_velocity_m_per_s.is_some() {
-        return Err(FieldError::new(
+/// The test of an experiment that is exported, or why it is not.
+fn check_test(cfg: &ExperimentFile) -> Result<(), FieldError> {
+    match &cfg.experiment {
+        Experiment::Tensile(t) if t.fast_velocity_m_per_s.is_some() => Err(FieldError::new(
             "tensile.fast_velocity_m_per_s",
             "a pace switch is not exported; export the test at one pace",
-        ));
+        )),
+        Experiment::Tensile(_) => Ok(()),
+        Experiment::Oblique(_) if cfg.specimen.particles != Some(1) => Err(FieldError::new(
+            "specimen.particles",
+            "the oblique impact is exported for one sphere (specimen.particles = 1); \
+             --specimen-only exports a bonded body's spheres",
+        )),
+        Experiment::Oblique(_) if cfg.contact.law != ContactLawName::Linear => {
+            Err(FieldError::new(
+                "contact.law",
+                "the Hertz law's dashpot 2ζ√(k(δ) m) has no counterpart among LAMMPS's \
+                 granular damping models; the linear law maps exactly",
+            ))
+        }
+        Experiment::Oblique(_) => Ok(()),
+        other => Err(FieldError::new(
+            "experiment",
+            format!(
+                "the export of a {} test is not built (tensile and oblique only); \
+                 --specimen-only exports any specimen's spheres",
+                other.kind()
+            ),
+        )),
     }
-    Ok(t)
 }
 
 /// What `demcal export --format lammps` wrote.
@@ -199,7 +238,7 @@ pub fn export_file(
     let style = if specimen_only {
         None
     } else {
-        exported_test(&cfg).map_err(config(file))?;
+        check_test(&cfg).map_err(config(file))?;
         Some(bond_style(&cfg).map_err(config(file))?)
     };
     let pool = rayon::ThreadPoolBuilder::new()
@@ -211,14 +250,41 @@ pub fn export_file(
     let io = |e: std::io::Error| RunError::Failed(format!("{}: {e}", out.display()));
     std::fs::create_dir_all(out).map_err(io)?;
     let mut sim = run::simulation(&prep.cfg, body, &pool);
-    let (Some(style), Experiment::Tensile(t)) = (style, &prep.cfg.experiment) else {
-        let path = out.join(DATA_FILE);
-        std::fs::write(&path, spheres_data(&sim, file)).map_err(io)?;
-        return Ok(Written {
-            summary: format!("{} spheres", sim.particles.len()),
-            files: vec![path],
-        });
+    let write = |files: Vec<(&str, String)>| -> Result<Vec<PathBuf>, RunError> {
+        files
+            .into_iter()
+            .map(|(name, text)| {
+                let path = out.join(name);
+                std::fs::write(&path, text).map_err(io)?;
+                Ok(path)
+            })
+            .collect()
     };
+    let t = match (style, &prep.cfg.experiment) {
+        (Some(style), Experiment::Tensile(t)) => (style, t),
+        (Some(_), Experiment::Oblique(o)) => {
+            return oblique(&mut sim, o, &prep.cfg, file).and_then(|(meta, script)| {
+                Ok(Written {
+                    summary: format!(
+                        "oblique impact of one sphere at {} angles, time step {:.4e} s",
+                        meta.angles_deg.len(),
+                        meta.time_step_s
+                    ),
+                    files: write(vec![
+                        (INPUT_FILE, script),
+                        (META_FILE, to_json(&Exported::Oblique(meta))),
+                    ])?,
+                })
+            });
+        }
+        _ => {
+            return Ok(Written {
+                summary: format!("{} spheres", sim.particles.len()),
+                files: write(vec![(DATA_FILE, spheres_data(&sim, file))])?,
+            })
+        }
+    };
+    let (style, t) = t;
     let (area, gauge_default, _) = prep.shape.gauge().expect("a tensile test's shape");
     let gauge_length = t.gauge_length_mm.map_or(gauge_default, |g| g * 1e-3);
     let clamp_length = t.clamp_length_mm * 1e-3;
@@ -249,20 +315,12 @@ pub fn export_file(
     let data = bonded_data(&sim, &layer, style, file);
     let coefficients = bond_coeff_commands(&sim, style, &prep.cfg);
     let script = tensile_script(&sim, t, &prep.cfg, &meta);
-    let mut files = Vec::new();
-    for (name, text) in [
+    let files = write(vec![
         (DATA_FILE, data),
         (BOND_COEFF_FILE, coefficients),
         (INPUT_FILE, script),
-        (
-            META_FILE,
-            serde_json::to_string_pretty(&meta).expect("serialises"),
-        ),
-    ] {
-        let path = out.join(name);
-        std::fs::write(&path, text).map_err(io)?;
-        files.push(path);
-    }
+        (META_FILE, to_json(&Exported::Tensile(meta.clone()))),
+    ])?;
     Ok(Written {
         summary: format!(
             "tensile test: {} spheres, {} bonds ({}), time step {:.4e} s",
@@ -602,20 +660,204 @@ fn tensile_script(
     s
 }
 
+/// The results file of an exported oblique impact.
+pub const OBLIQUE_FILE: &str = "lammps-oblique.txt";
+
+/// The input script of oblique impacts of one sphere on a rigid floor (z = 0), one run an
+/// angle: launched as demcal launches it (its lowest point a tenth of its radius above the
+/// floor, no spin, no gravity), stopped once it has left the floor and is above its launch
+/// height, its velocities and spin then appended to [`OBLIQUE_FILE`]. The linear contact
+/// law maps exactly onto `fix wall/gran granular hooke` with `mass_velocity` damping.
+fn oblique(
+    sim: &mut Simulation,
+    o: &crate::experiment::oblique::ObliqueConfig,
+    cfg: &ExperimentFile,
+    source: &Path,
+) -> Result<(ObliqueExport, String), RunError> {
+    crate::experiment::floor::resolve_lone_contact(sim);
+    let dt = sim.dt();
+    let p = &sim.particles;
+    let (r, m) = (p.radius[0], p.mass[0]);
+    let c = &cfg.contact;
+    let modulus = c.modulus_pa.unwrap_or(cfg.bond.micro_modulus_pa);
+    // demcal's linear law on a wall: k_n = E_c π r² / r, k_t = ratio k_n, dashpots
+    // 2ζ√(k m) of the sphere's mass (docs/model.md).
+    let k_n = modulus * std::f64::consts::PI * r;
+    let k_t = c.tangential_ratio * k_n;
+    let eta = 2.0 * c.damping_ratio * (k_n / m).sqrt();
+    // The launch gap of demcal's oblique test.
+    let gap = crate::experiment::oblique::ObliqueSpec::new(o.speed_m_per_s, 45.0).start_gap
+        * sim.particles.mean_radius();
+    let density = density_of(sim, 0);
+    let reach = 100.0 * r;
+    let angles: Vec<String> = o.angles_deg.iter().map(|a| format!("{a:?}")).collect();
+    let meta = ObliqueExport {
+        source: source.to_path_buf(),
+        speed_m_per_s: o.speed_m_per_s,
+        angles_deg: o.angles_deg.clone(),
+        time_step_s: dt,
+    };
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "# demcal {}: oblique impacts of one sphere of {}, for LAMMPS.\n\
+         # Units SI (m, kg, s, N). Run: lmp -in {INPUT_FILE}; it appends a line an angle to\n\
+         # {OBLIQUE_FILE} (angle_deg vx_m_per_s vz_m_per_s spin_y_rad_per_s), which\n\
+         # `demcal export --read <this folder>` turns into demcal's restitutions.\n\
+         #\n\
+         # Mapping (docs/lammps.md), exact: demcal's linear law on the floor, k_n = E_c pi r\n\
+         # = {k_n:.6e} N/m, k_t = {} k_n, dashpots 2 zeta sqrt(k m) (zeta {}), Coulomb mu {},\n\
+         # no attraction (limit_damping); the sphere's radius {r:.6e} m and mass {m:.6e} kg;\n\
+         # the engine's time step.",
+        env!("CARGO_PKG_VERSION"),
+        source.display(),
+        c.tangential_ratio,
+        c.damping_ratio,
+        c.friction,
+    );
+    let _ = writeln!(
+        s,
+        "\nshell           rm -f {OBLIQUE_FILE}\n\
+         variable        angle index {}\n\
+         label           impact\n\
+         clear\n\
+         units           si\n\
+         dimension       3\n\
+         boundary        f f f\n\
+         atom_style      sphere\n\
+         atom_modify     map array\n\
+         region          room block {:.6e} {reach:.6e} {:.6e} {reach:.6e} {:.6e} {reach:.6e}\n\
+         create_box      1 room\n\
+         create_atoms    1 single 0.0 0.0 {:.17e}\n\
+         set             atom 1 diameter {:.17e} density {density:.17e}\n\
+         pair_style      zero {:.6e}\n\
+         pair_coeff      * *\n\
+         timestep        {dt:.17e}\n\
+         fix             floor all wall/gran granular hooke {k_n:.17e} {eta:.17e} damping \
+         mass_velocity tangential linear_history {k_t:.17e} {:.17e} {} limit_damping zplane 0.0 NULL\n\
+         fix             move all nve/sphere\n\
+         variable        th equal v_angle*PI/180\n\
+         velocity        all set $({speed:.17e}*sin(v_th)) 0.0 $(-{speed:.17e}*cos(v_th))\n\
+         compute         spin all property/atom omegay\n\
+         compute         spinsum all reduce sum c_spin\n\
+         variable        vx equal vx[1]\n\
+         variable        vz equal vz[1]\n\
+         variable        wy equal c_spinsum\n\
+         variable        stop equal \"(z[1]-{r:.17e}>{gap:.17e})*(vz[1]>0)\"\n\
+         fix             halt all halt 1 v_stop > 0.5 error continue\n\
+         thermo          0\n\
+         run             {}\n\
+         print           \"${{angle}} ${{vx}} ${{vz}} ${{wy}}\" append {OBLIQUE_FILE} screen no\n\
+         next            angle\n\
+         jump            SELF impact",
+        angles.join(" "),
+        -reach,
+        -reach,
+        -r,
+        r + gap,
+        2.0 * r,
+        2.0 * r,
+        c.tangential_ratio.sqrt(),
+        c.friction,
+        o.max_steps,
+        speed = o.speed_m_per_s,
+    );
+    Ok((meta, s))
+}
+
+/// One angle's results of an exported oblique impact, as demcal reports them.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ObliqueReading {
+    /// Impact angle from the normal, degrees.
+    pub angle_deg: f64,
+    /// Normal restitution `v_n'/v_n`.
+    pub normal_restitution: f64,
+    /// Tangential restitution `v_t'/v_t`.
+    pub tangential_restitution: f64,
+    /// Rebound angle from the normal, degrees.
+    pub rebound_angle_deg: f64,
+    /// Spin about y after the impact, rad/s (positive: rolling forward).
+    pub spin_rad_per_s: f64,
+}
+
+/// The results an exported run wrote into `dir`, as JSON: a tensile test's properties
+/// ([`read_tensile`]) or an oblique impact's restitutions per angle.
+pub fn read(dir: &Path) -> Result<serde_json::Value, RunError> {
+    let meta_path = dir.join(META_FILE);
+    let bad = |field: &str, e: String| RunError::Config(ConfigError::new(&meta_path, field, e));
+    let text = crate::util::read_text_file(&meta_path).map_err(|e| bad("file", e))?;
+    let exported: Exported = serde_json::from_str(&text).map_err(|e| bad("file", e.to_string()))?;
+    match exported {
+        Exported::Tensile(meta) => {
+            Ok(serde_json::to_value(read_tensile(dir, &meta)?).expect("serialises"))
+        }
+        Exported::Oblique(meta) => {
+            Ok(serde_json::to_value(read_oblique(dir, &meta)?).expect("serialises"))
+        }
+    }
+}
+
+/// Finite numbers of one whitespace-separated line of a results file (`line N` and why).
+fn numbers(line: &str, k: usize, count: usize) -> Result<Vec<f64>, (String, String)> {
+    let at = || format!("line {}", k + 1);
+    let values: Vec<f64> = line
+        .split_whitespace()
+        .map(|v| v.parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|e| (at(), e.to_string()))?;
+    if values.len() != count {
+        return Err((
+            at(),
+            format!("expected {count} numbers, found {}", values.len()),
+        ));
+    }
+    if values.iter().any(|v| !v.is_finite()) {
+        return Err((at(), "a number is not finite: the LAMMPS run failed".into()));
+    }
+    Ok(values)
+}
+
+fn read_oblique(dir: &Path, meta: &ObliqueExport) -> Result<Vec<ObliqueReading>, RunError> {
+    let path = dir.join(OBLIQUE_FILE);
+    let text = crate::util::read_text_file(&path)
+        .map_err(|e| RunError::Config(ConfigError::new(&path, "file", e)))?;
+    let bad = |(line, e): (String, String)| RunError::Config(ConfigError::new(&path, line, e));
+    let mut out = Vec::new();
+    for (k, line) in text.lines().enumerate() {
+        if line.trim().is_empty() {
+            continue;
+        }
+        let v = numbers(line, k, 4).map_err(bad)?;
+        let (sin, cos) = v[0].to_radians().sin_cos();
+        out.push(ObliqueReading {
+            angle_deg: v[0],
+            normal_restitution: v[2] / (meta.speed_m_per_s * cos),
+            tangential_restitution: v[1] / (meta.speed_m_per_s * sin),
+            rebound_angle_deg: v[1].atan2(v[2]).to_degrees(),
+            spin_rad_per_s: v[3],
+        });
+    }
+    if out.len() != meta.angles_deg.len() {
+        return Err(bad((
+            "file".into(),
+            format!(
+                "{} impacts for {} angles: the LAMMPS run did not finish",
+                out.len(),
+                meta.angles_deg.len()
+            ),
+        )));
+    }
+    Ok(out)
+}
+
 /// The tensile properties of the curve an exported run wrote into `dir`, extracted as
 /// demcal extracts its own (the stress from the mean of the two clamps' loads over S0; the
 /// strain from the extensometer layers; no lateral strain, so no ν).
-pub fn read_tensile(dir: &Path) -> Result<TensileProperties, RunError> {
-    let meta_path = dir.join(META_FILE);
-    let meta: TensileExport = serde_json::from_str(
-        &crate::util::read_text_file(&meta_path)
-            .map_err(|e| RunError::Config(ConfigError::new(&meta_path, "file", e)))?,
-    )
-    .map_err(|e| RunError::Config(ConfigError::new(&meta_path, "file", e.to_string())))?;
+pub fn read_tensile(dir: &Path, meta: &TensileExport) -> Result<TensileProperties, RunError> {
     let curve_path = dir.join(CURVE_FILE);
     let text = crate::util::read_text_file(&curve_path)
         .map_err(|e| RunError::Config(ConfigError::new(&curve_path, "file", e)))?;
-    let curve = parse_curve(&text, &meta)
+    let curve = parse_curve(&text, meta)
         .map_err(|(line, e)| RunError::Config(ConfigError::new(&curve_path, line, e)))?;
     let spec = TensileSpec {
         clamp_length: meta.clamp_length_m,
@@ -646,23 +888,10 @@ fn parse_curve(text: &str, meta: &TensileExport) -> Result<Vec<TensileSample>, (
         if line.is_empty() || line.starts_with('#') {
             continue;
         }
-        let values: Vec<f64> = line
-            .split_whitespace()
-            .map(|v| v.parse::<f64>())
-            .collect::<Result<_, _>>()
-            .map_err(|e| (format!("line {}", k + 1), e.to_string()))?;
+        let values = numbers(line, k, 7)?;
         let [time, clamp, f_top, f_bottom, z_lower, z_upper, intact] = values[..] else {
-            return Err((
-                format!("line {}", k + 1),
-                format!("expected 7 numbers, found {}", values.len()),
-            ));
+            unreachable!("seven numbers")
         };
-        if values.iter().any(|v| !v.is_finite()) {
-            return Err((
-                format!("line {}", k + 1),
-                "a number is not finite: the LAMMPS run failed".into(),
-            ));
-        }
         let force = 0.5 * (f_top + f_bottom);
         let strain = ((z_upper - z_upper0) - (z_lower - z_lower0)) / meta.gauge_span_m;
         curve.push(TensileSample {

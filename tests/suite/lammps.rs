@@ -124,6 +124,52 @@ fn an_exported_elastic_brittle_tensile_test_gives_demcals_modulus_and_strength_i
     }
 }
 
+#[test]
+fn an_exported_oblique_impact_gives_demcals_tangential_restitution_in_lammps() {
+    let Some(lmp) = lammps() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let example = concat!(env!("CARGO_MANIFEST_DIR"), "/examples/oblique-sphere.toml");
+    let runs = dir.path().join("runs");
+    ok(
+        &demcal(&["run", example, "--out", runs.to_str().unwrap()]),
+        "demcal run",
+    );
+    let summary: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(runs.join("0001-oblique/summary.json")).unwrap(),
+    )
+    .unwrap();
+    let export = dir.path().join("lammps");
+    ok(
+        &demcal(&["export", example, "--out", export.to_str().unwrap()]),
+        "demcal export",
+    );
+    ok(
+        &Command::new(&lmp)
+            .args(["-in", "in.lammps", "-log", "log.lammps", "-screen", "none"])
+            .current_dir(&export)
+            .output()
+            .expect("lmp runs"),
+        "lmp",
+    );
+    let read: serde_json::Value = serde_json::from_str(&ok(
+        &demcal(&["export", "--read", export.to_str().unwrap()]),
+        "demcal export --read",
+    ))
+    .unwrap();
+    let ours = summary["tangential_restitution"].as_array().unwrap();
+    let theirs = read.as_array().unwrap();
+    // Three angles: sticking at the end of the contact (10°), the transition (30°) and
+    // sliding throughout (60°).
+    assert_eq!(ours.len(), 3);
+    assert_eq!(theirs.len(), 3);
+    for (k, (o, t)) in ours.iter().zip(theirs).enumerate() {
+        let (o, t) = (o.as_f64().unwrap(), number(t, "tangential_restitution"));
+        let angle = number(&theirs[k], "angle_deg");
+        eprintln!("{angle}°: tangential restitution demcal {o:.6}, LAMMPS {t:.6}");
+        assert!((o - t).abs() < 0.02, "{angle}°: {o} against {t}");
+    }
+}
+
 /// Exit code 2, one line on stderr that contains `needle`, and no files in `out`.
 fn refused(args: &[&str], out: &Path, needle: &str) {
     let run = demcal(args);
@@ -179,12 +225,40 @@ fn settings_without_a_lammps_counterpart_are_refused_by_their_key_with_exit_2() 
             key,
         );
     }
-    // A test whose export is not built names the experiment.
+    // A test whose export is not built names the experiment; an oblique impact of a bonded
+    // body, or with the Hertz law, names the key.
     let drop = concat!(env!("CARGO_MANIFEST_DIR"), "/examples/drop-steel.toml");
     refused(
         &["export", drop, "--out", out.to_str().unwrap()],
         &out,
         "experiment",
+    );
+    let bonded = concat!(env!("CARGO_MANIFEST_DIR"), "/examples/oblique-steel.toml");
+    refused(
+        &["export", bonded, "--out", out.to_str().unwrap()],
+        &out,
+        "specimen.particles",
+    );
+    let sphere = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/examples/oblique-sphere.toml"
+    ))
+    .unwrap();
+    let file = dir.path().join("hertz.toml");
+    std::fs::write(
+        &file,
+        sphere.replace("[contact]", "[contact]\nlaw = \"hertz\""),
+    )
+    .unwrap();
+    refused(
+        &[
+            "export",
+            file.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        &out,
+        "contact.law",
     );
     refused(
         &[
