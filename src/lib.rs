@@ -3,7 +3,8 @@
 //! Layers, each using only those listed before it (see `docs/ARCHITECTURE.md`): [`util`]
 //! (small shared helpers), [`dem`] (the engine), [`specimen`] (packing, lattices, module
 //! files, cutting), [`output`] (run folders, CSV, plots), [`experiment`] (virtual tests),
-//! [`run`] (experiment files to typed results), [`store`] (the trial database),
+//! [`run`] (experiment files to typed results), [`export`] (experiments as input for other
+//! engines: LAMMPS), [`store`] (the trial database),
 //! [`calibration`] (targets, parameters, studies, optimisers, orchestrator, report) and
 //! [`bench`](mod@bench); the command line is `main.rs`.
 //!
