@@ -408,6 +408,16 @@ fn spheres_data(sim: &Simulation, source: &Path) -> String {
     out
 }
 
+/// The strain at which an elastic bond breaks in tension: the strain limit, or the tensile
+/// strength's strain where it is lower (σ = E_b ε).
+fn break_strain(cfg: &ExperimentFile) -> f64 {
+    let strength_strain = cfg
+        .bond
+        .tensile_strength_pa
+        .map_or(f64::INFINITY, |s| s / cfg.bond.micro_modulus_pa);
+    cfg.bond.max_strain.min(strength_strain)
+}
+
 /// The coefficients of bond `b` under `style`, in the order of its `bond_coeff`.
 fn bond_coefficients(sim: &Simulation, b: usize, style: BondStyle, cfg: &ExperimentFile) -> String {
     let [i, j] = sim.bonds.pair(b);
@@ -415,13 +425,7 @@ fn bond_coefficients(sim: &Simulation, b: usize, style: BondStyle, cfg: &Experim
     let l0 = sim.bonds.rest_length[b];
     let k = cfg.bond.micro_modulus_pa * crate::dem::bonds::bond_area(p.radius[i], p.radius[j]) / l0;
     let gamma = sim.bonds.damping[b];
-    // The strain at which the bond breaks in tension: the strain limit, or the tensile
-    // strength's strain where it is lower (elastic bonds: σ = E_b ε).
-    let strength_strain = cfg
-        .bond
-        .tensile_strength_pa
-        .map_or(f64::INFINITY, |s| s / cfg.bond.micro_modulus_pa);
-    let break_strain = cfg.bond.max_strain.min(strength_strain);
+    let break_strain = break_strain(cfg);
     let finite = |x: f64| if x.is_finite() { x.min(NEVER) } else { NEVER };
     match style {
         BondStyle::Spring => format!("{k:.17e} {:.17e} {gamma:.17e}", finite(break_strain)),
@@ -509,7 +513,7 @@ fn contact_coefficients(sim: &Simulation, cfg: &ExperimentFile) -> (String, Stri
             )
         }
         _ => {
-            let k = modulus * std::f64::consts::PI * r * r / (2.0 * r);
+            let k = crate::dem::contacts::linear_pair_stiffness(modulus, r, r);
             let eta = 2.0 * zeta * (k * m_eff).sqrt();
             let kt = c.tangential_ratio * k;
             (
@@ -561,11 +565,7 @@ fn tensile_script(
          #   half-cosine ramp of {ramp:e} s); spheres of type 1 are free;\n\
          # - extensometer: molecules 1 and 2, the layers {:.6e} m apart at the start;\n\
          # - masses: each sphere's density gives the engine's mass (mass scale {}).",
-        cfg.bond.max_strain.min(
-            cfg.bond
-                .tensile_strength_pa
-                .map_or(f64::INFINITY, |x| x / cfg.bond.micro_modulus_pa)
-        ),
+        break_strain(cfg),
         match style {
             BondStyle::Spring => "; bpm/spring also breaks a bond compressed past it",
             BondStyle::Rotational => "",

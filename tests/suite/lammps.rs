@@ -48,6 +48,16 @@ fn ok(out: &std::process::Output, what: &str) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
+/// demcal's own run of `file` into `runs`: its `summary.json`.
+fn run_summary(file: &str, runs: &Path, kind: &str) -> serde_json::Value {
+    ok(
+        &demcal(&["run", file, "--out", runs.to_str().unwrap()]),
+        "demcal run",
+    );
+    let path = runs.join(format!("0001-{kind}/summary.json"));
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
 fn number(v: &serde_json::Value, key: &str) -> f64 {
     v[key].as_f64().unwrap_or_else(|| panic!("{key} in {v}"))
 }
@@ -60,19 +70,7 @@ fn an_exported_elastic_brittle_tensile_test_gives_demcals_modulus_and_strength_i
     for shear_ratio in [0.5, 0.0] {
         let file = experiment(dir.path(), shear_ratio);
         let runs = dir.path().join(format!("runs-{shear_ratio}"));
-        ok(
-            &demcal(&[
-                "run",
-                file.to_str().unwrap(),
-                "--out",
-                runs.to_str().unwrap(),
-            ]),
-            "demcal run",
-        );
-        let summary: serde_json::Value = serde_json::from_str(
-            &std::fs::read_to_string(runs.join("0001-tensile/summary.json")).unwrap(),
-        )
-        .unwrap();
+        let summary = run_summary(file.to_str().unwrap(), &runs, "tensile");
         let export = dir.path().join(format!("lammps-{shear_ratio}"));
         let written = ok(
             &demcal(&[
@@ -129,15 +127,7 @@ fn an_exported_oblique_impact_gives_demcals_tangential_restitution_in_lammps() {
     let Some(lmp) = lammps() else { return };
     let dir = tempfile::tempdir().unwrap();
     let example = concat!(env!("CARGO_MANIFEST_DIR"), "/examples/oblique-sphere.toml");
-    let runs = dir.path().join("runs");
-    ok(
-        &demcal(&["run", example, "--out", runs.to_str().unwrap()]),
-        "demcal run",
-    );
-    let summary: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(runs.join("0001-oblique/summary.json")).unwrap(),
-    )
-    .unwrap();
+    let summary = run_summary(example, &dir.path().join("runs"), "oblique");
     let export = dir.path().join("lammps");
     ok(
         &demcal(&["export", example, "--out", export.to_str().unwrap()]),
@@ -296,15 +286,7 @@ fn the_specimen_alone_exports_every_sphere_with_its_mass() {
         .parse()
         .unwrap();
     // The example's bar: demcal's run of it holds as many spheres.
-    let runs = dir.path().join("runs");
-    ok(
-        &demcal(&["run", EXAMPLE, "--out", runs.to_str().unwrap()]),
-        "demcal run",
-    );
-    let summary: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(runs.join("0001-tensile/summary.json")).unwrap(),
-    )
-    .unwrap();
+    let summary = run_summary(EXAMPLE, &dir.path().join("runs"), "tensile");
     assert_eq!(atoms as f64, number(&summary, "particles"));
     let rows: Vec<Vec<f64>> = text
         .split("Atoms # bpm/sphere")
