@@ -61,7 +61,7 @@ enum Command {
     /// and an input script), or its spheres alone; `--read` turns the curve of such a run
     /// into demcal's properties.
     #[command(
-        after_help = "Examples:\n  demcal export examples/tensile-steel.toml --format lammps --out lammps-tensile\n  demcal export --read lammps-tensile"
+        after_help = "Examples:\n  demcal export examples/tensile-brittle.toml --format lammps --out lammps-tensile\n  demcal export --read lammps-tensile\n  demcal export --best alumina-on-glass --out lammps-alumina"
     )]
     Export(ExportArgs),
     /// Calibrate micro-parameters against a target material (continues a stored study of
@@ -229,8 +229,19 @@ struct RunArgs {
 #[derive(clap::Args)]
 struct ExportArgs {
     /// Experiment file (TOML) to export.
-    #[arg(required_unless_present = "read", conflicts_with = "read")]
+    #[arg(required_unless_present_any = ["read", "trial", "best"], conflicts_with_all = ["read", "trial", "best"])]
     experiment: Option<PathBuf>,
+    /// Export the experiments of this stored trial (its parameters set), one folder each
+    /// under --out.
+    #[arg(long, conflicts_with_all = ["read", "best"])]
+    trial: Option<i64>,
+    /// Export the experiments of this study's best finished trial, as --trial does.
+    #[arg(long, conflicts_with = "read")]
+    best: Option<String>,
+    /// Database of --trial and --best: an SQLite file, or postgres://user@host/dbname
+    /// (default: $DEMCAL_DATABASE_URL, else demcal.sqlite).
+    #[arg(long)]
+    db: Option<String>,
     /// Target engine (only `lammps`).
     #[arg(long, default_value = "lammps")]
     format: String,
@@ -240,8 +251,8 @@ struct ExportArgs {
     /// The specimen's spheres alone (positions, radii, masses), for your own model.
     #[arg(long)]
     specimen_only: bool,
-    /// Read the curve an exported run wrote into this folder and print its properties
-    /// (JSON, the keys of `summary.json`).
+    /// Read the results an exported run wrote into this folder and print them (JSON, the
+    /// keys of `summary.json`).
     #[arg(long)]
     read: Option<PathBuf>,
     /// Worker threads for packing (default: all cores).
@@ -704,13 +715,52 @@ fn export_command(a: ExportArgs) -> Result<(), Failure> {
             a.format
         )));
     }
-    let (Some(file), Some(out)) = (&a.experiment, &a.out) else {
-        return Err(bad("give an experiment file and --out"));
+    let Some(out) = &a.out else {
+        return Err(bad("--out: give the folder for the exported files"));
     };
-    let written = lammps::export_file(file, out, a.specimen_only, a.threads).map_err(failure)?;
-    say!("{}: {}", file.display(), written.summary);
-    for f in &written.files {
-        say!("  wrote {}", f.display());
+    let choice = match (&a.experiment, a.trial, &a.best) {
+        (Some(file), _, _) => {
+            let written =
+                lammps::export_file(file, out, a.specimen_only, a.threads).map_err(failure)?;
+            say!("{}: {}", file.display(), written.summary);
+            for f in &written.files {
+                say!("  wrote {}", f.display());
+            }
+            return Ok(());
+        }
+        (None, Some(id), _) => demcal::calibration::history::TrialChoice::Id(id),
+        (None, None, Some(study)) => {
+            demcal::calibration::history::TrialChoice::BestOf(study.clone())
+        }
+        (None, None, None) => return Err(bad("give an experiment file, --trial or --best")),
+    };
+    let db = database(a.db.as_deref())?;
+    let (id, experiments) =
+        demcal::calibration::history::trial_experiments(&db, &choice).map_err(bad)?;
+    // Each experiment into a folder of its own; one that does not map is skipped with its
+    // reason, and only when none maps is it refused.
+    let mut refused = Vec::new();
+    let mut exported = 0;
+    for (kind, cfg) in experiments {
+        let label = PathBuf::from(format!("trial {id}, experiments.{kind}"));
+        let dir = out.join(kind.name());
+        match lammps::export_experiment(cfg, &label, &dir, a.specimen_only, a.threads) {
+            Ok(written) => {
+                exported += 1;
+                say!("{}: {}", label.display(), written.summary);
+                for f in &written.files {
+                    say!("  wrote {}", f.display());
+                }
+            }
+            Err(RunError::Config(e)) => refused.push(e.to_string()),
+            Err(e) => return Err(failed(e)),
+        }
+    }
+    if exported == 0 {
+        return Err(bad(refused.join("; ")));
+    }
+    for r in refused {
+        say!("not exported: {r}");
     }
     Ok(())
 }

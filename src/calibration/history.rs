@@ -2,10 +2,92 @@
 //! runs (WAL: readers do not block the writer).
 
 use super::objective::TrialMetrics;
+use super::study::Study;
+use crate::experiment::ExperimentKind;
+use crate::run::ExperimentFile;
 use crate::store::{Location, Store, TrialRow, TrialStatus};
 use serde_json::{json, Value};
 use std::fmt::Write as _;
 use std::path::Path;
+
+/// Which stored trial to read the experiments of.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum TrialChoice {
+    /// The trial with this id (`demcal history STUDY`'s `id` column).
+    Id(i64),
+    /// The finished trial of lowest cost in the study of this name (the first on a tie).
+    BestOf(String),
+}
+
+/// The experiments of a stored trial: each experiment of its study as the study ran it
+/// (fixed values, the target's density), with the trial's parameters set where they
+/// apply. Returns the trial's id and the experiments by kind.
+pub fn trial_experiments(
+    db: &Location,
+    choice: &TrialChoice,
+) -> Result<(i64, Vec<(ExperimentKind, ExperimentFile)>), String> {
+    let rt = rt()?;
+    rt.block_on(async {
+        let store = Store::open_existing(db).await.map_err(|e| e.to_string())?;
+        let trial = match choice {
+            TrialChoice::Id(id) => store
+                .trial(*id)
+                .await
+                .map_err(|e| e.to_string())?
+                .ok_or_else(|| format!("{db}: no trial {id}"))?,
+            TrialChoice::BestOf(name) => {
+                let s = store
+                    .study(name)
+                    .await
+                    .map_err(|e| e.to_string())?
+                    .ok_or_else(|| format!("{db}: no study named '{}'", name.escape_debug()))?;
+                let mut rows = store.trials(s.id).await.map_err(|e| e.to_string())?;
+                rows.retain(|t| t.status == TrialStatus::Done && t.cost.is_some());
+                rows.into_iter()
+                    .min_by(|a, b| {
+                        a.cost
+                            .unwrap_or(f64::INFINITY)
+                            .total_cmp(&b.cost.unwrap_or(f64::INFINITY))
+                            .then(a.sequence.cmp(&b.sequence))
+                    })
+                    .ok_or_else(|| {
+                        format!(
+                            "{db}: study '{}' has no finished trial",
+                            name.escape_debug()
+                        )
+                    })?
+            }
+        };
+        let study = store
+            .study_by_id(trial.study_id)
+            .await
+            .map_err(|e| e.to_string())?
+            .ok_or_else(|| format!("{db}: trial {} has no study", trial.id))?;
+        store.close().await;
+        let study: Study = serde_json::from_str(&study.config_json).map_err(|e| {
+            format!(
+                "{db}: study '{}' was stored by another version: {e}",
+                study.name
+            )
+        })?;
+        let values: serde_json::Map<String, Value> = serde_json::from_str(&trial.params_json)
+            .map_err(|e| format!("{db}: trial {}: parameters: {e}", trial.id))?;
+        let mut experiments: Vec<(ExperimentKind, ExperimentFile)> =
+            study.experiments.into_iter().collect();
+        for p in &study.parameters {
+            let value = values
+                .get(p.name.key())
+                .and_then(Value::as_f64)
+                .ok_or_else(|| format!("{db}: trial {} has no {}", trial.id, p.name.key()))?;
+            for (kind, cfg) in &mut experiments {
+                if p.applies_to(*kind) {
+                    p.name.apply(cfg, value);
+                }
+            }
+        }
+        Ok((trial.id, experiments))
+    })
+}
 
 /// Output format.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]

@@ -233,7 +233,24 @@ pub fn export_file(
     specimen_only: bool,
     threads: Option<usize>,
 ) -> Result<Written, RunError> {
-    let cfg = ExperimentFile::load(file)?;
+    export_experiment(
+        ExperimentFile::load(file)?,
+        file,
+        out,
+        specimen_only,
+        threads,
+    )
+}
+
+/// [`export_file`] of an experiment already read (a stored trial's); `file` names it in
+/// messages and in the files' comments, and relative module paths are taken from its folder.
+pub fn export_experiment(
+    cfg: ExperimentFile,
+    file: &Path,
+    out: &Path,
+    specimen_only: bool,
+    threads: Option<usize>,
+) -> Result<Written, RunError> {
     // Refuse before any packing: a setting without counterpart is bad input.
     let style = if specimen_only {
         None

@@ -305,3 +305,83 @@ fn the_specimen_alone_exports_every_sphere_with_its_mass() {
         assert!((row[3] / 5e-4 - 1.0).abs() <= 0.05 + 1e-9, "{row:?}");
     }
 }
+
+#[test]
+fn a_studys_best_point_exports_with_its_calibrated_parameters() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("s.sqlite");
+    let db = db.to_str().unwrap();
+    let target = concat!(env!("CARGO_MANIFEST_DIR"), "/targets/alumina-on-glass.json");
+    let runs = dir.path().join("runs");
+    ok(
+        &demcal(&[
+            "calibrate",
+            "--target",
+            target,
+            "--db",
+            db,
+            "--out",
+            runs.to_str().unwrap(),
+            "--quiet",
+        ]),
+        "demcal calibrate",
+    );
+    let best: serde_json::Value = serde_json::from_str(&ok(
+        &demcal(&[
+            "history",
+            "alumina-on-glass",
+            "--best",
+            "--db",
+            db,
+            "--format",
+            "json",
+        ]),
+        "demcal history",
+    ))
+    .unwrap();
+    let best = &best[0];
+    let out = dir.path().join("export");
+    ok(
+        &demcal(&[
+            "export",
+            "--best",
+            "alumina-on-glass",
+            "--db",
+            db,
+            "--out",
+            out.to_str().unwrap(),
+        ]),
+        "demcal export --best",
+    );
+    // The floor's law in the script carries the best trial's friction and stiffness ratio:
+    // `hooke k_n η damping mass_velocity tangential linear_history k_t √ratio μ`.
+    let script = std::fs::read_to_string(out.join("oblique/in.lammps")).unwrap();
+    let line = script
+        .lines()
+        .find(|l| l.contains("wall/gran"))
+        .expect("the floor");
+    let words: Vec<&str> = line.split_whitespace().collect();
+    let after = |w: &str, k: usize| -> f64 {
+        let at = words.iter().position(|x| *x == w).unwrap();
+        words[at + k].parse().unwrap()
+    };
+    let (k_n, k_t) = (after("hooke", 1), after("linear_history", 1));
+    let ratio = number(best, "contact.tangential_ratio");
+    assert!((k_t / k_n / ratio - 1.0).abs() < 1e-12, "{line}");
+    assert!((after("linear_history", 2) / ratio.sqrt() - 1.0).abs() < 1e-12);
+    assert_eq!(after("linear_history", 3), number(best, "contact.friction"));
+    // A trial that does not exist is refused in one line.
+    refused(
+        &[
+            "export",
+            "--trial",
+            "100000",
+            "--db",
+            db,
+            "--out",
+            dir.path().join("none").to_str().unwrap(),
+        ],
+        &dir.path().join("none"),
+        "no trial 100000",
+    );
+}
