@@ -10,6 +10,19 @@ use serde_json::{json, Value};
 use std::fmt::Write as _;
 use std::path::Path;
 
+/// The finished trial of lowest cost among `rows` (the earliest on a tie; one without a
+/// cost counts as infinite).
+fn best_trial(rows: Vec<TrialRow>) -> Option<TrialRow> {
+    rows.into_iter()
+        .filter(|t| t.status == TrialStatus::Done)
+        .min_by(|a, b| {
+            a.cost
+                .unwrap_or(f64::INFINITY)
+                .total_cmp(&b.cost.unwrap_or(f64::INFINITY))
+                .then(a.sequence.cmp(&b.sequence))
+        })
+}
+
 /// Which stored trial to read the experiments of.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum TrialChoice {
@@ -41,21 +54,13 @@ pub fn trial_experiments(
                     .await
                     .map_err(|e| e.to_string())?
                     .ok_or_else(|| format!("{db}: no study named '{}'", name.escape_debug()))?;
-                let mut rows = store.trials(s.id).await.map_err(|e| e.to_string())?;
-                rows.retain(|t| t.status == TrialStatus::Done && t.cost.is_some());
-                rows.into_iter()
-                    .min_by(|a, b| {
-                        a.cost
-                            .unwrap_or(f64::INFINITY)
-                            .total_cmp(&b.cost.unwrap_or(f64::INFINITY))
-                            .then(a.sequence.cmp(&b.sequence))
-                    })
-                    .ok_or_else(|| {
-                        format!(
-                            "{db}: study '{}' has no finished trial",
-                            name.escape_debug()
-                        )
-                    })?
+                let rows = store.trials(s.id).await.map_err(|e| e.to_string())?;
+                best_trial(rows).ok_or_else(|| {
+                    format!(
+                        "{db}: study '{}' has no finished trial",
+                        name.escape_debug()
+                    )
+                })?
             }
         };
         let study = store
@@ -243,14 +248,7 @@ pub fn trials(db: &Location, study: &str, best: bool, format: Format) -> Result<
         let mut rows = store.trials(s.id).await.map_err(|e| e.to_string())?;
         store.close().await;
         if best {
-            rows.retain(|t| t.status == TrialStatus::Done);
-            rows.sort_by(|a, b| {
-                a.cost
-                    .unwrap_or(f64::INFINITY)
-                    .total_cmp(&b.cost.unwrap_or(f64::INFINITY))
-                    .then(a.sequence.cmp(&b.sequence))
-            });
-            rows.truncate(1);
+            rows = best_trial(rows).into_iter().collect();
         }
         let values: Vec<Value> = rows.iter().map(trial_value).collect();
         let param_names: Vec<String> = rows
