@@ -5,12 +5,20 @@ use crate::dem::{
     BondParams, BondPlasticity, Bonds, ContactParams, Particles, SimParams, Simulation, YieldRule,
     YieldStress,
 };
+use crate::export::lammps::{bench_files, BondConstants, BondStyle};
 use crate::specimen::module::Module;
 use crate::specimen::packing::{pack, PackSpec};
 use glam::DVec3;
 use serde::Serialize;
+use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Instant;
+
+/// Folder under `--lammps` of the LAMMPS input with one bond type a bond (the engine's
+/// per-bond constants).
+pub const LAMMPS_PER_BOND: &str = "per-bond-types";
+/// Folder under `--lammps` of the LAMMPS input with one bond type for all bonds.
+pub const LAMMPS_ONE_TYPE: &str = "one-bond-type";
 
 /// What to benchmark.
 #[derive(Clone, Debug)]
@@ -31,6 +39,10 @@ pub struct BenchSpec {
     pub module: Option<Module>,
     /// Bond law to time.
     pub law: BenchLaw,
+    /// Also write the workload as LAMMPS input into this folder, in two sub-folders
+    /// ([`LAMMPS_PER_BOND`], [`LAMMPS_ONE_TYPE`]); `Elastic` and `Central` only: the laws
+    /// LAMMPS's BPM bonds have.
+    pub lammps: Option<PathBuf>,
 }
 
 /// The bond laws `demcal bench` can time (all on the same bar and load).
@@ -40,6 +52,9 @@ pub enum BenchLaw {
     /// Elastic bonds (the default study's law).
     #[default]
     Elastic,
+    /// Elastic bonds without shear springs (κ = 0): central springs and dashpots, the law of
+    /// LAMMPS's `bpm/spring`.
+    Central,
     /// Elastic–plastic bonds whose yield strain (1e-3) the load never reaches: the cost of
     /// the plastic state alone.
     Plastic,
@@ -87,6 +102,10 @@ pub struct BenchReport {
     pub bond_updates_per_s_runs: Vec<f64>,
     /// Median of `bond_updates_per_s_runs`.
     pub bond_updates_per_s_median: f64,
+    /// Seconds of the bond pass in each run, in run order.
+    pub bond_pass_seconds_runs: Vec<f64>,
+    /// Bonds × steps / s of the bond pass alone, median of the runs.
+    pub bond_pass_updates_per_s_median: f64,
     /// Time step, s.
     pub time_step_s: f64,
     /// Contact-list rebuilds during the timed steps.
@@ -111,6 +130,17 @@ pub struct BenchReport {
 
 /// Pack, bond and load a bar, then time `steps` steps.
 pub fn run(spec: &BenchSpec) -> Result<BenchReport, String> {
+    let lammps_style = match (spec.law, &spec.lammps) {
+        (_, None) => None,
+        (BenchLaw::Elastic, Some(_)) => Some(BondStyle::Rotational),
+        (BenchLaw::Central, Some(_)) => Some(BondStyle::Spring),
+        (law, Some(_)) => {
+            return Err(format!(
+                "--lammps: the {law:?} bond law has no counterpart among LAMMPS's BPM bonds \
+                 (elastic or central only)"
+            ))
+        }
+    };
     let threads = spec
         .threads
         .unwrap_or_else(rayon::current_num_threads)
@@ -161,7 +191,7 @@ pub fn run(spec: &BenchSpec) -> Result<BenchReport, String> {
             BenchLaw::ParticleYielding | BenchLaw::ParticleTrueYielding => {
                 plastic(1e-7, max_strain)
             }
-            BenchLaw::Elastic | BenchLaw::Volumetric => None,
+            BenchLaw::Elastic | BenchLaw::Central | BenchLaw::Volumetric => None,
         },
         yield_rule: match spec.law {
             BenchLaw::Particle | BenchLaw::ParticleYielding | BenchLaw::ParticleTrueYielding => {
@@ -184,6 +214,11 @@ pub fn run(spec: &BenchSpec) -> Result<BenchReport, String> {
             210e9
         } else {
             0.0
+        },
+        shear_ratio: if spec.law == BenchLaw::Central {
+            0.0
+        } else {
+            BondParams::default().shear_ratio
         },
         ..BondParams::default()
     };
@@ -214,14 +249,34 @@ pub fn run(spec: &BenchSpec) -> Result<BenchReport, String> {
     // Pull to a strain of 1e-4 over the timed steps: small, elastic, but everything moves.
     let speed = 1e-4 * length / (total_steps as f64 * sim.dt());
     sim.set_group_velocity(2, DVec3::new(0.0, 0.0, speed));
+    if let (Some(dir), Some(style)) = (&spec.lammps, lammps_style) {
+        let constants = BondConstants {
+            micro_modulus_pa: sim.params().bond.micro_modulus,
+            shear_ratio: sim.params().bond.shear_ratio,
+            break_strain: max_strain,
+        };
+        let io = |e: std::io::Error| format!("{}: {e}", dir.display());
+        for (sub, one_type) in [(LAMMPS_PER_BOND, false), (LAMMPS_ONE_TYPE, true)] {
+            let dir = dir.join(sub);
+            std::fs::create_dir_all(&dir).map_err(io)?;
+            for (name, text) in
+                bench_files(&sim, style, &constants, speed, spec.steps, repeat, one_type)
+            {
+                std::fs::write(dir.join(name), text).map_err(io)?;
+            }
+        }
+    }
     let setup_seconds = setup.elapsed().as_secs_f64();
     let rebuilds_before = sim.rebuild_count();
     let times_before = sim.pass_times();
     let mut run_seconds = Vec::with_capacity(repeat);
+    let mut bond_pass_seconds_runs = Vec::with_capacity(repeat);
     for _ in 0..repeat {
+        let bond_pass_before = sim.pass_times().bonds;
         let start = Instant::now();
         sim.run(spec.steps).map_err(|e| e.to_string())?;
         run_seconds.push(start.elapsed().as_secs_f64());
+        bond_pass_seconds_runs.push(sim.pass_times().bonds - bond_pass_before);
     }
     let seconds: f64 = run_seconds.iter().sum();
     let bond_updates_per_s_runs: Vec<f64> = run_seconds
@@ -247,6 +302,13 @@ pub fn run(spec: &BenchSpec) -> Result<BenchReport, String> {
         particle_steps_per_s: n as f64 * total_steps as f64 / seconds,
         bond_updates_per_s: n_bonds as f64 * total_steps as f64 / seconds,
         bond_updates_per_s_median: median(&bond_updates_per_s_runs),
+        bond_pass_updates_per_s_median: median(
+            &bond_pass_seconds_runs
+                .iter()
+                .map(|s| n_bonds as f64 * spec.steps as f64 / s)
+                .collect::<Vec<_>>(),
+        ),
+        bond_pass_seconds_runs,
         bond_updates_per_s_runs,
         time_step_s: sim.dt(),
         rebuilds: sim.rebuild_count() - rebuilds_before,

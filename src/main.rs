@@ -206,6 +206,11 @@ struct BenchArgs {
     /// Bond law to time.
     #[arg(long, value_enum, default_value_t = demcal::bench::BenchLaw::Elastic)]
     law: demcal::bench::BenchLaw,
+    /// Also write the workload as LAMMPS input (data file, bond coefficients, script) into
+    /// this folder, to time LAMMPS's BPM package on the same bar (laws `elastic`:
+    /// bpm/rotational, `central`: bpm/spring).
+    #[arg(long)]
+    lammps: Option<PathBuf>,
     /// Print JSON.
     #[arg(long)]
     json: bool,
@@ -640,6 +645,7 @@ fn bench_command(a: BenchArgs) -> Result<(), Failure> {
         seed: a.seed,
         module,
         law: a.law,
+        lammps: a.lammps,
     })
     .map_err(failed)?;
     if a.json {

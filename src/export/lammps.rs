@@ -329,8 +329,8 @@ pub fn export_experiment(
         clamp_length_m: clamp_length,
         free_length_m: free_length,
     };
-    let data = bonded_data(&sim, &layer, style, file);
-    let coefficients = bond_coeff_commands(&sim, style, &prep.cfg);
+    let data = bonded_data(&sim, &layer, style, file, false);
+    let coefficients = bond_coeff_commands(&sim, style, &BondConstants::of(&prep.cfg));
     let script = tensile_script(&sim, t, &prep.cfg, &meta);
     let files = write(vec![
         (DATA_FILE, data),
@@ -435,23 +435,45 @@ fn break_strain(cfg: &ExperimentFile) -> f64 {
     cfg.bond.max_strain.min(strength_strain)
 }
 
+/// The constants every exported bond shares: with each bond's rest length, radii and
+/// dashpot (the engine's own) they give its coefficients.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BondConstants {
+    /// Bond micro-modulus `E_b`, Pa.
+    pub micro_modulus_pa: f64,
+    /// Shear ratio κ = k_s/k_t.
+    pub shear_ratio: f64,
+    /// Tensile strain at which a bond breaks (infinite: never).
+    pub break_strain: f64,
+}
+
+impl BondConstants {
+    /// The constants of an experiment's bonds.
+    fn of(cfg: &ExperimentFile) -> Self {
+        Self {
+            micro_modulus_pa: cfg.bond.micro_modulus_pa,
+            shear_ratio: cfg.bond.shear_ratio,
+            break_strain: break_strain(cfg),
+        }
+    }
+}
+
 /// The coefficients of bond `b` under `style`, in the order of its `bond_coeff`.
-fn bond_coefficients(sim: &Simulation, b: usize, style: BondStyle, cfg: &ExperimentFile) -> String {
+fn bond_coefficients(sim: &Simulation, b: usize, style: BondStyle, c: &BondConstants) -> String {
     let [i, j] = sim.bonds.pair(b);
     let p = &sim.particles;
     let l0 = sim.bonds.rest_length[b];
-    let k = cfg.bond.micro_modulus_pa * crate::dem::bonds::bond_area(p.radius[i], p.radius[j]) / l0;
+    let k = c.micro_modulus_pa * crate::dem::bonds::bond_area(p.radius[i], p.radius[j]) / l0;
     let gamma = sim.bonds.damping[b];
-    let break_strain = break_strain(cfg);
     let finite = |x: f64| if x.is_finite() { x.min(NEVER) } else { NEVER };
     match style {
-        BondStyle::Spring => format!("{k:.17e} {:.17e} {gamma:.17e}", finite(break_strain)),
+        BondStyle::Spring => format!("{k:.17e} {:.17e} {gamma:.17e}", finite(c.break_strain)),
         BondStyle::Rotational => {
-            let kappa = cfg.bond.shear_ratio;
+            let kappa = c.shear_ratio;
             format!(
                 "{k:.17e} {:.17e} 0 0 {:.17e} {NEVER:e} {NEVER:e} {NEVER:e} {gamma:.17e} {:.17e} 0 0",
                 kappa * k,
-                finite(k * break_strain * l0),
+                finite(k * c.break_strain * l0),
                 kappa.sqrt() * gamma,
             )
         }
@@ -461,7 +483,14 @@ fn bond_coefficients(sim: &Simulation, b: usize, style: BondStyle, cfg: &Experim
 /// The data file of a bonded specimen: types 1 (free), 2 (bottom clamp), 3 (top clamp);
 /// molecules 1 and 2 the lower and upper extensometer layers; one bond type a bond (the
 /// coefficients are in [`BOND_COEFF_FILE`]).
-fn bonded_data(sim: &Simulation, layer: &[u8], style: BondStyle, source: &Path) -> String {
+/// `one_type`: every bond of type 1 instead (for timing; see [`bench_files`]).
+fn bonded_data(
+    sim: &Simulation,
+    layer: &[u8],
+    style: BondStyle,
+    source: &Path,
+    one_type: bool,
+) -> String {
     let nb = sim.bonds.len();
     let mut out = format!(
         "LAMMPS data file: the bonded specimen of {} (demcal {}), SI units, atom_style \
@@ -479,70 +508,106 @@ fn bonded_data(sim: &Simulation, layer: &[u8], style: BondStyle, source: &Path) 
         };
         (t, layer[i])
     };
-    atoms(&mut out, sim, kind, nb, nb);
+    atoms(&mut out, sim, kind, nb, if one_type { 1 } else { nb });
     let _ = writeln!(out, "\nBonds\n");
     for b in 0..nb {
         let [i, j] = sim.bonds.pair(b);
-        let _ = writeln!(out, "{} {} {} {}", b + 1, b + 1, i + 1, j + 1);
+        let t = if one_type { 1 } else { b + 1 };
+        let _ = writeln!(out, "{} {t} {} {}", b + 1, i + 1, j + 1);
     }
     out
 }
 
 /// The `bond_coeff` commands of every bond type (one a bond).
-fn bond_coeff_commands(sim: &Simulation, style: BondStyle, cfg: &ExperimentFile) -> String {
+fn bond_coeff_commands(sim: &Simulation, style: BondStyle, constants: &BondConstants) -> String {
     let mut out = format!("# bond_style {}: one bond type a bond\n", style.name());
     for b in 0..sim.bonds.len() {
         let _ = writeln!(
             out,
             "bond_coeff {} {}",
             b + 1,
-            bond_coefficients(sim, b, style, cfg)
+            bond_coefficients(sim, b, style, constants)
         );
     }
     out
 }
 
-/// `pair_style granular` coefficients for demcal's contact law at the mean radius and mass.
-fn contact_coefficients(sim: &Simulation, cfg: &ExperimentFile) -> (String, String) {
+/// `pair_style granular` coefficients for the engine's contact law at the mean radius and
+/// mass, and a note on them for the script's comments.
+fn contact_coefficients(sim: &Simulation) -> (String, String) {
     let r = sim.particles.mean_radius();
     let n = sim.particles.len().max(1) as f64;
     let m = sim.particles.mass.iter().sum::<f64>() / n;
     let m_eff = 0.5 * m;
-    let c = &cfg.contact;
-    let modulus = c.modulus_pa.unwrap_or(cfg.bond.micro_modulus_pa);
+    let c = sim.params().contact.clone().unwrap_or_default();
     let zeta = c.damping_ratio;
-    match sim.params().contact.as_ref().map(|c| &c.law) {
-        Some(ContactLaw::Hertz { .. }) => {
+    let friction = c.static_friction;
+    match c.law {
+        ContactLaw::Hertz {
+            youngs_modulus: modulus,
+            poisson_ratio,
+        } => {
             // Two spheres of one material (docs/model.md): the reference stiffness for the
             // dashpot is the Hertz stiffness at an overlap of 2 % of R*.
             let k = modulus * r;
             let eta = 2.0 * zeta * (k * m_eff).sqrt();
             (
                 format!(
-                    "hertz/material {modulus:.6e} {eta:.6e} {} tangential mindlin NULL 0.0 {} \
-                     damping velocity",
-                    c.poisson_ratio, c.friction
+                    "hertz/material {modulus:.6e} {eta:.6e} {poisson_ratio} tangential mindlin \
+                     NULL 0.0 {friction} damping velocity",
                 ),
-                format!(
-                    "Hertz, E {modulus:.4e} Pa, ν {}; dashpot at the mean radius",
-                    c.poisson_ratio
-                ),
+                format!("Hertz, E {modulus:.4e} Pa, ν {poisson_ratio}; dashpot at the mean radius"),
             )
         }
-        _ => {
+        ContactLaw::Linear {
+            modulus,
+            tangential_ratio,
+        } => {
             let k = crate::dem::contacts::linear_pair_stiffness(modulus, r, r);
             let eta = 2.0 * zeta * (k * m_eff).sqrt();
-            let kt = c.tangential_ratio * k;
+            let kt = tangential_ratio * k;
             (
                 format!(
-                    "hooke {k:.6e} {eta:.6e} tangential linear_history {kt:.6e} 0.0 {} damping \
-                     velocity",
-                    c.friction
+                    "hooke {k:.6e} {eta:.6e} tangential linear_history {kt:.6e} 0.0 {friction} \
+                     damping velocity",
                 ),
                 format!("linear, k_n {k:.4e} N/m at the mean radius {r:.4e} m"),
             )
         }
     }
+}
+
+/// The commands every exported bonded run starts with: SI units, the BPM atom style and
+/// special-bond weights, the data file and bond coefficients, `pair_style granular` with
+/// `pair` for unbonded contacts, the engine's skin, and the groups of free spheres (type 1)
+/// and of the bottom and top clamp zones (types 2 and 3).
+fn bpm_setup(sim: &Simulation, style: BondStyle, pair: &str) -> String {
+    let longest = sim.bonds.rest_length.iter().cloned().fold(0.0, f64::max);
+    let r_max = sim.particles.radius.iter().cloned().fold(0.0, f64::max);
+    let skin = sim.params().skin_ratio * sim.particles.mean_radius();
+    format!(
+        "units           si\n\
+         dimension       3\n\
+         boundary        f f f\n\
+         atom_style      bpm/sphere\n\
+         special_bonds   lj 0.0 1.0 1.0 coul 1.0 1.0 1.0\n\
+         newton          on off\n\
+         comm_modify     vel yes cutoff {:.6e}\n\
+         read_data       {DATA_FILE}\n\
+         bond_style      {} smooth no\n\
+         include         {BOND_COEFF_FILE}\n\
+         pair_style      granular\n\
+         pair_coeff      * * {pair}\n\
+         neighbor        {skin:.6e} bin\n\
+         neigh_modify    every 1 delay 0 check yes\n\
+         \n\
+         group           free type 1\n\
+         group           bottom type 2\n\
+         group           top type 3\n",
+        // Ghost atoms must reach every bond partner, stretched to its break.
+        2.0 * (longest + 2.0 * r_max),
+        style.name(),
+    )
 }
 
 /// The input script of the tensile test: the clamps as moving groups with the engine's
@@ -556,10 +621,7 @@ fn tensile_script(
 ) -> String {
     let v = DVec3::from(t.velocity_m_per_s);
     let ramp = t.ramp_s;
-    let longest = sim.bonds.rest_length.iter().cloned().fold(0.0, f64::max);
-    let r_max = sim.particles.radius.iter().cloned().fold(0.0, f64::max);
-    let skin = sim.params().skin_ratio * sim.particles.mean_radius();
-    let (pair, contact_note) = contact_coefficients(sim, cfg);
+    let (pair, contact_note) = contact_coefficients(sim);
     let style = meta.bond_style;
     let mut s = String::new();
     let _ = writeln!(
@@ -601,24 +663,7 @@ fn tensile_script(
     );
     let _ = writeln!(
         s,
-        "\nunits           si\n\
-         dimension       3\n\
-         boundary        f f f\n\
-         atom_style      bpm/sphere\n\
-         special_bonds   lj 0.0 1.0 1.0 coul 1.0 1.0 1.0\n\
-         newton          on off\n\
-         comm_modify     vel yes cutoff {:.6e}\n\
-         read_data       {DATA_FILE}\n\
-         bond_style      {} smooth no\n\
-         include         {BOND_COEFF_FILE}\n\
-         pair_style      granular\n\
-         pair_coeff      * * {pair}\n\
-         neighbor        {skin:.6e} bin\n\
-         neigh_modify    every 1 delay 0 check yes\n\
-         \n\
-         group           free type 1\n\
-         group           bottom type 2\n\
-         group           top type 3\n\
+        "\n{}\
          group           lower molecule 1\n\
          group           upper molecule 2\n\
          \n\
@@ -626,9 +671,7 @@ fn tensile_script(
          reset_timestep  0\n\
          variable        t equal step*dt\n\
          variable        T equal {ramp:.17e}\n",
-        // Ghost atoms must reach every bond partner, stretched to its break.
-        2.0 * (longest + 2.0 * r_max),
-        style.name(),
+        bpm_setup(sim, style, &pair),
         meta.time_step_s,
     );
     // The clamp path: the ramp's velocity and its integral, per axis.
@@ -675,6 +718,67 @@ fn tensile_script(
         t.max_steps,
     );
     s
+}
+
+/// The input files of `demcal bench`'s workload for LAMMPS: the bar's spheres and bonds
+/// (types 2 and 3 the held and the pulled end, as the bench's groups 1 and 2), and a script
+/// that runs the same steps: the same time step, the pulled end at `pull_speed` m/s along z
+/// from the first step, a setup run of no steps, then `repeat` runs of `steps` steps, each
+/// of which LAMMPS times on its own (its "MPI task timing breakdown", whose Bond row is the
+/// bond pass). The bonds are one type a bond with the engine's constants, or with
+/// `one_type` all of one type whose coefficients are the first bond's: other physics (one
+/// stiffness for all), but LAMMPS's fastest setting, which reads no coefficients per bond.
+pub fn bench_files(
+    sim: &Simulation,
+    style: BondStyle,
+    constants: &BondConstants,
+    pull_speed: f64,
+    steps: u64,
+    repeat: usize,
+    one_type: bool,
+) -> Vec<(&'static str, String)> {
+    let layer = vec![0u8; sim.particles.len()];
+    let data = bonded_data(sim, &layer, style, Path::new("demcal bench"), one_type);
+    let coefficients = if one_type {
+        format!(
+            "# bond_style {}: one bond type, the first bond's coefficients\nbond_coeff 1 {}\n",
+            style.name(),
+            bond_coefficients(sim, 0, style, constants)
+        )
+    } else {
+        bond_coeff_commands(sim, style, constants)
+    };
+    let (pair, contact_note) = contact_coefficients(sim);
+    let mut s = format!(
+        "# demcal {}: the workload of `demcal bench` ({} spheres, {} bonds, {}), for timing\n\
+         # against the engine on the same bar. Run: lmp -in {INPUT_FILE} (one process, one\n\
+         # thread: OMP_NUM_THREADS=1). Contacts: {contact_note}.\n\n\
+         {}\
+         timestep        {:.17e}\n\
+         fix             integrate free nve/bpm/sphere\n\
+         fix             hold bottom move linear 0.0 0.0 0.0\n\
+         fix             pull top move linear 0.0 0.0 {pull_speed:.17e}\n\
+         compute         nbond all nbond/atom\n\
+         compute         bondsum all reduce sum c_nbond\n\
+         variable        bonds equal c_bondsum/2\n\
+         thermo_style    custom step time v_bonds\n\
+         thermo          {steps}\n\
+         run             0\n",
+        env!("CARGO_PKG_VERSION"),
+        sim.particles.len(),
+        sim.bonds.len(),
+        style.name(),
+        bpm_setup(sim, style, &pair),
+        sim.dt(),
+    );
+    for _ in 0..repeat.max(1) {
+        let _ = writeln!(s, "run             {steps}");
+    }
+    vec![
+        (DATA_FILE, data),
+        (BOND_COEFF_FILE, coefficients),
+        (INPUT_FILE, s),
+    ]
 }
 
 /// The results file of an exported oblique impact.

@@ -316,6 +316,40 @@ fn plastic_bonds_and_the_volumetric_term_give_bit_identical_states_for_any_threa
     eprintln!("plastic determinism: {yielded} bonds yielded, {broken} broke in 500 steps");
 }
 
+/// The same with central bonds (κ = 0, their own kernel and scatter), whose sums must not
+/// depend on the thread count either, recorded or not; fracture hands their pairs to
+/// contacts, whose friction spins the spheres.
+#[test]
+fn central_bonds_give_bit_identical_states_for_any_thread_count() {
+    let bond = BondParams {
+        shear_ratio: 0.0,
+        max_strain: 0.002,
+        ..BondParams::default()
+    };
+    let one = bar_with(bond.clone(), 1, false, true, false, 500);
+    let two = bar_with(bond.clone(), 2, false, true, false, 500);
+    let recorded = bar_with(bond, 2, false, true, true, 500);
+    let broken = one.bonds.len() - one.bonds.intact_count();
+    assert!(broken > 10, "the test must break bonds, broke {broken}");
+    let spinning = one
+        .particles
+        .angular_velocity
+        .iter()
+        .filter(|w| w.length() > 0.0)
+        .count();
+    assert!(spinning > 0, "contacts must spin some spheres");
+    for other in [&two, &recorded] {
+        assert_eq!(one.bonds.broken_step, other.bonds.broken_step);
+        for (a, b) in one.particles.position.iter().zip(&other.particles.position) {
+            assert_eq!(
+                a.to_array().map(f64::to_bits),
+                b.to_array().map(f64::to_bits)
+            );
+        }
+    }
+    eprintln!("central determinism: {broken} bonds broke, {spinning} spheres spin");
+}
+
 /// Without recording, the bar holds no per-bond force slots; one step recorded on request
 /// then gives every bond the force an always-recording run computes, bit for bit.
 #[test]

@@ -68,6 +68,9 @@ pub(crate) struct BondLaw {
     pub envelope_friction: f64,
     /// Whether bonds are checked against a strength envelope ([`BondStrength`]).
     pub check_strength: bool,
+    /// Central forces only: elastic bonds without a shear spring (κ = 0), whose kernel
+    /// neither reads the spins nor keeps shear displacements, which would carry no force.
+    pub central: bool,
     /// Elastic–plastic normal spring, if any.
     pub plasticity: Option<BondPlasticity>,
     /// Softening of elastic–plastic bonds: the accumulated plastic strain it starts at and
@@ -109,6 +112,7 @@ impl BondLaw {
             cohesion_pi: p.strength.map_or(f64::INFINITY, |s| s.cohesion * PI),
             envelope_friction: p.strength.map_or(0.0, |s| s.friction),
             check_strength: p.strength.is_some(),
+            central: p.shear_ratio == 0.0 && plasticity.is_none(),
             plasticity,
             volumetric_modulus: p.volumetric_modulus,
             dt,

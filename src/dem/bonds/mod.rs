@@ -882,9 +882,10 @@ impl Block {
         })
     }
 
-    /// Gather the pair data of `pairs` (at most BLOCK bonds) into the lanes.
+    /// Gather the pair data of `pairs` (at most BLOCK bonds) into the lanes; `CENTRAL`:
+    /// without the spins, which a bond without shear spring does not read.
     #[inline(always)]
-    fn gather(&mut self, pairs: &[[u32; 2]], particles: &ParticleView) {
+    fn gather<const CENTRAL: bool>(&mut self, pairs: &[[u32; 2]], particles: &ParticleView) {
         let ParticleView {
             pos,
             vel,
@@ -900,17 +901,19 @@ impl Block {
             let (ri, rj) = (rad[i], rad[j]);
             let (pi, pj) = (pos[i], pos[j]);
             let (vi, vj) = (vel[i], vel[j]);
-            let (wi, wj) = (omega[i], omega[j]);
             self.dx[t] = pi.x - pj.x;
             self.dy[t] = pi.y - pj.y;
             self.dz[t] = pi.z - pj.z;
             self.vx[t] = vi.x - vj.x;
             self.vy[t] = vi.y - vj.y;
             self.vz[t] = vi.z - vj.z;
-            self.sx[t] = ri * wi.x + rj * wj.x;
-            self.sy[t] = ri * wi.y + rj * wj.y;
-            self.sz[t] = ri * wi.z + rj * wj.z;
             self.rm[t] = 0.5 * (ri + rj);
+            if !CENTRAL {
+                let (wi, wj) = (omega[i], omega[j]);
+                self.sx[t] = ri * wi.x + rj * wj.x;
+                self.sy[t] = ri * wi.y + rj * wj.y;
+                self.sz[t] = ri * wi.z + rj * wj.z;
+            }
         }
         if !volumetric.is_empty() {
             let volumetric = &volumetric[..n];
@@ -927,9 +930,16 @@ impl Block {
     /// the limit gets `broken = step`. Returns the number of bonds that broke.
     /// `ENERGY`: also fill `energy`; `STRENGTH`: also break on the strength envelope;
     /// `PLASTIC`: the normal spring is elastic–plastic (its plastic state is read here, and
-    /// the return mapping of the lanes that yield runs after the vector loop).
+    /// the return mapping of the lanes that yield runs after the vector loop). `CENTRAL`:
+    /// no shear spring (κ = 0, [`BondLaw::central`]): the shear terms, zero, are not
+    /// computed, and the shear displacements are neither read nor written.
     #[inline(always)]
-    fn evaluate_lanes<const ENERGY: bool, const STRENGTH: bool, const PLASTIC: bool>(
+    fn evaluate_lanes<
+        const ENERGY: bool,
+        const STRENGTH: bool,
+        const PLASTIC: bool,
+        const CENTRAL: bool,
+    >(
         &mut self,
         law: &BondLaw,
         step: u32,
@@ -973,6 +983,60 @@ impl Block {
             }
         }
         let mut newly_broken = 0u32;
+        if CENTRAL {
+            debug_assert!(!PLASTIC && law.shear_ratio == 0.0);
+            for t in 0..n {
+                let d =
+                    (self.dx[t] * self.dx[t] + self.dy[t] * self.dy[t] + self.dz[t] * self.dz[t])
+                        .sqrt();
+                let inv_d = 1.0 / d;
+                let (nx, ny, nz) = (self.dx[t] * inv_d, self.dy[t] * inv_d, self.dz[t] * inv_d);
+                let l0 = l0s[t];
+                let stretch = d - l0;
+                // Without spins the normal part of the contact points' relative velocity is
+                // the centres' (the spin term r ω × n is normal to n).
+                let vn = self.vx[t] * nx + self.vy[t] * ny + self.vz[t] * nz;
+                let rm = self.rm[t];
+                let k_t = law.micro_modulus_pi * rm * rm / l0;
+                let gamma = gammas[t];
+                let compressed = stretch < 0.0;
+                let k_n = if compressed {
+                    k_t * law.compression_ratio
+                } else {
+                    k_t
+                };
+                let gamma_n = if compressed {
+                    gamma * law.compression_damping_factor
+                } else {
+                    gamma
+                };
+                let f_n = -(k_n * stretch + gamma_n * vn) - l0 * self.cv[t];
+                let mut fails = stretch > law.max_strain * l0;
+                if STRENGTH {
+                    fails |= stretch > law.tensile_strain * l0;
+                }
+                let intact = broken[t] == INTACT;
+                let breaks = intact & fails;
+                let acts = intact & !fails;
+                let z = |x: f64| if acts { x } else { 0.0 };
+                self.fx[t] = z(f_n * nx);
+                self.fy[t] = z(f_n * ny);
+                self.fz[t] = z(f_n * nz);
+                if ENERGY {
+                    self.energy[t] = z(0.5 * k_n * stretch * stretch);
+                }
+                self.breaks[t] = breaks;
+                newly_broken += breaks as u32;
+            }
+            if newly_broken > 0 {
+                for (state, &b) in broken.iter_mut().zip(&self.breaks[..n]) {
+                    if b {
+                        *state = step;
+                    }
+                }
+            }
+            return newly_broken;
+        }
         for t in 0..n {
             let d = (self.dx[t] * self.dx[t] + self.dy[t] * self.dy[t] + self.dz[t] * self.dz[t])
                 .sqrt();
@@ -1266,16 +1330,27 @@ fn block_kernel(
     bonds: &mut BondSlice,
     energy: bool,
 ) -> u32 {
-    block.gather(bonds.pairs, particles);
+    if law.central {
+        block.gather::<true>(bonds.pairs, particles);
+        return match (energy, law.check_strength) {
+            (false, false) => block.evaluate_lanes::<false, false, false, true>(law, step, bonds),
+            (false, true) => block.evaluate_lanes::<false, true, false, true>(law, step, bonds),
+            (true, false) => block.evaluate_lanes::<true, false, false, true>(law, step, bonds),
+            (true, true) => block.evaluate_lanes::<true, true, false, true>(law, step, bonds),
+        };
+    }
+    block.gather::<false>(bonds.pairs, particles);
     match (energy, law.check_strength, law.plasticity.is_some()) {
-        (false, false, false) => block.evaluate_lanes::<false, false, false>(law, step, bonds),
-        (false, true, false) => block.evaluate_lanes::<false, true, false>(law, step, bonds),
-        (true, false, false) => block.evaluate_lanes::<true, false, false>(law, step, bonds),
-        (true, true, false) => block.evaluate_lanes::<true, true, false>(law, step, bonds),
-        (false, false, true) => block.evaluate_lanes::<false, false, true>(law, step, bonds),
-        (false, true, true) => block.evaluate_lanes::<false, true, true>(law, step, bonds),
-        (true, false, true) => block.evaluate_lanes::<true, false, true>(law, step, bonds),
-        (true, true, true) => block.evaluate_lanes::<true, true, true>(law, step, bonds),
+        (false, false, false) => {
+            block.evaluate_lanes::<false, false, false, false>(law, step, bonds)
+        }
+        (false, true, false) => block.evaluate_lanes::<false, true, false, false>(law, step, bonds),
+        (true, false, false) => block.evaluate_lanes::<true, false, false, false>(law, step, bonds),
+        (true, true, false) => block.evaluate_lanes::<true, true, false, false>(law, step, bonds),
+        (false, false, true) => block.evaluate_lanes::<false, false, true, false>(law, step, bonds),
+        (false, true, true) => block.evaluate_lanes::<false, true, true, false>(law, step, bonds),
+        (true, false, true) => block.evaluate_lanes::<true, false, true, false>(law, step, bonds),
+        (true, true, true) => block.evaluate_lanes::<true, true, true, false>(law, step, bonds),
     }
 }
 
@@ -1397,6 +1472,26 @@ fn bond_chunk(
         if owns_sums && all_intact && !record {
             // The common case, without the per-lane state and record tests: the same sums
             // in the same order as the general loop below.
+            if law.central {
+                // Central bonds have no moments: the sums' stay zero.
+                for t in 0..n {
+                    let force = DVec3::new(fx[t], fy[t], fz[t]);
+                    if sums.add_force(pairs[t], force) {
+                        let slot = PairForce {
+                            force,
+                            moment_axis: DVec3::ZERO,
+                        };
+                        target.exports.put(export_slot(start + t), &slot);
+                    }
+                }
+                if ctx.energy {
+                    for e in &block.energy[..n] {
+                        result.potential_energy += e;
+                    }
+                }
+                start = end;
+                continue;
+            }
             for t in 0..n {
                 let slot = PairForce {
                     force: DVec3::new(fx[t], fy[t], fz[t]),
@@ -1490,6 +1585,27 @@ impl ChunkSums<'_> {
             Some(s) => {
                 s.force -= slot.force;
                 s.moment_axis += slot.moment_axis;
+                false
+            }
+            None => true,
+        }
+    }
+
+    /// [`ChunkSums::add`] of a force without moment (a central bond's).
+    #[inline(always)]
+    fn add_force(&mut self, pair: [u32; 2], force: DVec3) -> bool {
+        let [a, b] = pair.map(|v| (v as usize).wrapping_sub(self.first_particle));
+        if a != self.current {
+            if let Some(s) = self.sums.get_mut(self.current) {
+                *s = self.acc;
+            }
+            self.current = a;
+            self.acc = self.sums[a];
+        }
+        self.acc.force += force;
+        match self.sums.get_mut(b) {
+            Some(s) => {
+                s.force -= force;
                 false
             }
             None => true,

@@ -238,3 +238,94 @@ fn simd_paths_agree_bit_for_bit() {
         }
     }
 }
+
+/// Bonds without shear spring (κ = 0) take a kernel without the shear terms, which are zero
+/// there. It gives the general kernel's forces, energies and breaks at κ = 0: exactly where
+/// the spheres do not spin, and to round-off where they do (the general kernel's spin term
+/// `r ω × n` is normal to the bond only to round-off). It does so bit for bit on every SIMD
+/// width, and leaves the shear displacements as they were.
+#[test]
+fn central_bonds_give_the_general_kernels_forces_at_zero_shear_ratio() {
+    let plasticity = BondPlasticity::never_yields();
+    let mut fixture = block_fixture(&plasticity);
+    let count = fixture.count;
+    let params = BondParams {
+        shear_ratio: 0.0,
+        compression_ratio: 2.0,
+        strength: Some(BondStrength {
+            tensile: 1.5e9,
+            cohesion: 3e7,
+            friction: 0.6,
+        }),
+        max_strain: 0.01,
+        ..BondParams::default()
+    };
+    let central = BondLaw::new(&params, 1e-8);
+    assert!(central.central, "κ = 0 without plasticity is central");
+    let general = BondLaw {
+        central: false,
+        ..central
+    };
+    type Outcome = (Vec<f64>, Vec<u32>, u32, [Vec<f64>; 3]);
+    let run = |law: &BondLaw, f: &BlockFixture, energy: bool| -> Outcome {
+        let view = ParticleView {
+            pos: &f.pos,
+            vel: &f.vel,
+            omega: &f.omega,
+            rad: &f.rad,
+            volumetric: &f.volumetric,
+        };
+        let mut block = Block::new();
+        let mut shear = f.shear0.clone();
+        let mut broken = f.broken0.clone();
+        let [ux, uy, uz] = &mut shear;
+        let mut bonds = BondSlice {
+            pairs: &f.pairs,
+            rest_length: &f.rest_length,
+            damping: &f.damping,
+            shear: [&mut ux[..], &mut uy[..], &mut uz[..]],
+            broken: &mut broken,
+            plastic: Default::default(),
+            yielded: &mut [],
+        };
+        let k = run_block(&mut block, &view, law, 9, &mut bonds, energy);
+        let values = [&block.fx, &block.fy, &block.fz, &block.energy]
+            .iter()
+            .flat_map(|a| a[..count].iter().copied())
+            .collect();
+        (values, broken, k, shear)
+    };
+    for energy in [true, false] {
+        // Spins do not enter a central bond.
+        let spinning = run(&central, &fixture, energy);
+        let breaks = spinning.2;
+        assert!(
+            breaks > 0 && (breaks as usize) < count - count / 7 - 1,
+            "the block should mix breaking and surviving bonds ({breaks} broke)"
+        );
+        assert_eq!(spinning.3, fixture.shear0, "shear displacements untouched");
+        let reference = run(&general, &fixture, energy);
+        assert_eq!((&spinning.1, spinning.2), (&reference.1, reference.2));
+        let scale = reference.0.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        for (a, b) in spinning.0.iter().zip(&reference.0) {
+            assert!((a - b).abs() <= 1e-12 * scale, "{a} against {b}");
+        }
+        let saved = std::mem::replace(&mut fixture.omega, vec![DVec3::ZERO; 2 * BLOCK]);
+        let still = run(&central, &fixture, energy);
+        let reference = run(&general, &fixture, energy);
+        fixture.omega = saved;
+        assert_eq!(
+            (&still.0, &still.1, still.2),
+            (&reference.0, &reference.1, reference.2)
+        );
+        assert_eq!(still.0, spinning.0, "the spins change nothing");
+        for simd in [Simd::Baseline, Simd::Avx2, Simd::Avx512] {
+            if simd <= Simd::available() {
+                let other = run(&BondLaw { simd, ..central }, &fixture, energy);
+                let bits = |o: &Outcome| o.0.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&other), bits(&spinning), "{simd:?}");
+                assert_eq!((&other.1, other.2), (&spinning.1, spinning.2), "{simd:?}");
+            }
+        }
+    }
+}
