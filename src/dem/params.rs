@@ -474,6 +474,10 @@ pub struct SimParams {
     pub skin_ratio: f64,
     /// Axis-aligned box, m, that particles must stay in; leaving it is a divergence.
     pub domain: Option<(DVec3, DVec3)>,
+    /// A sphere without intact bonds (debris) that leaves `domain` is taken out of the run
+    /// instead: held where it is, no longer moved, counted in [`Simulation::lost`](crate::dem::Simulation::lost).
+    /// For tests whose fragments may fly off by themselves (a brittle specimen bursting).
+    pub lose_escaped_debris: bool,
     /// Largest allowed particle speed, m/s; exceeding it is a divergence (runaway energy).
     pub max_speed: f64,
     /// Reference overlap, as a fraction of R*, at which a Hertz contact's stiffness enters
@@ -493,6 +497,7 @@ impl Default for SimParams {
             time_step: None,
             skin_ratio: 0.25,
             domain: None,
+            lose_escaped_debris: false,
             max_speed: f64::INFINITY,
             hertz_reference_overlap: 0.02,
         }

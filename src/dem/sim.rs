@@ -105,9 +105,12 @@ pub struct Simulation {
     step: u64,
     time: f64,
     pool: Option<Arc<rayon::ThreadPool>>,
-    /// 1/m and 1/I, fixed at construction (masses do not change during a run).
+    /// 1/m and 1/I, fixed at construction (masses do not change during a run); zero for a
+    /// sphere taken out of the run.
     inv_mass: Vec<f64>,
     inv_inertia: Vec<f64>,
+    /// Spheres taken out of the run (debris that left the domain), in the order they left.
+    lost: Vec<usize>,
 }
 
 /// The walls and every particle's contact with them.
@@ -255,6 +258,7 @@ impl Simulation {
             pool: None,
             inv_mass: particles.mass.iter().map(|m| 1.0 / m).collect(),
             inv_inertia: particles.inertia.iter().map(|i| 1.0 / i).collect(),
+            lost: Vec::new(),
             particles,
             bonds,
             params,
@@ -262,6 +266,26 @@ impl Simulation {
         sim.rebuild_contacts();
         sim.recompute_time_step();
         sim
+    }
+
+    /// Whether sphere `p` has no intact bond.
+    fn is_debris(&self, p: usize) -> bool {
+        !self.bonds.of_particle(p).any(|b| self.bonds.is_intact(b))
+    }
+
+    /// Take sphere `p` out of the run: it stays where it is, at rest, and no force moves it.
+    fn lose(&mut self, p: usize) {
+        self.inv_mass[p] = 0.0;
+        self.inv_inertia[p] = 0.0;
+        self.particles.velocity[p] = DVec3::ZERO;
+        self.particles.angular_velocity[p] = DVec3::ZERO;
+        self.lost.push(p);
+    }
+
+    /// Spheres taken out of the run so far, in the order they left (debris that left the
+    /// domain where [`SimParams::lose_escaped_debris`] allows it).
+    pub fn lost(&self) -> &[usize] {
+        &self.lost
     }
 
     /// Run all passes on this pool instead of rayon's global one.
@@ -559,6 +583,10 @@ impl Simulation {
         self.step += 1;
         self.time += dt;
         if let Some((p, kind)) = pp.bad {
+            if kind == Fault::Escaped && self.params.lose_escaped_debris && self.is_debris(p) {
+                self.lose(p);
+                return Ok(info);
+            }
             let reason = match kind {
                 Fault::NonFinite => Divergence::NonFinite { particle: p },
                 Fault::Escaped => Divergence::Escaped {
@@ -792,8 +820,10 @@ impl Simulation {
                     out.max_disp2 = out.max_disp2.max((x[k] - reference[k]).length_squared());
                     // Any NaN or infinity in a component makes the sum non-finite.
                     let sum = (x[k] + v[k] + w[k]).element_sum();
-                    let outside =
-                        domain.is_some_and(|(lo, hi)| x[k].cmplt(lo).any() | x[k].cmpgt(hi).any());
+                    // A sphere taken out of the run (1/m = 0) stays outside.
+                    let outside = inv_mass[k] > 0.0
+                        && domain
+                            .is_some_and(|(lo, hi)| x[k].cmplt(lo).any() | x[k].cmpgt(hi).any());
                     suspect |= !sum.is_finite() | outside | (v[k].length_squared() > max_speed2);
                 }
                 if suspect {
@@ -802,8 +832,10 @@ impl Simulation {
                         let kind = if !(x[k].is_finite() && speed2.is_finite() && w[k].is_finite())
                         {
                             Fault::NonFinite
-                        } else if domain
-                            .is_some_and(|(lo, hi)| x[k].cmplt(lo).any() || x[k].cmpgt(hi).any())
+                        } else if inv_mass[k] > 0.0
+                            && domain.is_some_and(|(lo, hi)| {
+                                x[k].cmplt(lo).any() || x[k].cmpgt(hi).any()
+                            })
                         {
                             Fault::Escaped
                         } else if speed2 > max_speed2 {

@@ -277,6 +277,13 @@ pub trait VirtualTest: Sync {
         escape_box(body)
     }
 
+    /// Whether spheres without intact bonds may leave the escape box without failing the
+    /// run (taken out of it and counted instead): true for the platen tests, where a brittle
+    /// specimen throws off fragments as it fails.
+    fn debris_may_leave(&self) -> bool {
+        false
+    }
+
     /// Run the test on one replica.
     fn run(&self, bench: Bench<'_>) -> Result<Outcome, String>;
 

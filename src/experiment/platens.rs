@@ -7,7 +7,7 @@
 use super::clamps::ramp;
 use super::vtk::Frames;
 use super::Surroundings;
-use crate::dem::{Diverged, Simulation, Wall};
+use crate::dem::{Diverged, Divergence, Simulation, Wall};
 use crate::specimen::module::Module;
 use crate::util::check::{within, FieldError};
 use glam::DVec3;
@@ -40,15 +40,39 @@ pub struct Reading {
     pub strain: f64,
 }
 
+/// How a platen test's run ended.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DriveEnd {
+    /// Steps run.
+    pub steps: u64,
+    /// Whether it ended past the peak.
+    pub past_peak: bool,
+    /// The sphere whose leaving the escape box ended it after the peak, if one did.
+    pub ejected: Option<usize>,
+}
+
+/// Below this share of its peak the load has passed it for good: a bonded sphere thrown out
+/// of the escape box then belongs to a fragment of the failure (a brittle specimen bursts as
+/// its stored energy is released), and it ends the test as the stop rule does instead of
+/// failing it. (Spheres without bonds that leave the box are taken out of the run by the
+/// engine at any time: [`VirtualTest::debris_may_leave`](super::VirtualTest::debris_may_leave).)
+pub const PAST_PEAK: f64 = 0.9;
+
 /// Drive the top platen (wall 1) and every `sample_every` steps call `sample` with the bonds
-/// broken so far. Returns the steps run and whether the run ended past the peak.
+/// broken so far. A bonded sphere that leaves the escape box before the load has fallen
+/// below [`PAST_PEAK`] of its peak fails the run, as every divergence does.
 pub fn drive(
     sim: &mut Simulation,
     pace: &Pace,
     mut sample: impl FnMut(&mut Simulation, usize) -> Reading,
-) -> Result<(u64, bool), Diverged> {
+) -> Result<DriveEnd, Diverged> {
     sim.set_record_forces(false);
-    let (mut peak, mut broken_total, mut step) = (0.0f64, 0usize, 0u64);
+    let (mut peak, mut last, mut broken_total, mut step) = (0.0f64, 0.0f64, 0usize, 0u64);
+    let end = |steps, past_peak, ejected| DriveEnd {
+        steps,
+        past_peak,
+        ejected,
+    };
     while step < pace.max_steps {
         let v = pace.speed * ramp(sim.time(), pace.ramp_time);
         sim.set_wall_velocity(1, DVec3::new(0.0, 0.0, -v));
@@ -57,7 +81,17 @@ pub fn drive(
         {
             sim.record_next_step();
         }
-        broken_total += sim.step()?.bonds_broken;
+        let report = match sim.step() {
+            Ok(report) => report,
+            Err(Diverged {
+                reason: Divergence::Escaped { particle, .. },
+                ..
+            }) if peak > 0.0 && last < PAST_PEAK * peak && broken_total > 0 => {
+                return Ok(end(step + 1, true, Some(particle)));
+            }
+            Err(e) => return Err(e),
+        };
+        broken_total += report.bonds_broken;
         step += 1;
         super::vtk::write_if_due(pace.frames.as_ref(), sim, step);
         if step % pace.sample_every != 0 {
@@ -65,14 +99,15 @@ pub fn drive(
         }
         let reading = sample(sim, broken_total);
         peak = peak.max(reading.load);
+        last = reading.load;
         if peak > 0.0 && reading.load < pace.stop_fraction * peak && broken_total > 0 {
-            return Ok((step, true));
+            return Ok(end(step, true, None));
         }
         if reading.strain > pace.max_strain {
             break;
         }
     }
-    Ok((step, false))
+    Ok(end(step, false, None))
 }
 
 /// The approach of the top platen since the start, m (`start`: its height then).
@@ -157,4 +192,70 @@ pub fn check_bonded(test: &str, bodies: &[Module]) -> Result<(), FieldError> {
         ));
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dem::{BondParams, Bonds, Particles, SimParams};
+
+    /// Two bonded spheres flying apart at 2 m/s: the bond breaks in the first steps, and the
+    /// second sphere leaves the escape box through its face at x = 5 mm. Each sample reads
+    /// a load that peaks when that sphere passes `peak_at_m` and falls to half away from it
+    /// (never below the stop rule's fraction, so only the escape ends the run).
+    fn flying_apart(peak_at_m: f64) -> Result<DriveEnd, Diverged> {
+        let r = 1e-3;
+        let positions = [DVec3::ZERO, DVec3::new(2.0 * r, 0.0, 0.0)];
+        let particles = Particles::from_spheres(&positions, &[r, r], 7850.0);
+        let bond = BondParams {
+            max_strain: 1e-4,
+            ..BondParams::default()
+        };
+        let bonds = Bonds::within_search_radius(&particles, &bond, 1.05);
+        assert_eq!(bonds.len(), 1);
+        let params = SimParams {
+            bond,
+            contact: None,
+            domain: Some((DVec3::splat(-0.01), DVec3::new(5e-3, 0.01, 0.01))),
+            ..SimParams::default()
+        };
+        let walls = vec![
+            Wall::fixed(DVec3::new(0.0, 0.0, -0.005), DVec3::Z),
+            Wall::fixed(DVec3::new(0.0, 0.0, 0.005), -DVec3::Z),
+        ];
+        let mut sim = Simulation::new(particles, bonds, walls, params);
+        sim.particles.velocity[0] = DVec3::new(-1.0, 0.0, 0.0);
+        sim.particles.velocity[1] = DVec3::new(1.0, 0.0, 0.0);
+        let pace = Pace {
+            speed: 0.0,
+            ramp_time: 0.0,
+            sample_every: 10,
+            max_steps: 10_000_000,
+            stop_fraction: 0.3,
+            max_strain: 1.0,
+            frames: None,
+        };
+        drive(&mut sim, &pace, |sim, _| {
+            let x = sim.particles.position[1].x;
+            Reading {
+                load: 0.5 + 0.5 * (-((x - peak_at_m) / 5e-4).powi(2)).exp(),
+                strain: 0.0,
+            }
+        })
+    }
+
+    /// A sphere that leaves the escape box after the load has passed its peak ends the test
+    /// there, past the peak and naming the sphere; before the peak it fails the run.
+    #[test]
+    fn a_fragment_thrown_out_after_the_peak_ends_the_test_and_before_it_fails_the_run() {
+        let end = flying_apart(3e-3).expect("past the peak the escape ends the test");
+        assert!(end.past_peak);
+        assert_eq!(end.ejected, Some(1));
+        assert!(end.steps > 10, "the run went past some samples: {end:?}");
+        let early = flying_apart(8e-3).expect_err("before the peak the escape fails the run");
+        assert!(
+            matches!(early.reason, Divergence::Escaped { particle: 1, .. }),
+            "{early}"
+        );
+    }
 }

@@ -187,6 +187,7 @@ fn engine_parts(
         mass_scale: cfg.engine.mass_scale,
         safety_factor: cfg.engine.safety_factor,
         domain: test.escape_box(body),
+        lose_escaped_debris: test.debris_may_leave(),
         ..SimParams::default()
     };
     (particles, bonds, surroundings.walls, params)

@@ -178,6 +178,61 @@ fn a_sphere_leaving_the_domain_stops_the_run_in_the_step_it_crosses_naming_it() 
     assert!((4_999..=5_001).contains(&stop.step), "step {}", stop.step);
 }
 
+/// Where the test lets debris leave, a sphere without bonds that crosses the box is taken
+/// out of the run (held there, counted) and the run goes on; a bonded sphere that crosses
+/// it still stops the run.
+#[test]
+fn debris_leaving_the_domain_is_taken_out_of_the_run_where_allowed_and_a_bonded_sphere_is_not() {
+    let edge = 1e-2;
+    let params = SimParams {
+        domain: Some((DVec3::splat(-edge), DVec3::splat(edge))),
+        lose_escaped_debris: true,
+        ..SimParams::default()
+    };
+    let mut sim = two_loose_spheres(1.0, params.clone());
+    for _ in 0..10_000 {
+        sim.step()
+            .expect("debris leaving the box does not stop the run");
+    }
+    assert_eq!(sim.lost(), &[1]);
+    let x = sim.particles.position[1].x;
+    assert!(x > edge && x < edge + 2e-6, "held where it left: {x}");
+    assert_eq!(sim.particles.velocity[1], DVec3::ZERO);
+
+    // Two bonded spheres flying off together: not debris.
+    let r = 1e-3;
+    let pos = [DVec3::new(7.0 * r, 0.0, 0.0), DVec3::new(9.0 * r, 0.0, 0.0)];
+    let particles = Particles::from_spheres(&pos, &[r, r], STEEL);
+    let bond = BondParams {
+        max_strain: f64::INFINITY,
+        ..BondParams::default()
+    };
+    let bonds = Bonds::within_search_radius(&particles, &bond, 1.05);
+    assert_eq!(bonds.len(), 1);
+    let mut sim = Simulation::new(
+        particles,
+        bonds,
+        vec![],
+        SimParams {
+            bond,
+            contact: None,
+            ..params
+        },
+    );
+    for v in sim.particles.velocity.iter_mut() {
+        *v = DVec3::new(1.0, 0.0, 0.0);
+    }
+    let stop = (0..100_000)
+        .find_map(|_| sim.step().err())
+        .expect("the bonded pair leaves the box");
+    assert!(
+        matches!(stop.reason, Divergence::Escaped { particle: 1, .. }),
+        "{}",
+        stop.reason
+    );
+    assert!(sim.lost().is_empty());
+}
+
 #[test]
 fn a_sphere_faster_than_the_limit_stops_the_run_and_a_non_finite_one_is_named() {
     let mut sim = two_loose_spheres(

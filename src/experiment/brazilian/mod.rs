@@ -104,6 +104,12 @@ pub struct BrazilianResult {
     pub steps: u64,
     /// Whether the run ended past the peak.
     pub failed: bool,
+    /// The sphere thrown out of the escape box after the peak that ended the run, if one
+    /// did ([`PAST_PEAK`](crate::experiment::platens::PAST_PEAK)).
+    pub ejected: Option<usize>,
+    /// Spheres without bonds (debris) that left the escape box and were taken out of the
+    /// run ([`Simulation::lost`]).
+    pub debris_lost: usize,
 }
 
 /// Run a Brazilian test on `sim` (particles, bonds, laws and the two platens set up).
@@ -118,7 +124,7 @@ pub fn run_brazilian(
     let reference: Vec<DVec3> = sim.particles.position.clone();
     let splitting = |p: f64| 2.0 * p / (std::f64::consts::PI * spec.diameter * spec.thickness);
     let mut curve = Vec::new();
-    let (steps, failed) = drive(sim, &spec.pace, |sim, broken| {
+    let end = drive(sim, &spec.pace, |sim, broken| {
         let load = -load_plane.read(sim).z;
         // Tension across y = 0 pulls the part below (y < 0) towards +y.
         let window = 0.5 * radius;
@@ -143,8 +149,10 @@ pub fn run_brazilian(
     Ok(BrazilianResult {
         curve,
         properties,
-        steps,
-        failed,
+        steps: end.steps,
+        failed: end.past_peak,
+        ejected: end.ejected,
+        debris_lost: sim.lost().len(),
     })
 }
 

@@ -108,6 +108,12 @@ pub struct CompressionResult {
     pub steps: u64,
     /// Whether the run ended past the peak (the stress fell below the stop fraction).
     pub failed: bool,
+    /// The sphere thrown out of the escape box after the peak that ended the run, if one
+    /// did ([`PAST_PEAK`](crate::experiment::platens::PAST_PEAK)).
+    pub ejected: Option<usize>,
+    /// Spheres without bonds (debris) that left the escape box and were taken out of the
+    /// run ([`Simulation::lost`]).
+    pub debris_lost: usize,
 }
 
 /// Run a compression test on `sim` (particles, bonds, laws and the two platens set up).
@@ -132,7 +138,7 @@ pub fn run_compression(
     let planes = [-quarter, 0.0, quarter].map(ForcePlane::z);
     let top_start = sim.walls()[1].point.z;
     let mut curve = Vec::new();
-    let (steps, failed) = drive(sim, &spec.pace, |sim, broken| {
+    let end = drive(sim, &spec.pace, |sim, broken| {
         let stresses = [0, 1, 2].map(|k| -planes[k].read(sim).z / spec.area);
         let approach = approach(sim, top_start);
         let axial = if span > 0.0 {
@@ -164,8 +170,10 @@ pub fn run_compression(
     Ok(CompressionResult {
         curve,
         properties,
-        steps,
-        failed,
+        steps: end.steps,
+        failed: end.past_peak,
+        ejected: end.ejected,
+        debris_lost: sim.lost().len(),
     })
 }
 

@@ -47,6 +47,11 @@ pub struct CompressionMeasured {
     pub properties: CompressionProperties,
     /// Whether it ended past the peak.
     pub failed: bool,
+    /// The sphere whose leaving the escape box after the peak ended the run, if one did.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ejected: Option<usize>,
+    /// Spheres without bonds (debris) that left the escape box and were taken out of the run.
+    pub debris_lost: usize,
 }
 
 impl CompressionMeasured {
@@ -119,6 +124,10 @@ impl VirtualTest for CompressionConfig {
         platens::surroundings(body, self.platen_friction)
     }
 
+    fn debris_may_leave(&self) -> bool {
+        true
+    }
+
     fn run(&self, bench: Bench<'_>) -> Result<Outcome, String> {
         let Bench {
             mut sim,
@@ -187,6 +196,8 @@ impl VirtualTest for CompressionConfig {
         let measured = Measured::Compression(CompressionMeasured {
             properties: r.properties,
             failed: r.failed,
+            ejected: r.ejected,
+            debris_lost: r.debris_lost,
         });
         Ok(Outcome {
             measured,
