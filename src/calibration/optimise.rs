@@ -254,10 +254,16 @@ pub struct LevenbergMarquardt {
     pub stagnation: f64,
     /// Iterations run before this solver started (its trials are numbered after them).
     pub first_iteration: u64,
+    /// Between fresh difference Jacobians, update the Jacobian by Broyden's rank-one formula
+    /// after each accepted step instead of taking `p` difference trials there.
+    pub broyden: bool,
     residuals: DVector<f64>,
     stop: Option<StopReason>,
     /// The cheapest difference point of the current Jacobian.
     cheapest: Option<DifferencePoint>,
+    /// Whether the current Jacobian is a difference Jacobian taken at the current point
+    /// (else a Broyden update of one).
+    fresh: bool,
 }
 
 impl LevenbergMarquardt {
@@ -268,14 +274,47 @@ impl LevenbergMarquardt {
             stop_at,
             stagnation,
             first_iteration: 0,
+            broyden: false,
             residuals: DVector::zeros(0),
             stop: None,
             cheapest: None,
+            fresh: true,
+        }
+    }
+
+    /// Stop with `reason` at the current point `u` (residuals `r`), whose Jacobian `j` the
+    /// report's intervals take: a Broyden update is replaced by a difference Jacobian taken
+    /// there, or by none where the budget cannot pay for it.
+    fn stop_at_point<E: Evaluate>(
+        &mut self,
+        ev: &E,
+        state: LmState,
+        j: DMatrix<f64>,
+        reason: StopReason,
+        iteration: u64,
+    ) -> Result<(LmState, Option<KV>), Error> {
+        self.stop = Some(reason);
+        if self.fresh {
+            return Ok((state.jacobian(j), None));
+        }
+        let u = state.get_param().expect("param").clone();
+        match jacobian_and_cheapest(ev, u.as_slice(), self.residuals.as_slice(), iteration) {
+            Ok((j, _)) => {
+                self.fresh = true;
+                Ok((state.jacobian(j), None))
+            }
+            Err(Halt::Budget) => {
+                self.stop = Some(StopReason::BudgetExhausted);
+                Ok((state, None))
+            }
+            Err(h) => Err(to_argmin(h)),
         }
     }
 
     /// Move to `to` (cheaper than `cost`, the current point's) and take the Jacobian there,
     /// which the next step and, at the end, the report's intervals need.
+    /// `update`: the Broyden update of the Jacobian for this move, which replaces the
+    /// difference Jacobian unless the optimiser stops here.
     fn accept<E: Evaluate>(
         &mut self,
         ev: &E,
@@ -283,6 +322,7 @@ impl LevenbergMarquardt {
         to: DifferencePoint,
         cost: f64,
         iteration: u64,
+        update: Option<DMatrix<f64>>,
     ) -> Result<(LmState, Option<KV>), Error> {
         let DifferencePoint {
             u,
@@ -303,9 +343,15 @@ impl LevenbergMarquardt {
         } else if gain < self.stagnation {
             self.stop = Some(StopReason::Stagnated { gain });
         }
+        if let (Some(j), None) = (update, &self.stop) {
+            self.cheapest = None;
+            self.fresh = false;
+            return Ok((state.jacobian(j), None));
+        }
         match jacobian_and_cheapest(ev, u.as_slice(), residuals.as_slice(), iteration) {
             Ok((j, cheapest)) => {
                 self.cheapest = cheapest;
+                self.fresh = true;
                 state = state.jacobian(j);
             }
             // The previous point's Jacobian is not this one's: leave none.
@@ -372,24 +418,23 @@ impl<E: Evaluate> Solver<TrialProblem<'_, E>, LmState> for LevenbergMarquardt {
         let ev = problem.problem.as_ref().expect("problem").ev;
         let iteration = self.first_iteration + state.get_iter() + 1;
         let u = state.get_param().expect("param").clone();
-        let j = state.take_jacobian().expect("jacobian");
+        let mut j = state.take_jacobian().expect("jacobian");
         let r = self.residuals.clone();
         let cost = state.get_cost();
         // A difference point of the last Jacobian that cost less than the point itself: on a
         // cost that the fracture makes rough, the linear model's step can miss what a
         // difference trial has already found.
-        let cheaper = self.cheapest.take().filter(|d| d.cost < cost);
-        let jtj = j.transpose() * &j;
-        let g = j.transpose() * &r;
-        let scale = jtj.diagonal().max().max(1e-300);
+        let mut cheaper = self.cheapest.take().filter(|d| d.cost < cost);
+        let mut jtj = j.transpose() * &j;
+        let mut g = j.transpose() * &r;
+        let mut scale = jtj.diagonal().max().max(1e-300);
         let mut rejected = 0;
         loop {
             // A step is taken only while the budget also holds the Jacobian at the point it
             // may reach: the last accepted point keeps its own Jacobian for the report's
             // intervals, never the previous point's.
             if ev.trials_left() < 1 + u.len() {
-                self.stop = Some(StopReason::BudgetExhausted);
-                return Ok((state.jacobian(j), None));
+                return self.stop_at_point(ev, state, j, StopReason::BudgetExhausted, iteration);
             }
             let mut a = jtj.clone();
             for k in 0..a.nrows() {
@@ -404,8 +449,13 @@ impl<E: Evaluate> Solver<TrialProblem<'_, E>, LmState> for LevenbergMarquardt {
             {
                 Ok(out) => out,
                 Err(Halt::Budget) => {
-                    self.stop = Some(StopReason::BudgetExhausted);
-                    return Ok((state.jacobian(j), None));
+                    return self.stop_at_point(
+                        ev,
+                        state,
+                        j,
+                        StopReason::BudgetExhausted,
+                        iteration,
+                    );
                 }
                 Err(h) => return Err(to_argmin(h)),
             };
@@ -414,12 +464,41 @@ impl<E: Evaluate> Solver<TrialProblem<'_, E>, LmState> for LevenbergMarquardt {
             if new_cost < cost && !beaten {
                 let r_new = DVector::from_vec(out[0].residuals.clone().expect("finite cost"));
                 self.lambda = (self.lambda / 3.0).max(1e-9);
+                // Broyden's update: the Jacobian that maps this step onto the residuals'
+                // change and leaves every direction normal to it as it was.
+                let update = self.broyden.then(|| {
+                    let dr = &r_new - &r;
+                    &j + (dr - &j * &delta) * delta.transpose() / delta.norm_squared()
+                });
                 let moved = DifferencePoint {
                     u: trial,
                     residuals: r_new,
                     cost: new_cost,
                 };
-                return self.accept(ev, state, moved, cost, iteration);
+                return self.accept(ev, state, moved, cost, iteration, update);
+            }
+            if !self.fresh {
+                // A step on an updated Jacobian failed: take a difference Jacobian here and
+                // step again from it, at the same damping.
+                if ev.trials_left() < 1 + 2 * u.len() {
+                    return self.stop_at_point(
+                        ev,
+                        state,
+                        j,
+                        StopReason::BudgetExhausted,
+                        iteration,
+                    );
+                }
+                let (fresh, cheapest) =
+                    jacobian_and_cheapest(ev, u.as_slice(), r.as_slice(), iteration)
+                        .map_err(to_argmin)?;
+                self.fresh = true;
+                j = fresh;
+                cheaper = cheapest.filter(|d| d.cost < cost);
+                jtj = j.transpose() * &j;
+                g = j.transpose() * &r;
+                scale = jtj.diagonal().max().max(1e-300);
+                continue;
             }
             self.lambda *= 4.0;
             // The step did worse than a difference point: move there instead (the damping
@@ -429,7 +508,7 @@ impl<E: Evaluate> Solver<TrialProblem<'_, E>, LmState> for LevenbergMarquardt {
                     self.stop = Some(StopReason::BudgetExhausted);
                     return Ok((state.jacobian(j), None));
                 }
-                return self.accept(ev, state, to, cost, iteration);
+                return self.accept(ev, state, to, cost, iteration, None);
             }
             rejected += 1;
             // Each rejected step is a whole trial: after a few, the damped steps are too
@@ -488,7 +567,19 @@ pub fn levenberg_marquardt<E: Evaluate>(
     stagnation: f64,
     max_iters: u64,
 ) -> Result<Outcome, String> {
-    levenberg_marquardt_after(ev, u0, stop_at, stagnation, max_iters, 0).map(|(o, _)| o)
+    levenberg_marquardt_after(ev, u0, stop_at, stagnation, max_iters, 0, false).map(|(o, _)| o)
+}
+
+/// [`levenberg_marquardt`] with Broyden updates of the Jacobian between difference
+/// Jacobians (see [`LevenbergMarquardt::broyden`]).
+pub fn levenberg_marquardt_broyden<E: Evaluate>(
+    ev: &E,
+    u0: Vec<f64>,
+    stop_at: f64,
+    stagnation: f64,
+    max_iters: u64,
+) -> Result<Outcome, String> {
+    levenberg_marquardt_after(ev, u0, stop_at, stagnation, max_iters, 0, true).map(|(o, _)| o)
 }
 
 /// Levenberg–Marquardt from `u0`, its trials numbered from iteration `first_iteration`;
@@ -500,9 +591,11 @@ fn levenberg_marquardt_after<E: Evaluate>(
     stagnation: f64,
     max_iters: u64,
     first_iteration: u64,
+    broyden: bool,
 ) -> Result<(Outcome, u64), String> {
     let solver = LevenbergMarquardt {
         first_iteration,
+        broyden,
         ..LevenbergMarquardt::new(stop_at, stagnation)
     };
     let res = Executor::new(TrialProblem::new(ev), solver)
@@ -581,7 +674,7 @@ pub fn latin_hypercube(n: usize, p: usize, seed: u64) -> Vec<Vec<f64>> {
 /// batch; a failed point is an infinitely bad one. LM starts from the best; when it stops
 /// short of `stop_at` (a local minimum, stagnation) and trials are left, it starts again
 /// from the next best point not yet started from, up to `starts` runs in all. The best of
-/// all runs is returned.
+/// all runs is returned. `broyden`: LM with Broyden updates of its Jacobian.
 #[allow(clippy::too_many_arguments)]
 pub fn design_then_lm<E: Evaluate>(
     ev: &E,
@@ -591,6 +684,7 @@ pub fn design_then_lm<E: Evaluate>(
     stop_at: f64,
     stagnation: f64,
     max_iters: u64,
+    broyden: bool,
 ) -> Result<Outcome, String> {
     let p = u0.len();
     let mut points = vec![(u0, TrialRole::Start)];
@@ -630,8 +724,9 @@ pub fn design_then_lm<E: Evaluate>(
     let mut best: Option<Outcome> = None;
     let mut iteration = 0;
     for (_, start) in ranked.into_iter().take(starts.max(1)) {
-        let (run, last) =
-            levenberg_marquardt_after(ev, start, stop_at, stagnation, max_iters, iteration)?;
+        let (run, last) = levenberg_marquardt_after(
+            ev, start, stop_at, stagnation, max_iters, iteration, broyden,
+        )?;
         iteration = last + 1;
         let done = matches!(
             run.reason,
@@ -805,6 +900,87 @@ mod tests {
         assert!(asked.iter().any(|a| a.0 == vec![1.1, 2.0]));
     }
 
+    /// Rosenbrock's residuals `(10 (u₁ − u₀²), 1 − u₀)`, every point asked recorded.
+    struct Rosenbrock {
+        asked: Mutex<Vec<(Vec<f64>, TrialRole)>>,
+    }
+
+    impl Evaluate for Rosenbrock {
+        fn evaluate(
+            &self,
+            points: &[(Vec<f64>, TrialRole)],
+            _iteration: u64,
+        ) -> Result<Vec<Evaluated>, Halt> {
+            let mut asked = self.asked.lock().unwrap();
+            Ok(points
+                .iter()
+                .map(|(u, role)| {
+                    if !asked.iter().any(|(v, _)| v == u) {
+                        asked.push((u.clone(), *role));
+                    }
+                    Evaluated {
+                        residuals: Ok(vec![10.0 * (u[1] - u[0] * u[0]), 1.0 - u[0]]),
+                    }
+                })
+                .collect())
+        }
+
+        fn fd_step(&self, _k: usize, _u: f64) -> f64 {
+            1e-6
+        }
+    }
+
+    /// Broyden updates reach Rosenbrock's minimum from the classic start (−1.2, 1) in fewer
+    /// trials than a difference Jacobian at every point, and the Jacobian they return is
+    /// still a difference Jacobian taken at the final point (both its difference points
+    /// were asked), within the difference error of the analytic one there.
+    #[test]
+    fn broyden_updates_need_fewer_trials_and_end_on_a_difference_jacobian() {
+        let run = |broyden: bool| {
+            let ev = Rosenbrock {
+                asked: Mutex::new(Vec::new()),
+            };
+            let u0 = vec![-1.2, 1.0];
+            let out = if broyden {
+                levenberg_marquardt_broyden(&ev, u0, 1e-8, 0.0, 500).unwrap()
+            } else {
+                levenberg_marquardt(&ev, u0, 1e-8, 0.0, 500).unwrap()
+            };
+            let asked = ev.asked.into_inner().unwrap();
+            (out, asked)
+        };
+        let (difference, asked_difference) = run(false);
+        let (broyden, asked_broyden) = run(true);
+        for out in [&difference, &broyden] {
+            assert!(
+                matches!(out.reason, StopReason::TargetMet { .. }),
+                "{}",
+                out.reason
+            );
+            assert!((out.best[0] - 1.0).abs() < 1e-6 && (out.best[1] - 1.0).abs() < 1e-6);
+        }
+        assert!(
+            asked_broyden.len() < asked_difference.len(),
+            "Broyden asked {} trials, the difference Jacobians {}",
+            asked_broyden.len(),
+            asked_difference.len()
+        );
+        eprintln!(
+            "Rosenbrock: {} trials with Broyden updates, {} with difference Jacobians",
+            asked_broyden.len(),
+            asked_difference.len()
+        );
+        let j = broyden.jacobian.expect("a Jacobian at the end");
+        for k in 0..2 {
+            let mut v = broyden.best.clone();
+            v[k] += 1e-6;
+            assert!(asked_broyden.iter().any(|(a, _)| *a == v), "column {k}");
+        }
+        let x = broyden.best[0];
+        let analytic = DMatrix::from_row_slice(2, 2, &[-20.0 * x, 10.0, -1.0, 0.0]);
+        assert!((j - analytic).abs().max() < 1e-4);
+    }
+
     #[test]
     fn nelder_mead_numbers_its_iterations_and_says_when_the_budget_ran_out() {
         let ev = Quadratic {
@@ -912,7 +1088,7 @@ mod tests {
         println!("LM alone: cost {}", lm.cost);
 
         let ev = bumpy(60);
-        let out = design_then_lm(&ev, u0.clone(), 8, 1, 1e-2, 1e-6, 60).unwrap();
+        let out = design_then_lm(&ev, u0.clone(), 8, 1, 1e-2, 1e-6, 60, false).unwrap();
         let (x, y) = to_box(&out.best);
         assert!(
             (x - 3.0).abs() < 2e-3 && (y - 1.0).abs() < 2e-3,
@@ -944,14 +1120,14 @@ mod tests {
             assert_eq!(strata, (0..8).collect::<Vec<_>>());
         }
         // A budget smaller than the design says so.
-        let small = design_then_lm(&bumpy(5), u0.clone(), 8, 1, 1e-2, 1e-6, 60);
+        let small = design_then_lm(&bumpy(5), u0.clone(), 8, 1, 1e-2, 1e-6, 60, false);
         assert!(small.unwrap_err().contains("smaller than the design"));
         // With 2 design points the best lies in the local basin near x = 2: one run ends
         // there; three runs also try the other points in turn and end no worse.
         let one = bumpy(200);
-        let single = design_then_lm(&one, u0.clone(), 2, 1, 1e-9, 1e-6, 200).unwrap();
+        let single = design_then_lm(&one, u0.clone(), 2, 1, 1e-9, 1e-6, 200, false).unwrap();
         let more = bumpy(200);
-        let triple = design_then_lm(&more, u0.clone(), 2, 3, 1e-9, 1e-6, 200).unwrap();
+        let triple = design_then_lm(&more, u0.clone(), 2, 3, 1e-9, 1e-6, 200, false).unwrap();
         let runs = |ev: &Bumpy| {
             let asked = ev.asked.lock().unwrap();
             asked
@@ -980,7 +1156,7 @@ mod tests {
             triple.cost
         );
         // A budget that ends inside Levenberg–Marquardt ends it with that reason.
-        let short = design_then_lm(&bumpy(14), u0.clone(), 8, 1, 1e-2, 1e-6, 60).unwrap();
+        let short = design_then_lm(&bumpy(14), u0.clone(), 8, 1, 1e-2, 1e-6, 60, false).unwrap();
         assert_eq!(
             short.reason,
             StopReason::BudgetExhausted,

@@ -46,6 +46,25 @@ impl Method {
     }
 }
 
+/// How Levenberg–Marquardt gets its Jacobian after an accepted step.
+#[derive(Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "kebab-case")]
+pub enum JacobianUpdate {
+    /// A forward-difference Jacobian at every accepted point (`p` trials, in parallel).
+    #[default]
+    Difference,
+    /// Broyden's rank-one update from the step and the residuals' change (no trials); a
+    /// difference Jacobian is taken where a step on an updated one fails, and at the point
+    /// where the optimiser stops, whose intervals the report gives.
+    Broyden,
+}
+
+impl JacobianUpdate {
+    fn is_difference(&self) -> bool {
+        *self == JacobianUpdate::Difference
+    }
+}
+
 /// Optimiser settings.
 #[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
@@ -75,6 +94,10 @@ pub struct OptimiserConfig {
     /// while one stops short of `stop_at` (a local minimum, stagnation); default 1.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub starts: Option<usize>,
+    /// How Levenberg–Marquardt (`gauss-newton`, and the second stage of `design-lm`) gets
+    /// its Jacobian after an accepted step.
+    #[serde(default, skip_serializing_if = "JacobianUpdate::is_difference")]
+    pub jacobian: JacobianUpdate,
     /// Worker tasks (trials run at once); not part of the study's identity.
     #[serde(default, skip_serializing)]
     pub workers: Option<usize>,
@@ -115,6 +138,7 @@ impl Default for OptimiserConfig {
             stagnation: stagnation(),
             design_points: None,
             starts: None,
+            jacobian: JacobianUpdate::default(),
             workers: None,
         }
     }
@@ -409,6 +433,13 @@ fn check_optimiser(o: &OptimiserConfig, path: &Path) -> Result<(), ConfigError> 
     }
     if o.step >= 0.5 {
         return Err(err(path, "optimiser.step", "must be below 0.5"));
+    }
+    if o.method == Method::NelderMead && o.jacobian != JacobianUpdate::Difference {
+        return Err(err(
+            path,
+            "optimiser.jacobian",
+            "nelder-mead uses no Jacobian; the setting is for gauss-newton and design-lm",
+        ));
     }
     if let Some(n) = o.design_points {
         if n < 1 || n + 1 > o.max_trials {
