@@ -575,12 +575,27 @@ pub(crate) fn best_json(dir: &Path, db: &str) -> serde_json::Value {
 
 #[test]
 fn a_killed_study_resumes_without_rerunning_and_ends_bit_identical() {
+    // A tight stop keeps the study going long enough to be killed in the middle.
+    killed_study_resumes_bit_identical(study_text("gauss-newton", 24, 0.01));
+}
+
+/// The same with Broyden updates of the Jacobian, which a resumed study rebuilds from the
+/// stored trials' residuals.
+#[test]
+fn a_killed_study_with_broyden_updates_resumes_and_ends_bit_identical() {
+    let study = study_text("gauss-newton", 24, 0.01)
+        .replace("[optimiser]\n", "[optimiser]\njacobian = \"broyden\"\n");
+    assert!(study.contains("jacobian = \"broyden\""));
+    killed_study_resumes_bit_identical(study);
+}
+
+fn killed_study_resumes_bit_identical(study: String) {
+    assert!(study.contains("[optimiser]"));
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let target = synthetic_target(d);
     let target = target.to_str().unwrap();
-    // A tight stop keeps the study going long enough to be killed in the middle.
-    std::fs::write(d.join("study.toml"), study_text("gauss-newton", 24, 0.01)).unwrap();
+    std::fs::write(d.join("study.toml"), study).unwrap();
     let args = |db: &str| -> Vec<String> {
         [
             "calibrate",
