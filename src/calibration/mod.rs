@@ -618,22 +618,13 @@ fn run_optimiser(
 ) -> Result<OptimiserEnd, String> {
     std::thread::scope(|s| {
         s.spawn(|| match o.method {
-            Method::GaussNewton if o.jacobian == study::JacobianUpdate::Broyden => {
-                optimise::levenberg_marquardt_broyden(
-                    evaluator,
-                    u0.clone(),
-                    o.stop_at,
-                    o.stagnation,
-                    o.max_trials as u64,
-                )
-                .map(|r| (r.best, r.reason, r.jacobian))
-            }
             Method::GaussNewton => optimise::levenberg_marquardt(
                 evaluator,
                 u0.clone(),
                 o.stop_at,
                 o.stagnation,
                 o.max_trials as u64,
+                o.jacobian == study::JacobianUpdate::Broyden,
             )
             .map(|r| (r.best, r.reason, r.jacobian)),
             Method::NelderMead => optimise::nelder_mead(

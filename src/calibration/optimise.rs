@@ -559,27 +559,17 @@ pub struct Outcome {
     pub reason: StopReason,
 }
 
-/// Run Levenberg–Marquardt from `u0`.
+/// Run Levenberg–Marquardt from `u0`; `broyden`: with Broyden updates of the Jacobian
+/// between difference Jacobians (see [`LevenbergMarquardt::broyden`]).
 pub fn levenberg_marquardt<E: Evaluate>(
     ev: &E,
     u0: Vec<f64>,
     stop_at: f64,
     stagnation: f64,
     max_iters: u64,
+    broyden: bool,
 ) -> Result<Outcome, String> {
-    levenberg_marquardt_after(ev, u0, stop_at, stagnation, max_iters, 0, false).map(|(o, _)| o)
-}
-
-/// [`levenberg_marquardt`] with Broyden updates of the Jacobian between difference
-/// Jacobians (see [`LevenbergMarquardt::broyden`]).
-pub fn levenberg_marquardt_broyden<E: Evaluate>(
-    ev: &E,
-    u0: Vec<f64>,
-    stop_at: f64,
-    stagnation: f64,
-    max_iters: u64,
-) -> Result<Outcome, String> {
-    levenberg_marquardt_after(ev, u0, stop_at, stagnation, max_iters, 0, true).map(|(o, _)| o)
+    levenberg_marquardt_after(ev, u0, stop_at, stagnation, max_iters, 0, broyden).map(|(o, _)| o)
 }
 
 /// Levenberg–Marquardt from `u0`, its trials numbered from iteration `first_iteration`;
@@ -846,7 +836,7 @@ mod tests {
                 budget,
                 asked: Mutex::new(Vec::new()),
             };
-            let out = levenberg_marquardt(&ev, vec![0.0, 0.0], 1e-12, 0.0, 100).unwrap();
+            let out = levenberg_marquardt(&ev, vec![0.0, 0.0], 1e-12, 0.0, 100, false).unwrap();
             let asked = ev.asked.lock().unwrap();
             assert!(asked.len() <= budget);
             if out.jacobian.is_some() {
@@ -879,7 +869,7 @@ mod tests {
             budget: 100,
             asked: Mutex::new(Vec::new()),
         };
-        let out = levenberg_marquardt(&ev, vec![0.9, 2.0], 1e-12, 0.0, 100).unwrap();
+        let out = levenberg_marquardt(&ev, vec![0.9, 2.0], 1e-12, 0.0, 100, false).unwrap();
         let asked = ev.asked.lock().unwrap();
         let difference_point = vec![0.9 + 0.1, 2.0];
         assert_eq!(out.best, difference_point);
@@ -941,11 +931,7 @@ mod tests {
                 asked: Mutex::new(Vec::new()),
             };
             let u0 = vec![-1.2, 1.0];
-            let out = if broyden {
-                levenberg_marquardt_broyden(&ev, u0, 1e-8, 0.0, 500).unwrap()
-            } else {
-                levenberg_marquardt(&ev, u0, 1e-8, 0.0, 500).unwrap()
-            };
+            let out = levenberg_marquardt(&ev, u0, 1e-8, 0.0, 500, broyden).unwrap();
             let asked = ev.asked.into_inner().unwrap();
             (out, asked)
         };
@@ -1083,7 +1069,7 @@ mod tests {
             asked: Mutex::new(Vec::new()),
         };
         let alone = bumpy(60);
-        let lm = levenberg_marquardt(&alone, u0.clone(), 1e-2, 1e-6, 60).unwrap();
+        let lm = levenberg_marquardt(&alone, u0.clone(), 1e-2, 1e-6, 60, false).unwrap();
         assert!(lm.cost > 30.0, "LM alone left the basin: cost {}", lm.cost);
         println!("LM alone: cost {}", lm.cost);
 

@@ -999,17 +999,7 @@ impl Block {
                 let rm = self.rm[t];
                 let k_t = law.micro_modulus_pi * rm * rm / l0;
                 let gamma = gammas[t];
-                let compressed = stretch < 0.0;
-                let k_n = if compressed {
-                    k_t * law.compression_ratio
-                } else {
-                    k_t
-                };
-                let gamma_n = if compressed {
-                    gamma * law.compression_damping_factor
-                } else {
-                    gamma
-                };
+                let (k_n, gamma_n) = normal_spring(law, k_t, gamma, stretch);
                 let f_n = -(k_n * stretch + gamma_n * vn) - l0 * self.cv[t];
                 let mut fails = stretch > law.max_strain * l0;
                 if STRENGTH {
@@ -1028,13 +1018,7 @@ impl Block {
                 self.breaks[t] = breaks;
                 newly_broken += breaks as u32;
             }
-            if newly_broken > 0 {
-                for (state, &b) in broken.iter_mut().zip(&self.breaks[..n]) {
-                    if b {
-                        *state = step;
-                    }
-                }
-            }
+            self.mark_breaks(broken, newly_broken, step);
             return newly_broken;
         }
         for t in 0..n {
@@ -1061,18 +1045,8 @@ impl Block {
             let rm = self.rm[t];
             let k_t = law.micro_modulus_pi * rm * rm / l0;
             let gamma = gammas[t];
-            // Tension or compression spring ("Zugfeder" / "Druckfeder").
             let compressed = elastic < 0.0;
-            let k_n = if compressed {
-                k_t * law.compression_ratio
-            } else {
-                k_t
-            };
-            let gamma_n = if compressed {
-                gamma * law.compression_damping_factor
-            } else {
-                gamma
-            };
+            let (k_n, gamma_n) = normal_spring(law, k_t, gamma, elastic);
             // Keep the shear displacement in the current tangent plane (projection; the
             // length change is second order in the rotation per step), add this step's part.
             let un = ux_s[t] * nx + uy_s[t] * ny + uz_s[t] * nz;
@@ -1137,15 +1111,7 @@ impl Block {
             self.breaks[t] = breaks;
             newly_broken += breaks as u32;
         }
-        // Breaks are rare: mark them here rather than storing every lane's state (which
-        // would write the whole array back to memory each step).
-        if newly_broken > 0 {
-            for (state, &b) in broken.iter_mut().zip(&self.breaks[..n]) {
-                if b {
-                    *state = step;
-                }
-            }
-        }
+        self.mark_breaks(broken, newly_broken, step);
         // Only the lanes that yield take the return mapping (without `exp` for a step's
         // small increments: `Hardening`); the vector loop above only tests for it. The lane's
         // geometry is recomputed with the same operations, so it matches the loop's bit for
@@ -1183,6 +1149,36 @@ impl Block {
             }
         }
         newly_broken
+    }
+}
+
+impl Block {
+    /// Give the lanes that broke in this step (`breaks`) the break step. Breaks are rare:
+    /// marked here rather than storing every lane's state (which would write the whole
+    /// array back to memory each step).
+    #[inline(always)]
+    fn mark_breaks(&self, broken: &mut [u32], newly_broken: u32, step: u32) {
+        if newly_broken > 0 {
+            for (state, &b) in broken.iter_mut().zip(&self.breaks) {
+                if b {
+                    *state = step;
+                }
+            }
+        }
+    }
+}
+
+/// Stiffness and dashpot of a bond's normal spring at elastic stretch `elastic`: the tension
+/// spring `k_t`, `γ`, or the compression spring ("Zugfeder" / "Druckfeder").
+#[inline(always)]
+fn normal_spring(law: &BondLaw, k_t: f64, gamma: f64, elastic: f64) -> (f64, f64) {
+    if elastic < 0.0 {
+        (
+            k_t * law.compression_ratio,
+            gamma * law.compression_damping_factor,
+        )
+    } else {
+        (k_t, gamma)
     }
 }
 
