@@ -142,6 +142,50 @@ fn interior_particles_yield_where_the_equivalent_strain_reaches_the_yield_strain
     }
 }
 
+#[test]
+fn a_particle_that_has_lost_a_bond_reads_a_uniform_strain_as_the_others_do() {
+    // Its strain fit is over the bonds it still has: in an isochoric pull (γ = ε) an
+    // interior particle that lost one of its 12 bonds after the first step yields in the
+    // same step as the intact ones, as does the bond's other member. A fabric that kept the
+    // broken bond read γ wrong by that bond's share: here three steps of 1 % of ε_y late.
+    let (mut sim, reference, interior) = block(law(0.0), f64::INFINITY);
+    let step = 0.01 * YIELD;
+    deform(&mut sim, &reference, uniaxial(step, 0.5));
+    // A bond between two interior particles, oblique to the pull.
+    let broken = (0..sim.bonds.len())
+        .find(|&b| {
+            let [i, j] = sim.bonds.pair(b);
+            let n = (reference[i] - reference[j]).normalize();
+            interior.contains(&i) && interior.contains(&j) && n.z.abs() > 0.5 && n.x.abs() > 0.5
+        })
+        .expect("an oblique interior bond");
+    sim.bonds.broken_step[broken] = 1;
+    let damaged = sim.bonds.pair(broken);
+    let mut first = vec![None; reference.len()];
+    for k in 2..=150 {
+        deform(&mut sim, &reference, uniaxial(step * k as f64, 0.5));
+        for &i in &interior {
+            if first[i].is_none() && alpha(&sim, i) > 0.0 {
+                first[i] = Some(k);
+            }
+        }
+    }
+    let intact_first = interior
+        .iter()
+        .filter(|i| !damaged.contains(i))
+        .map(|&i| first[i].expect("every interior particle yields"))
+        .min()
+        .unwrap();
+    for i in damaged {
+        assert_eq!(
+            first[i],
+            Some(intact_first),
+            "particle {i} with a bond lost first yields at step {:?}, the intact ones at {intact_first}",
+            first[i]
+        );
+    }
+}
+
 /// Particle `i`'s elastic dilatation `(3/m) Σ_b L0_b (d_b − L0_b − p_ib)` over its intact
 /// bonds, with its own halves `p_ib`.
 fn elastic_dilatation(sim: &Simulation, i: usize) -> f64 {

@@ -8,7 +8,8 @@
 //! deviatoric elastic extensions `ε_b = e_b − p_ib − θ_i L0_b/3`. Its elastic strain `E_i` is
 //! the least-squares fit of `L0_b n_b·E·n_b` to the elastic extensions `e_b − p_ib` (a 6 × 6
 //! system whose matrix `Σ_b L0_b² v_b v_bᵀ`, `v_b` the six products of `n_b`'s components,
-//! is the particle's fourth-order fabric, inverted once on the reference configuration), and
+//! is the particle's fourth-order fabric, inverted on the reference configuration, and again
+//! over the bonds left each time one of its bonds breaks), and
 //! `γ_i = √(3/2 D:D)` of its deviator `D` is the von Mises equivalent elastic strain: in
 //! uniaxial tension `(1 + ν)` times the axial elastic strain. So every particle of a body
 //! under a uniform strain reads the same `γ`, whatever its neighbourhood. Mitchell's law
@@ -75,6 +76,9 @@ pub struct ParticleYieldState {
     /// Inverse fabric per particle (the upper triangle of the 6 × 6 inverse, row by row),
     /// None where it is singular.
     inverse_fabric: Vec<Option<[f64; 21]>>,
+    /// Intact bonds each particle's inverse fabric was made over (it is made anew when one
+    /// of them breaks).
+    fabric_intact: Vec<u32>,
 }
 
 /// The six products `(n_x², n_y², n_z², 2 n_x n_y, 2 n_y n_z, 2 n_z n_x)` of a unit vector,
@@ -97,19 +101,20 @@ fn upper(r: usize, c: usize) -> usize {
     r * 6 - r * (r + 1) / 2 + c
 }
 
-/// The inverse of a particle's fabric `Σ_b L0_b² v_b v_bᵀ` over its intact bonds (None:
-/// singular, or so ill-conditioned that the fit would amplify noise a thousandfold).
-fn inverse_fabric(bonds: &Bonds, particles: &Particles, bond_of: &[u32]) -> Option<[f64; 21]> {
-    let pos = &particles.position;
+/// The inverse of a particle's fabric `Σ_b L0_b² v_b v_bᵀ` over the intact bonds of its
+/// slots, on their reference directions, and the number of those bonds (the inverse is None
+/// where the fabric is singular, or so ill-conditioned that the fit would amplify noise a
+/// thousandfold).
+fn inverse_fabric(bonds: &Bonds, slots: Slots<'_>) -> (u32, Option<[f64; 21]>) {
     let mut m = nalgebra::Matrix6::<f64>::zeros();
-    for &b in bond_of {
-        let b = b as usize;
-        if !bonds.is_intact(b) {
+    let mut intact = 0;
+    for (s, &b) in slots.bond.iter().enumerate() {
+        if !bonds.is_intact(b as usize) {
             continue;
         }
-        let [i, j] = bonds.pair(b);
-        let v = products((pos[i] - pos[j]).normalize());
-        let w = bonds.rest_length[b] * bonds.rest_length[b];
+        intact += 1;
+        let v = products(slots.direction[s]);
+        let w = slots.rest_length[s] * slots.rest_length[s];
         for r in 0..6 {
             for c in 0..6 {
                 m[(r, c)] += w * v[r] * v[c];
@@ -119,16 +124,18 @@ fn inverse_fabric(bonds: &Bonds, particles: &Particles, bond_of: &[u32]) -> Opti
     let eigen = m.symmetric_eigenvalues();
     let (lo, hi) = (eigen.min(), eigen.max());
     if !(hi > 0.0 && lo > 1e-3 * hi) {
-        return None;
+        return (intact, None);
     }
-    let inv = m.try_inverse()?;
+    let Some(inv) = m.try_inverse() else {
+        return (intact, None);
+    };
     let mut out = [0.0; 21];
     for r in 0..6 {
         for c in r..6 {
             out[upper(r, c)] = inv[(r, c)];
         }
     }
-    Some(out)
+    (intact, Some(out))
 }
 
 impl ParticleYieldState {
@@ -181,14 +188,22 @@ impl ParticleYieldState {
         self.net_plastic.resize(n, 0.0);
         self.ratio.resize(n, 1.0);
         self.moved.resize(n, false);
-        self.inverse_fabric = (0..n)
+        (self.fabric_intact, self.inverse_fabric) = (0..n)
             .into_par_iter()
             .with_min_len(CHUNK)
-            .map(|i| {
-                let (a, b) = (self.offsets[i] as usize, self.offsets[i + 1] as usize);
-                inverse_fabric(bonds, particles, &self.slot_bond[a..b])
-            })
-            .collect();
+            .map(|i| inverse_fabric(bonds, self.slots(i)))
+            .unzip();
+    }
+
+    /// Particle `i`'s slots.
+    fn slots(&self, i: usize) -> Slots<'_> {
+        let (a, b) = (self.offsets[i] as usize, self.offsets[i + 1] as usize);
+        Slots {
+            bond: &self.slot_bond[a..b],
+            other: &self.slot_other[a..b],
+            rest_length: &self.slot_rest_length[a..b],
+            direction: &self.slot_direction[a..b],
+        }
     }
 
     /// Particle `i`'s half of bond `b`'s plastic extension, m (0 before the first step or
@@ -656,15 +671,21 @@ pub(crate) fn particle_yield_pass(
         let mut nets = state.net_plastic.chunks_mut(CHUNK);
         let mut moved = state.moved.chunks_mut(CHUNK);
         let mut volumetric = coefficients.chunks_mut(CHUNK);
+        let mut fabrics = state.inverse_fabric.chunks_mut(CHUNK);
+        let mut fabric_intact = state.fabric_intact.chunks_mut(CHUNK);
         for (c, ((a, y), r)) in alphas.zip(yields).zip(ratios).enumerate() {
             let v = volumetric.next().unwrap_or_default();
             let net = nets.next().unwrap_or_default();
             let m = moved.next().unwrap_or_default();
+            let f = (
+                fabrics.next().unwrap_or_default(),
+                fabric_intact.next().unwrap_or_default(),
+            );
             let first = c * CHUNK;
             let end = state.offsets[(first + CHUNK).min(n)] as usize;
             let (piece, rest) = std::mem::take(&mut half).split_at_mut(end - taken);
             half = rest;
-            pieces.push((first, taken, piece, a, y, (r, m), (v, net)));
+            pieces.push((first, taken, piece, a, y, (r, m), (v, net, f)));
             taken = end;
         }
     }
@@ -672,12 +693,19 @@ pub(crate) fn particle_yield_pass(
     let (slot_bond, slot_other, slot_l0) =
         (&state.slot_bond, &state.slot_other, &state.slot_rest_length);
     let slot_direction = &state.slot_direction;
-    let fabric = &state.inverse_fabric;
     let shared: &Bonds = bonds;
     let partial: Vec<(usize, f64, usize)> = pieces
         .into_par_iter()
         .map(
-            |(first, base, piece, alphas, yields, (ratios, moved), (volumetric, nets))| {
+            |(
+                first,
+                base,
+                piece,
+                alphas,
+                yields,
+                (ratios, moved),
+                (volumetric, nets, (fabrics, fabric_intact)),
+            )| {
                 let mut buffer = Vec::new();
                 let (mut count, mut energy, mut changed) = (0, 0.0, 0);
                 for k in 0..alphas.len() {
@@ -689,6 +717,18 @@ pub(crate) fn particle_yield_pass(
                         rest_length: &slot_l0[a..b],
                         direction: &slot_direction[a..b],
                     };
+                    // A particle that has lost a bond fits its strain over the bonds it
+                    // still has: the fabric with the broken bond in it read a uniform
+                    // strain wrong by that bond's share.
+                    let intact = slots
+                        .bond
+                        .iter()
+                        .filter(|&&b| shared.is_intact(b as usize))
+                        .count() as u32;
+                    if intact != fabric_intact[k] {
+                        (fabric_intact[k], fabrics[k]) = inverse_fabric(shared, slots);
+                    }
+                    let fabric = fabrics[k].as_ref();
                     let outcome = particle_return(
                         shared,
                         particles,
@@ -699,7 +739,7 @@ pub(crate) fn particle_yield_pass(
                         &mut piece[a - base..b - base],
                         alphas[k],
                         yields[k],
-                        fabric[i].as_ref(),
+                        fabric,
                         failure.is_finite(),
                         &mut buffer,
                     );
@@ -726,14 +766,7 @@ pub(crate) fn particle_yield_pass(
                             // The equivalent strain less its elastic part on the yield
                             // surface; the halves' own fit where there is no gradient.
                             nets[k] = outcome.strain.map_or_else(
-                                || {
-                                    net_plastic(
-                                        shared,
-                                        slots,
-                                        &piece[a - base..b - base],
-                                        fabric[i].as_ref(),
-                                    )
-                                },
+                                || net_plastic(shared, slots, &piece[a - base..b - base], fabric),
                                 |strain| (strain - scale * yields[k]).max(0.0),
                             );
                         }
