@@ -1480,21 +1480,15 @@ fn bond_chunk(
                         target.exports.put(export_slot(start + t), &slot);
                     }
                 }
-                if ctx.energy {
-                    for e in &block.energy[..n] {
-                        result.potential_energy += e;
+            } else {
+                for t in 0..n {
+                    let slot = PairForce {
+                        force: DVec3::new(fx[t], fy[t], fz[t]),
+                        moment_axis: DVec3::new(mx[t], my[t], mz[t]),
+                    };
+                    if sums.add(pairs[t], &slot) {
+                        target.exports.put(export_slot(start + t), &slot);
                     }
-                }
-                start = end;
-                continue;
-            }
-            for t in 0..n {
-                let slot = PairForce {
-                    force: DVec3::new(fx[t], fy[t], fz[t]),
-                    moment_axis: DVec3::new(mx[t], my[t], mz[t]),
-                };
-                if sums.add(pairs[t], &slot) {
-                    target.exports.put(export_slot(start + t), &slot);
                 }
             }
             if ctx.energy {

@@ -23,6 +23,16 @@ struct BlockFixture {
     volumetric: Vec<f64>,
 }
 
+/// The strength envelope of the fixture's laws: tension 1.5 GPa, cohesion 30 MPa, friction
+/// 0.6.
+fn fixture_strength() -> BondStrength {
+    BondStrength {
+        tensile: 1.5e9,
+        cohesion: 3e7,
+        friction: 0.6,
+    }
+}
+
 fn block_fixture(plasticity: &BondPlasticity) -> BlockFixture {
     let mut rng = Rng::new(3);
     let n = 2 * BLOCK;
@@ -103,11 +113,7 @@ fn simd_paths_agree_bit_for_bit() {
     };
     let law = BondLaw::new(
         &BondParams {
-            strength: Some(BondStrength {
-                tensile: 1.5e9,
-                cohesion: 3e7,
-                friction: 0.6,
-            }),
+            strength: Some(fixture_strength()),
             max_strain: 0.01,
             ..BondParams::default()
         },
@@ -252,11 +258,7 @@ fn central_bonds_give_the_general_kernels_forces_at_zero_shear_ratio() {
     let params = BondParams {
         shear_ratio: 0.0,
         compression_ratio: 2.0,
-        strength: Some(BondStrength {
-            tensile: 1.5e9,
-            cohesion: 3e7,
-            friction: 0.6,
-        }),
+        strength: Some(fixture_strength()),
         max_strain: 0.01,
         ..BondParams::default()
     };
