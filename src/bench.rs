@@ -104,6 +104,9 @@ pub struct BenchReport {
     pub bond_updates_per_s_median: f64,
     /// Seconds of the bond pass in each run, in run order.
     pub bond_pass_seconds_runs: Vec<f64>,
+    /// Seconds of each run's walk over every particle's bonds before the bond pass (the
+    /// particle yield rule's or the volumetric term's; part of `bond_pass_seconds_runs`).
+    pub particle_bond_walk_seconds_runs: Vec<f64>,
     /// Bonds × steps / s of the bond pass alone, median of the runs.
     pub bond_pass_updates_per_s_median: f64,
     /// Time step, s.
@@ -271,12 +274,15 @@ pub fn run(spec: &BenchSpec) -> Result<BenchReport, String> {
     let times_before = sim.pass_times();
     let mut run_seconds = Vec::with_capacity(repeat);
     let mut bond_pass_seconds_runs = Vec::with_capacity(repeat);
+    let mut particle_bond_walk_seconds_runs = Vec::with_capacity(repeat);
     for _ in 0..repeat {
-        let bond_pass_before = sim.pass_times().bonds;
+        let before = sim.pass_times();
         let start = Instant::now();
         sim.run(spec.steps).map_err(|e| e.to_string())?;
         run_seconds.push(start.elapsed().as_secs_f64());
-        bond_pass_seconds_runs.push(sim.pass_times().bonds - bond_pass_before);
+        let after = sim.pass_times();
+        bond_pass_seconds_runs.push(after.bonds - before.bonds);
+        particle_bond_walk_seconds_runs.push(after.particle_bond_walk - before.particle_bond_walk);
     }
     let seconds: f64 = run_seconds.iter().sum();
     let bond_updates_per_s_runs: Vec<f64> = run_seconds
@@ -309,6 +315,7 @@ pub fn run(spec: &BenchSpec) -> Result<BenchReport, String> {
                 .collect::<Vec<_>>(),
         ),
         bond_pass_seconds_runs,
+        particle_bond_walk_seconds_runs,
         bond_updates_per_s_runs,
         time_step_s: sim.dt(),
         rebuilds: sim.rebuild_count() - rebuilds_before,
@@ -320,6 +327,7 @@ pub fn run(spec: &BenchSpec) -> Result<BenchReport, String> {
             crate::dem::PassTimes {
                 neighbour_search: a.neighbour_search - b.neighbour_search,
                 bonds: a.bonds - b.bonds,
+                particle_bond_walk: a.particle_bond_walk - b.particle_bond_walk,
                 contacts: a.contacts - b.contacts,
                 walls: a.walls - b.walls,
                 particles: a.particles - b.particles,

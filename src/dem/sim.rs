@@ -157,8 +157,11 @@ struct Recording {
 pub struct PassTimes {
     /// Contact-list rebuilds.
     pub neighbour_search: f64,
-    /// Bond forces.
+    /// Bond forces (the walk below included).
     pub bonds: f64,
+    /// Of `bonds`: the walk over each particle's bonds before the bond pass (the particle
+    /// yield rule's pass, or the volumetric term's first pass; 0 without either).
+    pub particle_bond_walk: f64,
     /// Contact forces.
     pub contacts: f64,
     /// Wall contacts.
@@ -522,6 +525,7 @@ impl Simulation {
             } else {
                 0.0
             };
+            s.recording.timing.particle_bond_walk += t0.elapsed().as_secs_f64();
             let bond_result = bond_pass(
                 &mut s.bonds,
                 &s.particles,

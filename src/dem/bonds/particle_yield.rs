@@ -30,6 +30,12 @@
 //! same gradient's deviatoric log strain, less the yield strain, is its net plastic strain,
 //! on which its bonds break.
 //!
+//! A particle that has not yielded skips the fit while a bound shows that it cannot yield:
+//! `γ` is a linear map's norm of its bonds' elastic extensions, so it moves from its last
+//! full test's value by at most the map's Frobenius norm (made with the fabric, see
+//! [`gamma_lipschitz`]) times the distance its extensions have moved since. That costs a
+//! walk with one distance a bond, as the volumetric term's pass, and gives the same bits.
+//!
 //! A bond's normal spring then acts on `d − L0 − (p_ib + p_jb)/2`: each member contributes the
 //! half of the force its own state gives, as a peridynamic bond force is the sum of its two
 //! members' force states. The shear spring, deviatoric too, is returned with the mean of its
@@ -42,6 +48,10 @@ use rayon::prelude::*;
 
 /// Particles per task (fixed, so that nothing depends on the thread count).
 const CHUNK: usize = 512;
+
+/// The bonds of the particles whose halves moved are updated one particle at a time where
+/// fewer than one particle in this many moved, and all bonds in parallel otherwise.
+const SPARSE_UPDATE: usize = 16;
 
 /// State of the particle yield rule: each particle's halves of its bonds' plastic
 /// extensions, stored particle by particle, and its hardening state.
@@ -79,6 +89,18 @@ pub struct ParticleYieldState {
     /// Intact bonds each particle's inverse fabric was made over (it is made anew when one
     /// of them breaks).
     fabric_intact: Vec<u32>,
+    /// Intact bonds of the whole body when the fabrics were last checked against them: while
+    /// no bond breaks, no particle's count can change and the check is skipped.
+    intact_seen: usize,
+    /// The elastic extension `e_b − p_ib` of each slot at its particle's last full yield
+    /// test, m (0 for a broken bond), for the test's bound ([`gamma_lipschitz`]).
+    slot_tested_extension: Vec<f64>,
+    /// `γ` at each particle's last full yield test (+∞ where there has been none since its
+    /// fabric was made).
+    tested_gamma: Vec<f64>,
+    /// Per particle, a Lipschitz constant `L` of `γ` in its slots' elastic extensions, 1/m
+    /// ([`gamma_lipschitz`]).
+    lipschitz: Vec<f64>,
 }
 
 /// The six products `(n_x², n_y², n_z², 2 n_x n_y, 2 n_y n_z, 2 n_z n_x)` of a unit vector,
@@ -183,6 +205,8 @@ impl ParticleYieldState {
         self.slot_direction = slot_direction;
         self.half = half;
         self.bond_slots = bond_slots;
+        self.slot_tested_extension = vec![0.0; self.slot_bond.len()];
+        self.tested_gamma = vec![f64::INFINITY; n];
         self.accumulated.resize(n, 0.0);
         self.yield_strain.resize(n, law.yield_strain);
         self.net_plastic.resize(n, 0.0);
@@ -193,6 +217,12 @@ impl ParticleYieldState {
             .with_min_len(CHUNK)
             .map(|i| inverse_fabric(bonds, self.slots(i)))
             .unzip();
+        self.lipschitz = (0..n)
+            .into_par_iter()
+            .with_min_len(CHUNK)
+            .map(|i| gamma_lipschitz(bonds, self.slots(i), self.inverse_fabric[i].as_ref()))
+            .collect();
+        self.intact_seen = bonds.intact_count();
     }
 
     /// Particle `i`'s slots.
@@ -260,6 +290,33 @@ fn fitted_equivalent(inv: &[f64; 21], rhs: &[f64; 6]) -> f64 {
 /// neighbourhood, for particles without a fit.
 fn isotropic_equivalent(norm2: f64, weight: f64) -> f64 {
     1.5 * (5.0 * norm2 / weight).sqrt()
+}
+
+/// A Lipschitz constant `L` of a particle's `γ` in the elastic extensions `e` of its intact
+/// bonds: `|γ(e) − γ(e')| ≤ L |e − e'|`, 1/m. `γ` is the norm of a linear map of `e` (the
+/// fit [`fitted_equivalent`], or the deviatoric projection of [`isotropic_equivalent`]), so
+/// the map's Frobenius norm bounds it: over the columns `inv · L0_b v_b` of the fit, or
+/// `1.5 √(5/m)` for the projection (whose own norm is 1). Lets a particle that has not
+/// yielded skip the fit while its extensions have moved too little since its last test to
+/// reach the yield strain.
+fn gamma_lipschitz(bonds: &Bonds, slots: Slots<'_>, fabric: Option<&[f64; 21]>) -> f64 {
+    let (mut columns, mut weight) = (0.0, 0.0);
+    for (s, &b) in slots.bond.iter().enumerate() {
+        if !bonds.is_intact(b as usize) {
+            continue;
+        }
+        let l0 = slots.rest_length[s];
+        weight += l0 * l0;
+        if let Some(inv) = fabric {
+            let column = fitted_equivalent(inv, &products(slots.direction[s]).map(|v| l0 * v));
+            columns += column * column;
+        }
+    }
+    match fabric {
+        Some(_) => columns.sqrt(),
+        None if weight > 0.0 => 1.5 * (5.0 / weight).sqrt(),
+        None => 0.0,
+    }
 }
 
 /// A particle's net equivalent plastic strain: `√(3/2 D:D)` of the deviator of the plastic
@@ -482,6 +539,121 @@ struct Outcome {
     scale: f64,
 }
 
+/// What [`virgin_walk`] sums over a particle's intact bonds.
+struct VirginWalk {
+    /// `Σ_b L0_b e_b`, m².
+    extension: f64,
+    /// `Σ_b L0_b²`, m².
+    weight: f64,
+    /// Whether a bond of the particle is broken.
+    damaged: bool,
+}
+
+/// The walk over the bonds of a particle `here` that has not yielded: each slot's elastic
+/// extension `e_b = d_b − L0_b − p_ib` into `elastic` (0 for a broken bond), and the sums
+/// of [`VirginWalk`]. A function of its own, so that its sums stay in registers.
+#[inline(never)]
+fn virgin_walk(
+    bonds: &Bonds,
+    pos: &[glam::DVec3],
+    here: glam::DVec3,
+    slots: Slots<'_>,
+    half: &[f64],
+    elastic: &mut Vec<f64>,
+) -> VirginWalk {
+    elastic.clear();
+    elastic.resize(half.len(), 0.0);
+    let (mut extension, mut weight, mut damaged) = (0.0, 0.0, false);
+    let columns = slots
+        .bond
+        .iter()
+        .zip(slots.other)
+        .zip(slots.rest_length)
+        .zip(half)
+        .zip(elastic.iter_mut());
+    for ((((&b, &other), &l0), &h), out) in columns {
+        if !bonds.is_intact(b as usize) {
+            damaged = true;
+            continue;
+        }
+        let e = (here - pos[other as usize]).length() - l0 - h;
+        *out = e;
+        extension += l0 * e;
+        weight += l0 * l0;
+    }
+    VirginWalk {
+        extension,
+        weight,
+        damaged,
+    }
+}
+
+/// The yield test of a particle `here` that has not yielded, by a bound: its `γ` is at most
+/// the last full test's plus its Lipschitz constant times how far its extensions have moved
+/// since ([`gamma_lipschitz`]). Where that stays below the yield strain `yield_now`, the
+/// fit could not yield, and the test gives nothing but `θ` and `Σ L0²`: the elastic
+/// [`Outcome`], the same bits as the full test's (the same sums in the same order). None
+/// where the bound reaches the yield strain, for the full test. `ALL_INTACT`: every bond of
+/// the particle is intact, so the walk reads no bond states.
+#[inline(never)]
+#[allow(clippy::too_many_arguments)]
+fn bounded_elastic_test<const ALL_INTACT: bool>(
+    bonds: &Bonds,
+    pos: &[glam::DVec3],
+    here: glam::DVec3,
+    slots: Slots<'_>,
+    half: &[f64],
+    tested: &[f64],
+    tested_gamma: f64,
+    lipschitz: f64,
+    yield_now: f64,
+) -> Option<Outcome> {
+    let (mut extension, mut weight, mut moved) = (0.0, 0.0, 0.0);
+    let columns = slots
+        .bond
+        .iter()
+        .zip(slots.other)
+        .zip(slots.rest_length)
+        .zip(half.iter().zip(tested));
+    for (((&b, &other), &l0), (&h, &t)) in columns {
+        if !ALL_INTACT && !bonds.is_intact(b as usize) {
+            continue;
+        }
+        let e = (here - pos[other as usize]).length() - l0 - h;
+        let change = e - t;
+        moved += change * change;
+        extension += l0 * e;
+        weight += l0 * l0;
+    }
+    // The margin covers the round-off of the fit, far below it.
+    (weight > 0.0 && tested_gamma + lipschitz * moved.sqrt() <= (1.0 - 1e-9) * yield_now)
+        .then(|| Outcome::elastic(3.0 * extension / weight, weight))
+}
+
+impl Outcome {
+    /// A test that did not yield: elastic dilatation `theta`, `Σ L0²` `weight`.
+    fn elastic(theta: f64, weight: f64) -> Self {
+        Self {
+            delta: 0.0,
+            ratio: 1.0,
+            theta,
+            weight,
+            moved: false,
+            strain: None,
+            scale: 1.0,
+        }
+    }
+}
+
+/// Where a particle that has not yielded keeps its full yield test, for the bound of its
+/// next ([`bounded_elastic_test`]).
+struct Tested<'a> {
+    /// Its slots' elastic extensions at that test, m.
+    extension: &'a mut [f64],
+    /// Its `γ` at that test.
+    gamma: &'a mut f64,
+}
+
 /// The factor `s = exp(−ε̄)` of [`YieldStress::True`] on the yield strain of a particle of
 /// equivalent log strain `strain` ([`equivalent_log_strain`]; `ε̄ = strain/1.5`, `ln λ` in
 /// an isochoric pull).
@@ -509,6 +681,7 @@ fn particle_return(
     fabric: Option<&[f64; 21]>,
     failing: bool,
     elastic: &mut Vec<f64>,
+    tested: Tested<'_>,
 ) -> Outcome {
     let pos = &particles.position;
     let here = pos[me];
@@ -520,44 +693,55 @@ fn particle_return(
     let mut sums = (alpha > 0.0).then(GradientSums::empty);
     // Whether it has lost a bond (it then keeps its dilatation shift, below).
     let mut damaged = false;
-    for (k, &h) in half.iter().enumerate() {
-        if !bonds.is_intact(slots.bond[k] as usize) {
-            elastic.push(0.0);
-            damaged = true;
-            continue;
-        }
-        let l0 = slots.rest_length[k];
-        let delta = here - pos[slots.other[k] as usize];
-        let d = delta.length();
-        if let Some(sums) = sums.as_mut() {
-            sums.add(l0, slots.direction[k], delta, d);
-        }
-        let e = d - l0 - h;
+    if alpha == 0.0 {
+        // A particle that has not yielded: the extensions in the buffer first, then the fit
+        // from them (the same products in the same order as the walk below), and the
+        // extensions kept for the bound of its next test ([`bounded_elastic_test`]).
+        let walk = virgin_walk(bonds, pos, here, slots, half, elastic);
+        (extension, weight, damaged) = (walk.extension, walk.weight, walk.damaged);
+        tested.extension.copy_from_slice(elastic);
         if fabric.is_some() {
-            // The reference direction, as the fabric's: the fit of `L0_b` is then exactly the
-            // identity and the radial return scales the fitted deviator by `r` exactly. The
-            // current direction against the reference fabric made the fit of the dilatation's
-            // share `θ L0/3` carry a spurious deviator (the direction change amplified by the
-            // fabric's condition, up to 1e3), and a particle with six bonds then could not
-            // return to its surface.
-            let v = products(slots.direction[k]);
-            for (r, vr) in rhs.iter_mut().zip(v) {
-                *r += l0 * e * vr;
+            for (k, &e) in elastic.iter().enumerate() {
+                if bonds.is_intact(slots.bond[k] as usize) {
+                    let (l0, v) = (slots.rest_length[k], products(slots.direction[k]));
+                    for (r, vr) in rhs.iter_mut().zip(v) {
+                        *r += l0 * e * vr;
+                    }
+                }
             }
         }
-        elastic.push(e);
-        extension += l0 * e;
-        weight += l0 * l0;
+    } else {
+        for (k, &h) in half.iter().enumerate() {
+            if !bonds.is_intact(slots.bond[k] as usize) {
+                elastic.push(0.0);
+                damaged = true;
+                continue;
+            }
+            let l0 = slots.rest_length[k];
+            let delta = here - pos[slots.other[k] as usize];
+            let d = delta.length();
+            if let Some(sums) = sums.as_mut() {
+                sums.add(l0, slots.direction[k], delta, d);
+            }
+            let e = d - l0 - h;
+            if fabric.is_some() {
+                // The reference direction, as the fabric's: the fit of `L0_b` is then exactly the
+                // identity and the radial return scales the fitted deviator by `r` exactly. The
+                // current direction against the reference fabric made the fit of the dilatation's
+                // share `θ L0/3` carry a spurious deviator (the direction change amplified by the
+                // fabric's condition, up to 1e3), and a particle with six bonds then could not
+                // return to its surface.
+                let v = products(slots.direction[k]);
+                for (r, vr) in rhs.iter_mut().zip(v) {
+                    *r += l0 * e * vr;
+                }
+            }
+            elastic.push(e);
+            extension += l0 * e;
+            weight += l0 * l0;
+        }
     }
-    let mut out = Outcome {
-        delta: 0.0,
-        ratio: 1.0,
-        theta: 0.0,
-        weight,
-        moved: false,
-        strain: None,
-        scale: 1.0,
-    };
+    let mut out = Outcome::elastic(0.0, weight);
     if weight <= 0.0 {
         return out;
     }
@@ -588,6 +772,9 @@ fn particle_return(
         Some(inv) => fitted_equivalent(inv, &rhs),
         None => isotropic_equivalent(deviatoric(elastic), weight),
     };
+    if alpha == 0.0 {
+        *tested.gamma = gamma;
+    }
     let yields = gamma > scale * yield_now;
     if !yields && alpha == 0.0 {
         return out;
@@ -630,6 +817,26 @@ fn particle_return(
     out
 }
 
+/// One task's share of [`particle_yield_pass`]: CHUNK particles from `first`, with their
+/// slots from `base`.
+struct Piece<'a> {
+    first: usize,
+    base: usize,
+    half: &'a mut [f64],
+    tested_extension: &'a mut [f64],
+    alphas: &'a mut [f64],
+    yields: &'a mut [f64],
+    ratios: &'a mut [f64],
+    moved: &'a mut [bool],
+    /// Empty when the volumetric term is off.
+    volumetric: &'a mut [f64],
+    nets: &'a mut [f64],
+    fabrics: &'a mut [Option<[f64; 21]>],
+    fabric_intact: &'a mut [u32],
+    tested_gamma: &'a mut [f64],
+    lipschitz: &'a mut [f64],
+}
+
 /// The particle yield rule's pass, before the bond pass of a step: every particle's yield
 /// test and return, then each bond's plastic stretch (the mean of its halves) and its shear
 /// spring's return. With a volumetric modulus `K_v` (Pa, 0: off) it is also the volumetric
@@ -660,32 +867,49 @@ pub(crate) fn particle_yield_pass(
     } else {
         coefficients.clear();
     }
-    // Disjoint pieces of the slot arrays, one per task of CHUNK particles.
+    // While no bond breaks, no particle's intact-bond count can change.
+    let intact_now = bonds.intact_count();
+    let recheck = intact_now != state.intact_seen;
+    state.intact_seen = intact_now;
+    // Disjoint pieces of the per-particle and per-slot arrays, one per task of CHUNK
+    // particles.
     let mut pieces = Vec::new();
     {
         let mut half = &mut state.half[..];
+        let mut tested_extension = &mut state.slot_tested_extension[..];
         let mut taken = 0usize;
-        let alphas = state.accumulated.chunks_mut(CHUNK);
-        let yields = state.yield_strain.chunks_mut(CHUNK);
-        let ratios = state.ratio.chunks_mut(CHUNK);
+        let mut alphas = state.accumulated.chunks_mut(CHUNK);
+        let mut yields = state.yield_strain.chunks_mut(CHUNK);
+        let mut ratios = state.ratio.chunks_mut(CHUNK);
         let mut nets = state.net_plastic.chunks_mut(CHUNK);
         let mut moved = state.moved.chunks_mut(CHUNK);
         let mut volumetric = coefficients.chunks_mut(CHUNK);
         let mut fabrics = state.inverse_fabric.chunks_mut(CHUNK);
         let mut fabric_intact = state.fabric_intact.chunks_mut(CHUNK);
-        for (c, ((a, y), r)) in alphas.zip(yields).zip(ratios).enumerate() {
-            let v = volumetric.next().unwrap_or_default();
-            let net = nets.next().unwrap_or_default();
-            let m = moved.next().unwrap_or_default();
-            let f = (
-                fabrics.next().unwrap_or_default(),
-                fabric_intact.next().unwrap_or_default(),
-            );
-            let first = c * CHUNK;
+        let mut tested_gamma = state.tested_gamma.chunks_mut(CHUNK);
+        let mut lipschitz = state.lipschitz.chunks_mut(CHUNK);
+        for first in (0..n).step_by(CHUNK) {
             let end = state.offsets[(first + CHUNK).min(n)] as usize;
             let (piece, rest) = std::mem::take(&mut half).split_at_mut(end - taken);
             half = rest;
-            pieces.push((first, taken, piece, a, y, (r, m), (v, net, f)));
+            let (tested, rest) = std::mem::take(&mut tested_extension).split_at_mut(end - taken);
+            tested_extension = rest;
+            pieces.push(Piece {
+                first,
+                base: taken,
+                half: piece,
+                tested_extension: tested,
+                alphas: alphas.next().unwrap_or_default(),
+                yields: yields.next().unwrap_or_default(),
+                ratios: ratios.next().unwrap_or_default(),
+                moved: moved.next().unwrap_or_default(),
+                volumetric: volumetric.next().unwrap_or_default(),
+                nets: nets.next().unwrap_or_default(),
+                fabrics: fabrics.next().unwrap_or_default(),
+                fabric_intact: fabric_intact.next().unwrap_or_default(),
+                tested_gamma: tested_gamma.next().unwrap_or_default(),
+                lipschitz: lipschitz.next().unwrap_or_default(),
+            });
             taken = end;
         }
     }
@@ -696,86 +920,109 @@ pub(crate) fn particle_yield_pass(
     let shared: &Bonds = bonds;
     let partial: Vec<(usize, f64, usize)> = pieces
         .into_par_iter()
-        .map(
-            |(
-                first,
-                base,
-                piece,
-                alphas,
-                yields,
-                (ratios, moved),
-                (volumetric, nets, (fabrics, fabric_intact)),
-            )| {
-                let mut buffer = Vec::new();
-                let (mut count, mut energy, mut changed) = (0, 0.0, 0);
-                for k in 0..alphas.len() {
-                    let i = first + k;
-                    let (a, b) = (offsets[i] as usize, offsets[i + 1] as usize);
-                    let slots = Slots {
-                        bond: &slot_bond[a..b],
-                        other: &slot_other[a..b],
-                        rest_length: &slot_l0[a..b],
-                        direction: &slot_direction[a..b],
-                    };
-                    // A particle that has lost a bond fits its strain over the bonds it
-                    // still has: the fabric with the broken bond in it read a uniform
-                    // strain wrong by that bond's share.
+        .map(|p| {
+            let mut buffer = Vec::new();
+            let (mut count, mut energy, mut changed) = (0, 0.0, 0);
+            for k in 0..p.alphas.len() {
+                let i = p.first + k;
+                let (a, b) = (offsets[i] as usize, offsets[i + 1] as usize);
+                let slots = Slots {
+                    bond: &slot_bond[a..b],
+                    other: &slot_other[a..b],
+                    rest_length: &slot_l0[a..b],
+                    direction: &slot_direction[a..b],
+                };
+                // A particle that has lost a bond fits its strain over the bonds it still
+                // has: the fabric with the broken bond in it read a uniform strain wrong by
+                // that bond's share.
+                if recheck {
                     let intact = slots
                         .bond
                         .iter()
                         .filter(|&&b| shared.is_intact(b as usize))
                         .count() as u32;
-                    if intact != fabric_intact[k] {
-                        (fabric_intact[k], fabrics[k]) = inverse_fabric(shared, slots);
+                    if intact != p.fabric_intact[k] {
+                        (p.fabric_intact[k], p.fabrics[k]) = inverse_fabric(shared, slots);
+                        p.lipschitz[k] = gamma_lipschitz(shared, slots, p.fabrics[k].as_ref());
+                        p.tested_gamma[k] = f64::INFINITY;
                     }
-                    let fabric = fabrics[k].as_ref();
-                    let outcome = particle_return(
+                }
+                let fabric = p.fabrics[k].as_ref();
+                let (lo, hi) = (a - p.base, b - p.base);
+                // A particle that has not yielded tries the bound first.
+                let bounded = (p.alphas[k] == 0.0 && p.tested_gamma[k] < p.yields[k])
+                    .then(|| {
+                        let all_intact = p.fabric_intact[k] as usize == slots.bond.len();
+                        let test = if all_intact {
+                            bounded_elastic_test::<true>
+                        } else {
+                            bounded_elastic_test::<false>
+                        };
+                        test(
+                            shared,
+                            &particles.position,
+                            particles.position[i],
+                            slots,
+                            &p.half[lo..hi],
+                            &p.tested_extension[lo..hi],
+                            p.tested_gamma[k],
+                            p.lipschitz[k],
+                            p.yields[k],
+                        )
+                    })
+                    .flatten();
+                let outcome = bounded.unwrap_or_else(|| {
+                    particle_return(
                         shared,
                         particles,
                         law,
                         surface,
                         i,
                         slots,
-                        &mut piece[a - base..b - base],
-                        alphas[k],
-                        yields[k],
+                        &mut p.half[lo..hi],
+                        p.alphas[k],
+                        p.yields[k],
                         fabric,
                         failure.is_finite(),
                         &mut buffer,
+                        Tested {
+                            extension: &mut p.tested_extension[lo..hi],
+                            gamma: &mut p.tested_gamma[k],
+                        },
+                    )
+                });
+                let (delta, ratio, scale) = (outcome.delta, outcome.ratio, outcome.scale);
+                let (theta, weight) = (outcome.theta, outcome.weight);
+                let halves_moved = outcome.moved;
+                p.ratios[k] = ratio;
+                p.moved[k] = halves_moved;
+                changed += halves_moved as usize;
+                if let Some(c) = p.volumetric.get_mut(k) {
+                    let (coefficient, share) = super::volumetric_share(
+                        volumetric_modulus,
+                        particles.radius[i],
+                        theta,
+                        weight,
                     );
-                    let (delta, ratio, scale) = (outcome.delta, outcome.ratio, outcome.scale);
-                    let (theta, weight) = (outcome.theta, outcome.weight);
-                    let halves_moved = outcome.moved;
-                    ratios[k] = ratio;
-                    moved[k] = halves_moved;
-                    changed += halves_moved as usize;
-                    if let Some(c) = volumetric.get_mut(k) {
-                        let (coefficient, share) = super::volumetric_share(
-                            volumetric_modulus,
-                            particles.radius[i],
-                            theta,
-                            weight,
-                        );
-                        *c = coefficient;
-                        energy += share;
-                    }
-                    if delta > 0.0 {
-                        alphas[k] += delta;
-                        yields[k] = law.yield_strain_at(alphas[k]);
-                        if failure.is_finite() {
-                            // The equivalent strain less its elastic part on the yield
-                            // surface; the halves' own fit where there is no gradient.
-                            nets[k] = outcome.strain.map_or_else(
-                                || net_plastic(shared, slots, &piece[a - base..b - base], fabric),
-                                |strain| (strain - scale * yields[k]).max(0.0),
-                            );
-                        }
-                        count += 1;
-                    }
+                    *c = coefficient;
+                    energy += share;
                 }
-                (count, energy, changed)
-            },
-        )
+                if delta > 0.0 {
+                    p.alphas[k] += delta;
+                    p.yields[k] = law.yield_strain_at(p.alphas[k]);
+                    if failure.is_finite() {
+                        // The equivalent strain less its elastic part on the yield
+                        // surface; the halves' own fit where there is no gradient.
+                        p.nets[k] = outcome.strain.map_or_else(
+                            || net_plastic(shared, slots, &p.half[lo..hi], fabric),
+                            |strain| (strain - scale * p.yields[k]).max(0.0),
+                        );
+                    }
+                    count += 1;
+                }
+            }
+            (count, energy, changed)
+        })
         .collect();
     let yielded: usize = partial.iter().map(|p| p.0).sum();
     let energy: f64 = partial.iter().map(|p| p.1).sum();
@@ -788,45 +1035,78 @@ pub(crate) fn particle_yield_pass(
         let pairs = &bonds.pairs;
         let plastic = &mut bonds.plastic;
         let [ux, uy, uz] = &mut bonds.shear;
-        broken = plastic
-            .stretch
-            .par_chunks_mut(CHUNK)
-            .zip(plastic.yielded.par_chunks_mut(CHUNK))
-            .zip(ux.par_chunks_mut(CHUNK))
-            .zip(uy.par_chunks_mut(CHUNK))
-            .zip(uz.par_chunks_mut(CHUNK))
-            .zip(bonds.broken_step.par_chunks_mut(CHUNK))
-            .enumerate()
-            .map(|(c, (((((stretch, flags), ux), uy), uz), marks))| {
-                let mut broken = 0;
-                for k in 0..stretch.len() {
-                    let b = c * CHUNK + k;
-                    let [i, j] = pairs[b].map(|v| v as usize);
-                    if !moved[i] && !moved[j] {
-                        continue;
-                    }
-                    // A broken bond keeps the plastic stretch it broke with: the contact
-                    // that takes over its pair starts from that length (`Contacts`).
-                    if marks[k] != super::INTACT {
-                        continue;
-                    }
-                    let (ri, rj) = (ratio[i], ratio[j]);
-                    if net[i].max(net[j]) > failure {
-                        marks[k] = step;
-                        broken += 1;
-                        continue;
-                    }
-                    let [si, sj] = slots[b].map(|s| s as usize);
-                    stretch[k] = 0.5 * (half[si] + half[sj]);
-                    flags[k] = true;
-                    let r = 0.5 * (ri + rj);
-                    ux[k] *= r;
-                    uy[k] *= r;
-                    uz[k] *= r;
+        // Each bond's update reads only its members' states and writes only its own, so
+        // the bonds may be taken in any order: those of the few particles that moved (as
+        // where a handful of edge particles yield), or all of them in parallel.
+        let update =
+            |b: usize, mark: &mut u32, stretch: &mut f64, flag: &mut bool, u: [&mut f64; 3]| {
+                let [i, j] = pairs[b].map(|v| v as usize);
+                // A broken bond keeps the plastic stretch it broke with: the contact that takes
+                // over its pair starts from that length (`Contacts`).
+                if *mark != super::INTACT {
+                    return 0;
                 }
-                broken
-            })
-            .sum();
+                if net[i].max(net[j]) > failure {
+                    *mark = step;
+                    return 1;
+                }
+                let [si, sj] = slots[b].map(|s| s as usize);
+                *stretch = 0.5 * (half[si] + half[sj]);
+                *flag = true;
+                let r = 0.5 * (ratio[i] + ratio[j]);
+                for u in u {
+                    *u *= r;
+                }
+                0
+            };
+        if changed * SPARSE_UPDATE < n {
+            let marks = &mut bonds.broken_step;
+            for i in (0..n).filter(|&i| moved[i]) {
+                let (a, b) = (state.offsets[i] as usize, state.offsets[i + 1] as usize);
+                for s in a..b {
+                    let (bond, j) = (state.slot_bond[s] as usize, state.slot_other[s] as usize);
+                    // A bond both of whose members moved is taken at the first.
+                    if moved[j] && j < i {
+                        continue;
+                    }
+                    broken += update(
+                        bond,
+                        &mut marks[bond],
+                        &mut plastic.stretch[bond],
+                        &mut plastic.yielded[bond],
+                        [&mut ux[bond], &mut uy[bond], &mut uz[bond]],
+                    );
+                }
+            }
+        } else {
+            broken = plastic
+                .stretch
+                .par_chunks_mut(CHUNK)
+                .zip(plastic.yielded.par_chunks_mut(CHUNK))
+                .zip(ux.par_chunks_mut(CHUNK))
+                .zip(uy.par_chunks_mut(CHUNK))
+                .zip(uz.par_chunks_mut(CHUNK))
+                .zip(bonds.broken_step.par_chunks_mut(CHUNK))
+                .enumerate()
+                .map(|(c, (((((stretch, flags), ux), uy), uz), marks))| {
+                    let mut broken = 0;
+                    for k in 0..stretch.len() {
+                        let b = c * CHUNK + k;
+                        let [i, j] = pairs[b].map(|v| v as usize);
+                        if moved[i] || moved[j] {
+                            broken += update(
+                                b,
+                                &mut marks[k],
+                                &mut stretch[k],
+                                &mut flags[k],
+                                [&mut ux[k], &mut uy[k], &mut uz[k]],
+                            );
+                        }
+                    }
+                    broken
+                })
+                .sum();
+        }
     }
     bonds.particle_yield = state;
     bonds.volumetric = coefficients;
@@ -846,6 +1126,89 @@ mod tests {
             sums.add(1e-3, n, y, y.length());
         }
         sums
+    }
+
+    /// `γ` of the elastic extensions `e` of a particle's slots: the full test's measure.
+    fn gamma(bonds: &Bonds, slots: Slots<'_>, fabric: Option<&[f64; 21]>, e: &[f64]) -> f64 {
+        let (mut rhs, mut extension, mut weight) = ([0.0; 6], 0.0, 0.0);
+        for (k, &x) in e.iter().enumerate() {
+            if bonds.is_intact(slots.bond[k] as usize) {
+                let l0 = slots.rest_length[k];
+                for (r, v) in rhs.iter_mut().zip(products(slots.direction[k])) {
+                    *r += l0 * x * v;
+                }
+                extension += l0 * x;
+                weight += l0 * l0;
+            }
+        }
+        match fabric {
+            Some(inv) => fitted_equivalent(inv, &rhs),
+            None => {
+                let theta = 3.0 * extension / weight;
+                let norm2: f64 = (0..e.len())
+                    .filter(|&k| bonds.is_intact(slots.bond[k] as usize))
+                    .map(|k| (e[k] - theta * slots.rest_length[k] / 3.0).powi(2))
+                    .sum();
+                isotropic_equivalent(norm2, weight)
+            }
+        }
+    }
+
+    #[test]
+    fn the_lipschitz_bound_holds_for_fitted_and_isotropic_particles() {
+        let mut rng = crate::util::Rng::new(11);
+        let mut tightest: f64 = 0.0;
+        for (trial, count) in [6, 7, 9, 12, 4, 9].into_iter().enumerate() {
+            // Random bond directions and rest lengths of about 1 mm; in the last trial one
+            // bond is broken.
+            let direction: Vec<glam::DVec3> = (0..count)
+                .map(|_| glam::DVec3::new(rng.normal(), rng.normal(), rng.normal()).normalize())
+                .collect();
+            let rest_length: Vec<f64> = (0..count).map(|_| 1e-3 * rng.range(0.9, 1.1)).collect();
+            let bond: Vec<u32> = (0..count as u32).collect();
+            let other = bond.clone();
+            let mut bonds = Bonds {
+                broken_step: vec![super::super::INTACT; count],
+                ..Bonds::default()
+            };
+            if trial == 5 {
+                bonds.broken_step[2] = 1;
+            }
+            let slots = Slots {
+                bond: &bond,
+                other: &other,
+                rest_length: &rest_length,
+                direction: &direction,
+            };
+            let (_, fabric) = inverse_fabric(&bonds, slots);
+            // Six or more bonds in general directions fit; four do not.
+            assert_eq!(fabric.is_some(), count >= 6, "{count} bonds");
+            let lipschitz = gamma_lipschitz(&bonds, slots, fabric.as_ref());
+            assert!(lipschitz.is_finite() && lipschitz > 0.0);
+            for _ in 0..200 {
+                let e: Vec<f64> = (0..count).map(|_| 1e-6 * rng.normal()).collect();
+                let change: Vec<f64> = (0..count).map(|_| 1e-7 * rng.normal()).collect();
+                let moved: Vec<f64> = e.iter().zip(&change).map(|(a, b)| a + b).collect();
+                let distance = change
+                    .iter()
+                    .enumerate()
+                    .filter(|&(k, _)| bonds.is_intact(k))
+                    .map(|(_, c)| c * c)
+                    .sum::<f64>()
+                    .sqrt();
+                let difference = (gamma(&bonds, slots, fabric.as_ref(), &moved)
+                    - gamma(&bonds, slots, fabric.as_ref(), &e))
+                .abs();
+                assert!(
+                    difference <= lipschitz * distance * (1.0 + 1e-12),
+                    "{count} bonds: |Δγ| {difference:e} above L |Δe| {:e}",
+                    lipschitz * distance
+                );
+                tightest = tightest.max(difference / (lipschitz * distance));
+            }
+        }
+        // Not vacuous: some random change comes within a factor of two of it.
+        assert!(tightest > 0.5, "{tightest}");
     }
 
     #[test]
