@@ -101,6 +101,9 @@ pub struct ParticleYieldState {
     /// Per particle, a Lipschitz constant `L` of `γ` in its slots' elastic extensions, 1/m
     /// ([`gamma_lipschitz`]).
     lipschitz: Vec<f64>,
+    /// Per particle, its reference shape tensor over its intact bonds, m²
+    /// ([`reference_shape`]).
+    shape: Vec<glam::DMat3>,
 }
 
 /// The six products `(n_x², n_y², n_z², 2 n_x n_y, 2 n_y n_z, 2 n_z n_x)` of a unit vector,
@@ -221,6 +224,11 @@ impl ParticleYieldState {
             .into_par_iter()
             .with_min_len(CHUNK)
             .map(|i| gamma_lipschitz(bonds, self.slots(i), self.inverse_fabric[i].as_ref()))
+            .collect();
+        self.shape = (0..n)
+            .into_par_iter()
+            .with_min_len(CHUNK)
+            .map(|i| reference_shape(bonds, self.slots(i)))
             .collect();
         self.intact_seen = bonds.intact_count();
     }
@@ -588,6 +596,102 @@ fn virgin_walk(
     }
 }
 
+/// What [`plastic_walk`] sums over the intact bonds of a particle that has yielded.
+struct PlasticWalk {
+    /// `Σ_b L0_b e_b`, m².
+    extension: f64,
+    /// `Σ_b L0_b²`, m².
+    weight: f64,
+    /// The strain fit's right-hand side `Σ_b L0_b e_b v_b`, m² (zero without a fabric).
+    rhs: [f64; 6],
+    /// `Σ_b y_b ⊗ x_b` of the deformation gradient's fit ([`GradientSums`]), m².
+    current: glam::DMat3,
+    /// `Σ_b (d_b − L0_b)²`, m².
+    squares: f64,
+    /// Intact bonds.
+    count: usize,
+    /// Whether a bond of the particle is broken.
+    damaged: bool,
+}
+
+/// The walk over the bonds of a particle `here` that has yielded: each slot's elastic
+/// extension `e_b = d_b − L0_b − p_ib` into `elastic` (0 for a broken bond), the strain
+/// fit's right-hand side (where the particle has a fabric, `fitting`) on the reference
+/// directions, and the current half of its deformation gradient's sums, in one pass with
+/// one distance a bond (the reference half, `Σ x_b ⊗ x_b`, is kept per particle:
+/// [`reference_shape`]). The same operations in the same order as [`GradientSums::add`].
+#[inline(never)]
+fn plastic_walk(
+    bonds: &Bonds,
+    pos: &[glam::DVec3],
+    here: glam::DVec3,
+    slots: Slots<'_>,
+    half: &[f64],
+    fitting: bool,
+    elastic: &mut Vec<f64>,
+) -> PlasticWalk {
+    elastic.clear();
+    elastic.resize(half.len(), 0.0);
+    let mut walk = PlasticWalk {
+        extension: 0.0,
+        weight: 0.0,
+        rhs: [0.0; 6],
+        current: glam::DMat3::ZERO,
+        squares: 0.0,
+        count: 0,
+        damaged: false,
+    };
+    let columns = slots
+        .bond
+        .iter()
+        .zip(slots.other)
+        .zip(slots.rest_length.iter().zip(slots.direction))
+        .zip(half)
+        .zip(elastic.iter_mut());
+    for ((((&b, &other), (&l0, &n0)), &h), out) in columns {
+        if !bonds.is_intact(b as usize) {
+            walk.damaged = true;
+            continue;
+        }
+        let y = here - pos[other as usize];
+        let d = y.length();
+        let x = l0 * n0;
+        walk.current += glam::DMat3::from_cols(y * x.x, y * x.y, y * x.z);
+        let stretch = d - l0;
+        walk.squares += stretch * stretch;
+        walk.count += 1;
+        let e = d - l0 - h;
+        if fitting {
+            // The reference direction, as the fabric's: the fit of `L0_b` is then exactly
+            // the identity and the radial return scales the fitted deviator by `r` exactly.
+            // The current direction against the reference fabric made the fit of the
+            // dilatation's share `θ L0/3` carry a spurious deviator (the direction change
+            // amplified by the fabric's condition, up to 1e3), and a particle with six
+            // bonds then could not return to its surface.
+            for (r, vr) in walk.rhs.iter_mut().zip(products(n0)) {
+                *r += l0 * e * vr;
+            }
+        }
+        *out = e;
+        walk.extension += l0 * e;
+        walk.weight += l0 * l0;
+    }
+    walk
+}
+
+/// A particle's reference shape tensor `K = Σ_b x_b ⊗ x_b`, `x_b = L0_b n0_b`, over the
+/// intact bonds of its slots ([`GradientSums`]'s, summed in the same order), m².
+fn reference_shape(bonds: &Bonds, slots: Slots<'_>) -> glam::DMat3 {
+    let mut k = glam::DMat3::ZERO;
+    for (s, &b) in slots.bond.iter().enumerate() {
+        if bonds.is_intact(b as usize) {
+            let x = slots.rest_length[s] * slots.direction[s];
+            k += glam::DMat3::from_cols(x * x.x, x * x.y, x * x.z);
+        }
+    }
+    k
+}
+
 /// The yield test of a particle `here` that has not yielded, by a bound: its `γ` is at most
 /// the last full test's plus its Lipschitz constant times how far its extensions have moved
 /// since ([`gamma_lipschitz`]). Where that stays below the yield strain `yield_now`, the
@@ -682,24 +786,21 @@ fn particle_return(
     failing: bool,
     elastic: &mut Vec<f64>,
     tested: Tested<'_>,
+    shape: glam::DMat3,
 ) -> Outcome {
     let pos = &particles.position;
     let here = pos[me];
-    elastic.clear();
-    let (mut weight, mut extension) = (0.0, 0.0);
-    // Right-hand side of the elastic strain's fit, Σ_b L0_b (e_b − p_ib) v_b.
-    let mut rhs = [0.0; 6];
-    // A particle that has yielded before fits its deformation gradient in the same walk.
-    let mut sums = (alpha > 0.0).then(GradientSums::empty);
-    // Whether it has lost a bond (it then keeps its dilatation shift, below).
-    let mut damaged = false;
-    if alpha == 0.0 {
+    // The walk: each slot's elastic extension into `elastic`, `Σ L0 e`, `Σ L0²`, whether
+    // a bond is broken (a particle that has lost one keeps its dilatation shift, below),
+    // the strain fit's right-hand side `Σ_b L0_b (e_b − p_ib) v_b`, and for a particle that
+    // has yielded before the sums of its deformation gradient's fit.
+    let (extension, weight, damaged, rhs, sums) = if alpha == 0.0 {
         // A particle that has not yielded: the extensions in the buffer first, then the fit
-        // from them (the same products in the same order as the walk below), and the
+        // from them (the same products in the same order as `plastic_walk`), and the
         // extensions kept for the bound of its next test ([`bounded_elastic_test`]).
         let walk = virgin_walk(bonds, pos, here, slots, half, elastic);
-        (extension, weight, damaged) = (walk.extension, walk.weight, walk.damaged);
         tested.extension.copy_from_slice(elastic);
+        let mut rhs = [0.0; 6];
         if fabric.is_some() {
             for (k, &e) in elastic.iter().enumerate() {
                 if bonds.is_intact(slots.bond[k] as usize) {
@@ -710,37 +811,25 @@ fn particle_return(
                 }
             }
         }
+        (walk.extension, walk.weight, walk.damaged, rhs, None)
     } else {
-        for (k, &h) in half.iter().enumerate() {
-            if !bonds.is_intact(slots.bond[k] as usize) {
-                elastic.push(0.0);
-                damaged = true;
-                continue;
-            }
-            let l0 = slots.rest_length[k];
-            let delta = here - pos[slots.other[k] as usize];
-            let d = delta.length();
-            if let Some(sums) = sums.as_mut() {
-                sums.add(l0, slots.direction[k], delta, d);
-            }
-            let e = d - l0 - h;
-            if fabric.is_some() {
-                // The reference direction, as the fabric's: the fit of `L0_b` is then exactly the
-                // identity and the radial return scales the fitted deviator by `r` exactly. The
-                // current direction against the reference fabric made the fit of the dilatation's
-                // share `θ L0/3` carry a spurious deviator (the direction change amplified by the
-                // fabric's condition, up to 1e3), and a particle with six bonds then could not
-                // return to its surface.
-                let v = products(slots.direction[k]);
-                for (r, vr) in rhs.iter_mut().zip(v) {
-                    *r += l0 * e * vr;
-                }
-            }
-            elastic.push(e);
-            extension += l0 * e;
-            weight += l0 * l0;
-        }
-    }
+        let walk = plastic_walk(bonds, pos, here, slots, half, fabric.is_some(), elastic);
+        // The shape tensor is the reference configuration's, kept per particle.
+        let sums = GradientSums {
+            n: walk.current,
+            k: shape,
+            squares: walk.squares,
+            weight: walk.weight,
+            count: walk.count,
+        };
+        (
+            walk.extension,
+            walk.weight,
+            walk.damaged,
+            walk.rhs,
+            Some(sums),
+        )
+    };
     let mut out = Outcome::elastic(0.0, weight);
     if weight <= 0.0 {
         return out;
@@ -835,6 +924,7 @@ struct Piece<'a> {
     fabric_intact: &'a mut [u32],
     tested_gamma: &'a mut [f64],
     lipschitz: &'a mut [f64],
+    shapes: &'a mut [glam::DMat3],
 }
 
 /// The particle yield rule's pass, before the bond pass of a step: every particle's yield
@@ -888,6 +978,7 @@ pub(crate) fn particle_yield_pass(
         let mut fabric_intact = state.fabric_intact.chunks_mut(CHUNK);
         let mut tested_gamma = state.tested_gamma.chunks_mut(CHUNK);
         let mut lipschitz = state.lipschitz.chunks_mut(CHUNK);
+        let mut shapes = state.shape.chunks_mut(CHUNK);
         for first in (0..n).step_by(CHUNK) {
             let end = state.offsets[(first + CHUNK).min(n)] as usize;
             let (piece, rest) = std::mem::take(&mut half).split_at_mut(end - taken);
@@ -909,6 +1000,7 @@ pub(crate) fn particle_yield_pass(
                 fabric_intact: fabric_intact.next().unwrap_or_default(),
                 tested_gamma: tested_gamma.next().unwrap_or_default(),
                 lipschitz: lipschitz.next().unwrap_or_default(),
+                shapes: shapes.next().unwrap_or_default(),
             });
             taken = end;
         }
@@ -945,6 +1037,7 @@ pub(crate) fn particle_yield_pass(
                         (p.fabric_intact[k], p.fabrics[k]) = inverse_fabric(shared, slots);
                         p.lipschitz[k] = gamma_lipschitz(shared, slots, p.fabrics[k].as_ref());
                         p.tested_gamma[k] = f64::INFINITY;
+                        p.shapes[k] = reference_shape(shared, slots);
                     }
                 }
                 let fabric = p.fabrics[k].as_ref();
@@ -989,6 +1082,7 @@ pub(crate) fn particle_yield_pass(
                             extension: &mut p.tested_extension[lo..hi],
                             gamma: &mut p.tested_gamma[k],
                         },
+                        p.shapes[k],
                     )
                 });
                 let (delta, ratio, scale) = (outcome.delta, outcome.ratio, outcome.scale);
