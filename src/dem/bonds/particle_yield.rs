@@ -906,6 +906,102 @@ fn particle_return(
     out
 }
 
+/// Each bond of a particle whose halves moved in this step (`state.moved`) takes its
+/// plastic stretch (the mean of its halves) and returns its shear spring by the mean of
+/// its members' ratios, or breaks, marked with `step`, where a member has passed the net
+/// plastic strain `failure`. `sparse`: through the moved particles' slots, one at a time,
+/// rather than a parallel pass over every bond; both give the same bits. Returns the
+/// number of bonds that broke.
+fn update_bonds(
+    bonds: &mut Bonds,
+    state: &ParticleYieldState,
+    failure: f64,
+    step: u32,
+    sparse: bool,
+) -> usize {
+    let n = state.moved.len();
+    let mut broken = 0;
+    let (half, ratio, slots) = (&state.half, &state.ratio, &state.bond_slots);
+    let moved = &state.moved;
+    let net = &state.net_plastic;
+    let pairs = &bonds.pairs;
+    let plastic = &mut bonds.plastic;
+    let [ux, uy, uz] = &mut bonds.shear;
+    // Each bond's update reads only its members' states and writes only its own, so
+    // the bonds may be taken in any order: those of the few particles that moved (as
+    // where a handful of edge particles yield), or all of them in parallel.
+    let update =
+        |b: usize, mark: &mut u32, stretch: &mut f64, flag: &mut bool, u: [&mut f64; 3]| {
+            let [i, j] = pairs[b].map(|v| v as usize);
+            // A broken bond keeps the plastic stretch it broke with: the contact that takes
+            // over its pair starts from that length (`Contacts`).
+            if *mark != super::INTACT {
+                return 0;
+            }
+            if net[i].max(net[j]) > failure {
+                *mark = step;
+                return 1;
+            }
+            let [si, sj] = slots[b].map(|s| s as usize);
+            *stretch = 0.5 * (half[si] + half[sj]);
+            *flag = true;
+            let r = 0.5 * (ratio[i] + ratio[j]);
+            for u in u {
+                *u *= r;
+            }
+            0
+        };
+    if sparse {
+        let marks = &mut bonds.broken_step;
+        for i in (0..n).filter(|&i| moved[i]) {
+            let (a, b) = (state.offsets[i] as usize, state.offsets[i + 1] as usize);
+            for s in a..b {
+                let (bond, j) = (state.slot_bond[s] as usize, state.slot_other[s] as usize);
+                // A bond both of whose members moved is taken at the first.
+                if moved[j] && j < i {
+                    continue;
+                }
+                broken += update(
+                    bond,
+                    &mut marks[bond],
+                    &mut plastic.stretch[bond],
+                    &mut plastic.yielded[bond],
+                    [&mut ux[bond], &mut uy[bond], &mut uz[bond]],
+                );
+            }
+        }
+    } else {
+        broken = plastic
+            .stretch
+            .par_chunks_mut(CHUNK)
+            .zip(plastic.yielded.par_chunks_mut(CHUNK))
+            .zip(ux.par_chunks_mut(CHUNK))
+            .zip(uy.par_chunks_mut(CHUNK))
+            .zip(uz.par_chunks_mut(CHUNK))
+            .zip(bonds.broken_step.par_chunks_mut(CHUNK))
+            .enumerate()
+            .map(|(c, (((((stretch, flags), ux), uy), uz), marks))| {
+                let mut broken = 0;
+                for k in 0..stretch.len() {
+                    let b = c * CHUNK + k;
+                    let [i, j] = pairs[b].map(|v| v as usize);
+                    if moved[i] || moved[j] {
+                        broken += update(
+                            b,
+                            &mut marks[k],
+                            &mut stretch[k],
+                            &mut flags[k],
+                            [&mut ux[k], &mut uy[k], &mut uz[k]],
+                        );
+                    }
+                }
+                broken
+            })
+            .sum::<usize>();
+    }
+    broken
+}
+
 /// One task's share of [`particle_yield_pass`]: CHUNK particles from `first`, with their
 /// slots from `base`.
 struct Piece<'a> {
@@ -1121,87 +1217,11 @@ pub(crate) fn particle_yield_pass(
     let yielded: usize = partial.iter().map(|p| p.0).sum();
     let energy: f64 = partial.iter().map(|p| p.1).sum();
     let changed: usize = partial.iter().map(|p| p.2).sum();
-    let mut broken = 0;
-    if changed > 0 {
-        let (half, ratio, slots) = (&state.half, &state.ratio, &state.bond_slots);
-        let moved = &state.moved;
-        let net = &state.net_plastic;
-        let pairs = &bonds.pairs;
-        let plastic = &mut bonds.plastic;
-        let [ux, uy, uz] = &mut bonds.shear;
-        // Each bond's update reads only its members' states and writes only its own, so
-        // the bonds may be taken in any order: those of the few particles that moved (as
-        // where a handful of edge particles yield), or all of them in parallel.
-        let update =
-            |b: usize, mark: &mut u32, stretch: &mut f64, flag: &mut bool, u: [&mut f64; 3]| {
-                let [i, j] = pairs[b].map(|v| v as usize);
-                // A broken bond keeps the plastic stretch it broke with: the contact that takes
-                // over its pair starts from that length (`Contacts`).
-                if *mark != super::INTACT {
-                    return 0;
-                }
-                if net[i].max(net[j]) > failure {
-                    *mark = step;
-                    return 1;
-                }
-                let [si, sj] = slots[b].map(|s| s as usize);
-                *stretch = 0.5 * (half[si] + half[sj]);
-                *flag = true;
-                let r = 0.5 * (ratio[i] + ratio[j]);
-                for u in u {
-                    *u *= r;
-                }
-                0
-            };
-        if changed * SPARSE_UPDATE < n {
-            let marks = &mut bonds.broken_step;
-            for i in (0..n).filter(|&i| moved[i]) {
-                let (a, b) = (state.offsets[i] as usize, state.offsets[i + 1] as usize);
-                for s in a..b {
-                    let (bond, j) = (state.slot_bond[s] as usize, state.slot_other[s] as usize);
-                    // A bond both of whose members moved is taken at the first.
-                    if moved[j] && j < i {
-                        continue;
-                    }
-                    broken += update(
-                        bond,
-                        &mut marks[bond],
-                        &mut plastic.stretch[bond],
-                        &mut plastic.yielded[bond],
-                        [&mut ux[bond], &mut uy[bond], &mut uz[bond]],
-                    );
-                }
-            }
-        } else {
-            broken = plastic
-                .stretch
-                .par_chunks_mut(CHUNK)
-                .zip(plastic.yielded.par_chunks_mut(CHUNK))
-                .zip(ux.par_chunks_mut(CHUNK))
-                .zip(uy.par_chunks_mut(CHUNK))
-                .zip(uz.par_chunks_mut(CHUNK))
-                .zip(bonds.broken_step.par_chunks_mut(CHUNK))
-                .enumerate()
-                .map(|(c, (((((stretch, flags), ux), uy), uz), marks))| {
-                    let mut broken = 0;
-                    for k in 0..stretch.len() {
-                        let b = c * CHUNK + k;
-                        let [i, j] = pairs[b].map(|v| v as usize);
-                        if moved[i] || moved[j] {
-                            broken += update(
-                                b,
-                                &mut marks[k],
-                                &mut stretch[k],
-                                &mut flags[k],
-                                [&mut ux[k], &mut uy[k], &mut uz[k]],
-                            );
-                        }
-                    }
-                    broken
-                })
-                .sum();
-        }
-    }
+    let broken = if changed > 0 {
+        update_bonds(bonds, &state, failure, step, changed * SPARSE_UPDATE < n)
+    } else {
+        0
+    };
     bonds.particle_yield = state;
     bonds.volumetric = coefficients;
     (yielded, energy, broken)
@@ -1303,6 +1323,98 @@ mod tests {
         }
         // Not vacuous: some random change comes within a factor of two of it.
         assert!(tightest > 0.5, "{tightest}");
+    }
+
+    #[test]
+    fn the_bonds_of_moved_particles_update_alike_one_by_one_and_in_parallel() {
+        use crate::dem::params::{BondParams, YieldRule};
+        use crate::specimen::lattice::{lattice_positions, LatticeKind};
+        // Linear hardening from a yield strain of 2e-3.
+        let law = BondPlasticity {
+            yield_strain: 2e-3,
+            tangent_ratio: 0.1,
+            ..BondPlasticity::never_yields()
+        };
+        let params = BondParams {
+            micro_modulus: 200e9,
+            plasticity: Some(law),
+            yield_rule: YieldRule::Particle,
+            ..BondParams::default()
+        };
+        let r = 1e-3;
+        let reference = lattice_positions(LatticeKind::Fcc, [6, 3, 3], r);
+        let mut particles = Particles::from_spheres(&reference, &vec![r; reference.len()], 7850.0);
+        let mut bonds = Bonds::within_search_radius(&particles, &params, 1.05);
+        // A pull whose strain grows along x from 0 to 3 ε_y: the particles of one end yield,
+        // those of the other do not, and some bonds join two that yielded.
+        let (lo, hi) = reference
+            .iter()
+            .fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p.x), b.max(p.x)));
+        for (p, x) in particles.position.iter_mut().zip(&reference) {
+            let s = (x.x - lo) / (hi - lo);
+            p.x += 1.5 * 6e-3 * s * s * (hi - lo);
+        }
+        particle_yield_pass(
+            &mut bonds,
+            &particles,
+            &law,
+            YieldStress::Nominal,
+            0.0,
+            // Finite, so that the yielded particles take their net plastic strain.
+            1e9,
+            1,
+        );
+        let mut rng = crate::util::Rng::new(5);
+        for u in bonds.shear.iter_mut() {
+            u.iter_mut().for_each(|v| *v = 1e-7 * rng.normal());
+        }
+        let state = std::mem::take(&mut bonds.particle_yield);
+        let moved = state.moved.iter().filter(|&&m| m).count();
+        let both = bonds
+            .pairs
+            .iter()
+            .filter(|p| p.iter().all(|&i| state.moved[i as usize]));
+        let one = bonds
+            .pairs
+            .iter()
+            .filter(|p| p.iter().any(|&i| state.moved[i as usize]));
+        assert!(moved > 0 && moved < state.moved.len(), "{moved} moved");
+        assert!(both.count() > 0 && one.count() > 0);
+        // Break the bonds of the particles past the median net plastic strain of those
+        // that moved.
+        let mut nets: Vec<f64> = (0..state.moved.len())
+            .filter(|&i| state.moved[i])
+            .map(|i| state.net_plastic[i])
+            .collect();
+        nets.sort_by(f64::total_cmp);
+        let failure = nets[nets.len() / 2];
+        let updated = |sparse: bool| {
+            let mut copy = bonds.clone();
+            let broken = update_bonds(&mut copy, &state, failure, 2, sparse);
+            (broken, copy)
+        };
+        let ((one_by_one, a), (parallel, b)) = (updated(true), updated(false));
+        assert!(one_by_one > 0, "no bond broke");
+        assert_eq!(one_by_one, parallel);
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(a.broken_step, b.broken_step);
+        assert_eq!(a.plastic.yielded, b.plastic.yielded);
+        assert_eq!(bits(&a.plastic.stretch), bits(&b.plastic.stretch));
+        for (ua, ub) in a.shear.iter().zip(&b.shear) {
+            assert_eq!(bits(ua), bits(ub));
+        }
+        // And each bond of a moved particle took its update once: its shear spring scaled
+        // by its members' mean ratio.
+        for (k, pair) in bonds.pairs.iter().enumerate() {
+            let [i, j] = pair.map(|v| v as usize);
+            if (state.moved[i] || state.moved[j]) && a.broken_step[k] == super::super::INTACT {
+                let ratio = 0.5 * (state.ratio[i] + state.ratio[j]);
+                assert_eq!(
+                    a.shear[0][k].to_bits(),
+                    (bonds.shear[0][k] * ratio).to_bits()
+                );
+            }
+        }
     }
 
     #[test]
