@@ -163,6 +163,32 @@ fn inverse_fabric(bonds: &Bonds, slots: Slots<'_>) -> (u32, Option<[f64; 21]>) {
     (intact, Some(out))
 }
 
+/// What a particle keeps of its intact bonds between breaks: made when the slots are laid
+/// out and again when one of its bonds breaks.
+struct Neighbourhood {
+    /// Its intact bonds.
+    intact: u32,
+    /// Its inverse fabric ([`inverse_fabric`]).
+    fabric: Option<[f64; 21]>,
+    /// Its Lipschitz constant of `γ` ([`gamma_lipschitz`]), 1/m.
+    lipschitz: f64,
+    /// Its reference shape tensor ([`reference_shape`]), m².
+    shape: glam::DMat3,
+}
+
+impl Neighbourhood {
+    /// Made over the intact bonds of `slots`.
+    fn of(bonds: &Bonds, slots: Slots<'_>) -> Self {
+        let (intact, fabric) = inverse_fabric(bonds, slots);
+        Self {
+            intact,
+            lipschitz: gamma_lipschitz(bonds, slots, fabric.as_ref()),
+            shape: reference_shape(bonds, slots),
+            fabric,
+        }
+    }
+}
+
 impl ParticleYieldState {
     /// Lay the slots out for the current bonds (carrying over the halves of bonds that had
     /// them) and give new particles a virgin state under `law`.
@@ -215,21 +241,15 @@ impl ParticleYieldState {
         self.net_plastic.resize(n, 0.0);
         self.ratio.resize(n, 1.0);
         self.moved.resize(n, false);
-        (self.fabric_intact, self.inverse_fabric) = (0..n)
+        let made: Vec<Neighbourhood> = (0..n)
             .into_par_iter()
             .with_min_len(CHUNK)
-            .map(|i| inverse_fabric(bonds, self.slots(i)))
-            .unzip();
-        self.lipschitz = (0..n)
-            .into_par_iter()
-            .with_min_len(CHUNK)
-            .map(|i| gamma_lipschitz(bonds, self.slots(i), self.inverse_fabric[i].as_ref()))
+            .map(|i| Neighbourhood::of(bonds, self.slots(i)))
             .collect();
-        self.shape = (0..n)
-            .into_par_iter()
-            .with_min_len(CHUNK)
-            .map(|i| reference_shape(bonds, self.slots(i)))
-            .collect();
+        self.fabric_intact = made.iter().map(|m| m.intact).collect();
+        self.inverse_fabric = made.iter().map(|m| m.fabric).collect();
+        self.lipschitz = made.iter().map(|m| m.lipschitz).collect();
+        self.shape = made.iter().map(|m| m.shape).collect();
         self.intact_seen = bonds.intact_count();
     }
 
@@ -1130,10 +1150,12 @@ pub(crate) fn particle_yield_pass(
                         .filter(|&&b| shared.is_intact(b as usize))
                         .count() as u32;
                     if intact != p.fabric_intact[k] {
-                        (p.fabric_intact[k], p.fabrics[k]) = inverse_fabric(shared, slots);
-                        p.lipschitz[k] = gamma_lipschitz(shared, slots, p.fabrics[k].as_ref());
+                        let made = Neighbourhood::of(shared, slots);
+                        p.fabric_intact[k] = made.intact;
+                        p.fabrics[k] = made.fabric;
+                        p.lipschitz[k] = made.lipschitz;
+                        p.shapes[k] = made.shape;
                         p.tested_gamma[k] = f64::INFINITY;
-                        p.shapes[k] = reference_shape(shared, slots);
                     }
                 }
                 let fabric = p.fabrics[k].as_ref();
