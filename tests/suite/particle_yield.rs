@@ -225,6 +225,61 @@ fn a_pure_dilatation_never_yields() {
 }
 
 #[test]
+fn the_bond_kernel_neither_yields_nor_slips_a_bond_under_the_particle_rule() {
+    // Under the particle rule the particles set each bond's plastic stretch (the mean of its
+    // members' halves) and return its shear spring (by their flow's ratio); the bond kernel
+    // must not test the bond against a yield strain or a slip force of its own.
+    let (mut sim, reference, _) = block(law(0.0), f64::INFINITY);
+    deform(&mut sim, &reference, DMat3::IDENTITY);
+    // Pulled at constant volume to 2 ε_y: the particles flow.
+    let mut last = DMat3::IDENTITY;
+    for k in 1..=4 {
+        last = isochoric(1.0 + 0.5 * YIELD * k as f64);
+        deform(&mut sim, &reference, last);
+        let state = &sim.bonds.particle_yield;
+        for b in (0..sim.bonds.len()).filter(|&b| sim.bonds.is_intact(b)) {
+            let [p, q] = sim.bonds.pair(b);
+            let set = 0.5 * (state.half_of(b, p) + state.half_of(b, q));
+            let stretch = sim.bonds.plastic.stretch[b];
+            assert_eq!(
+                (stretch.to_bits(), sim.bonds.plastic.accumulated[b]),
+                (set.to_bits(), 0.0),
+                "bond {b} ({p}, {q}): plastic stretch {stretch:e} m, its particles set {set:e} m"
+            );
+        }
+    }
+    let flowed = sim.bonds.particle_yield.yielded_count();
+    assert!(flowed > 0);
+    // Every shear spring loaded to three times the slip force a bond of the bond rule
+    // would have (`(1/√3) E_b π r̄² ε_y`), normal to its bond, and the block held still for
+    // a step: no particle flows further, so each spring keeps its load.
+    let kappa = 0.3;
+    let intact: Vec<usize> = (0..sim.bonds.len())
+        .filter(|&b| sim.bonds.is_intact(b))
+        .collect();
+    let mut loaded = Vec::new();
+    for b in intact {
+        let [p, q] = sim.bonds.pair(b);
+        let axis = (sim.particles.position[p] - sim.particles.position[q]).normalize();
+        let u = 3.0 * YIELD * sim.bonds.rest_length[b] / (3f64.sqrt() * kappa);
+        let shear = axis.any_orthonormal_vector() * u;
+        for (c, v) in shear.to_array().into_iter().enumerate() {
+            sim.bonds.shear[c][b] = v;
+        }
+        loaded.push((b, u));
+    }
+    deform(&mut sim, &reference, last);
+    assert_eq!(sim.bonds.particle_yield.yielded_count(), flowed);
+    for (b, u) in loaded {
+        let now = DVec3::from_array(std::array::from_fn(|c| sim.bonds.shear[c][b])).length();
+        assert!(
+            (now / u - 1.0).abs() < 1e-9,
+            "bond {b}: shear displacement {u:.3e} m became {now:.3e} m in a step at rest"
+        );
+    }
+}
+
+#[test]
 fn isochoric_flow_to_a_stretch_of_one_and_a_half_keeps_the_volume() {
     // Pulled at constant volume (det F = 1) to λ = 1.5 in steps of 0.5 ε_y, perfectly
     // plastic: the volume does not change, so every interior particle's elastic dilatation

@@ -88,13 +88,18 @@ pub(crate) struct BondLaw {
 }
 
 impl BondLaw {
-    pub fn new(p: &BondParams, dt: f64) -> Self {
-        // Under the particle rule the particles set the bonds' plastic stretch and return
-        // their shear springs; the kernel only reads them.
-        let plasticity = match p.yield_rule {
+    /// The plastic law the kernel applies to its bonds: the bonds' own under the bond rule;
+    /// under the particle rule one that never yields, since the particles set the bonds'
+    /// plastic stretch and return their shear springs, and the kernel only reads them.
+    pub fn kernel_plasticity(p: &BondParams) -> Option<BondPlasticity> {
+        match p.yield_rule {
             YieldRule::Bond => p.plasticity,
             YieldRule::Particle => p.plasticity.map(|_| BondPlasticity::never_yields()),
-        };
+        }
+    }
+
+    pub fn new(p: &BondParams, dt: f64) -> Self {
+        let plasticity = Self::kernel_plasticity(p);
         let (softening_start, softening_inv_span) =
             plasticity.map_or((f64::INFINITY, 0.0), |law| law.softening(p.max_strain));
         Self {

@@ -258,7 +258,8 @@ impl Bonds {
             u.push(0.0);
         }
         self.broken_step.push(INTACT);
-        if let Some(law) = params.plasticity {
+        // The kernel's law: under the particle rule its bonds never yield themselves.
+        if let Some(law) = BondLaw::kernel_plasticity(params) {
             self.plastic.grow(self.pairs.len(), &law);
         }
         self.len() - 1
@@ -930,7 +931,10 @@ impl Block {
     /// the limit gets `broken = step`. Returns the number of bonds that broke.
     /// `ENERGY`: also fill `energy`; `STRENGTH`: also break on the strength envelope;
     /// `PLASTIC`: the normal spring is elastic–plastic (its plastic state is read here, and
-    /// the return mapping of the lanes that yield runs after the vector loop). `CENTRAL`:
+    /// the return mapping of the lanes that yield runs after the vector loop); `YIELDS`
+    /// (with `PLASTIC`): the kernel tests its bonds for yield and softening itself, which
+    /// under the particle rule it does not (the particles set the plastic stretch, and the
+    /// bond carries its whole force: only the stretch is read). `CENTRAL`:
     /// no shear spring (κ = 0, [`BondLaw::central`]): the shear terms, zero, are not
     /// computed, and the shear displacements are neither read nor written.
     #[inline(always)]
@@ -938,6 +942,7 @@ impl Block {
         const ENERGY: bool,
         const STRENGTH: bool,
         const PLASTIC: bool,
+        const YIELDS: bool,
         const CENTRAL: bool,
     >(
         &mut self,
@@ -959,7 +964,7 @@ impl Block {
         };
         // Most blocks of a specimen never yield: their state is the virgin one, which the
         // block keeps from the last virgin block (no copy, no memory traffic).
-        if PLASTIC {
+        if PLASTIC && YIELDS {
             let virgin = !bonds.yielded[..n].iter().any(|&y| y);
             if virgin {
                 let y0 = law.plasticity.map_or(0.0, |p| p.yield_strain);
@@ -1029,8 +1034,10 @@ impl Block {
             let l0 = l0s[t];
             let stretch = d - l0;
             // Elastic part of the stretch: the plastic stretch has lengthened the rest length.
-            let elastic = if PLASTIC {
+            let elastic = if PLASTIC && YIELDS {
                 stretch - self.stretch_now[t]
+            } else if PLASTIC {
+                stretch - plastic_stretch[t]
             } else {
                 stretch
             };
@@ -1057,7 +1064,11 @@ impl Block {
             let gamma_s = gamma * law.shear_damping_factor;
             // A softened bond carries `1 − D` of its springs' and dashpots' force (exactly
             // all of it otherwise).
-            let share = if PLASTIC { self.share_now[t] } else { 1.0 };
+            let share = if PLASTIC && YIELDS {
+                self.share_now[t]
+            } else {
+                1.0
+            };
             let (fsx, fsy, fsz) = (
                 (-k_s * ux - gamma_s * tx) * share,
                 (-k_s * uy - gamma_s * ty) * share,
@@ -1068,7 +1079,7 @@ impl Block {
             // On strain, in tension only (a compressed bond breaks only on the envelope's
             // shear line); a bond softened to nothing breaks too.
             let mut fails = stretch > law.max_strain * l0;
-            if PLASTIC {
+            if PLASTIC && YIELDS {
                 fails |= share <= 0.0;
             }
             if STRENGTH {
@@ -1082,7 +1093,7 @@ impl Block {
             let intact = broken[t] == INTACT;
             let breaks = intact & fails;
             let acts = intact & !fails;
-            if PLASTIC {
+            if PLASTIC && YIELDS {
                 // Past the normal yield force, or the shear spring past its slip force (see
                 // `shear_slip_force`): the lane goes to the return mapping below.
                 let y = self.yield_now[t];
@@ -1117,7 +1128,7 @@ impl Block {
         // geometry is recomputed with the same operations, so it matches the loop's bit for
         // bit. Many yielding lanes take it side by side on the block's copies of their state
         // (`return_dense`), a few one by one; both give the same bits.
-        let newly_yielded = if PLASTIC {
+        let newly_yielded = if PLASTIC && YIELDS {
             self.yield_flag[..n].iter().filter(|&&f| f > 0.0).count()
         } else {
             0
@@ -1326,27 +1337,40 @@ fn block_kernel(
     bonds: &mut BondSlice,
     energy: bool,
 ) -> u32 {
-    if law.central {
-        block.gather::<true>(bonds.pairs, particles);
-        return match (energy, law.check_strength) {
-            (false, false) => block.evaluate_lanes::<false, false, false, true>(law, step, bonds),
-            (false, true) => block.evaluate_lanes::<false, true, false, true>(law, step, bonds),
-            (true, false) => block.evaluate_lanes::<true, false, false, true>(law, step, bonds),
-            (true, true) => block.evaluate_lanes::<true, true, false, true>(law, step, bonds),
+    // One instance of the lanes' loop per combination of the law's switches.
+    macro_rules! lanes {
+        ($plastic:literal, $yields:literal, $central:literal) => {
+            match (energy, law.check_strength) {
+                (false, false) => block
+                    .evaluate_lanes::<false, false, $plastic, $yields, $central>(law, step, bonds),
+                (false, true) => block
+                    .evaluate_lanes::<false, true, $plastic, $yields, $central>(law, step, bonds),
+                (true, false) => block
+                    .evaluate_lanes::<true, false, $plastic, $yields, $central>(law, step, bonds),
+                (true, true) => block
+                    .evaluate_lanes::<true, true, $plastic, $yields, $central>(law, step, bonds),
+            }
         };
     }
+    if law.central {
+        block.gather::<true>(bonds.pairs, particles);
+        return lanes!(false, false, true);
+    }
     block.gather::<false>(bonds.pairs, particles);
-    match (energy, law.check_strength, law.plasticity.is_some()) {
-        (false, false, false) => {
-            block.evaluate_lanes::<false, false, false, false>(law, step, bonds)
+    match law.plasticity {
+        None => lanes!(false, false, false),
+        // Under the particle rule the kernel's law never yields (its yield strain is
+        // infinite): it only reads the plastic stretch the particles set, and a block none of
+        // whose bonds a particle has yielded has none, so the elastic lanes give its forces
+        // bit for bit.
+        Some(p) if p.yield_strain == f64::INFINITY => {
+            if bonds.yielded[..bonds.len().min(BLOCK)].iter().any(|&y| y) {
+                lanes!(true, false, false)
+            } else {
+                lanes!(false, false, false)
+            }
         }
-        (false, true, false) => block.evaluate_lanes::<false, true, false, false>(law, step, bonds),
-        (true, false, false) => block.evaluate_lanes::<true, false, false, false>(law, step, bonds),
-        (true, true, false) => block.evaluate_lanes::<true, true, false, false>(law, step, bonds),
-        (false, false, true) => block.evaluate_lanes::<false, false, true, false>(law, step, bonds),
-        (false, true, true) => block.evaluate_lanes::<false, true, true, false>(law, step, bonds),
-        (true, false, true) => block.evaluate_lanes::<true, false, true, false>(law, step, bonds),
-        (true, true, true) => block.evaluate_lanes::<true, true, true, false>(law, step, bonds),
+        Some(_) => lanes!(true, true, false),
     }
 }
 
