@@ -7,7 +7,10 @@ use super::objective::Objective;
 use super::orchestrator::{Seen, StoredResiduals};
 use super::param::Param;
 use super::space::Space;
-use crate::experiment::properties::{ModulusFit, INITIAL_WINDOW, MODULUS_WINDOW};
+use crate::experiment::properties::{
+    peak_index, yield_tangent_ratio, ModulusFit, INITIAL_WINDOW, MODULUS_WINDOW,
+    YIELD_TANGENT_WINDOW,
+};
 use crate::output::{write_panels, Axis, Plot, Series, Unit};
 use crate::store::Store;
 use nalgebra::DMatrix;
@@ -189,6 +192,9 @@ pub struct Report {
     /// (0.5 at constant volume).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub plastic_lateral_ratio: Option<f64>,
+    /// How sharp the best trial's yield is, against the specimens' ([`YieldSharpness`]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub yield_sharpness: Option<YieldSharpness>,
     /// The best trial's tensile test: E and ν in E's window against their values below the
     /// first yield.
     pub elastic_range: Option<ElasticRange>,
@@ -249,6 +255,46 @@ fn rock_failures(
         lines.push(line);
     }
     lines
+}
+
+/// The tangent around 0.8 of the yield strength over E ([`yield_tangent_ratio`]) of the best
+/// trial's tensile curve and of the target's specimens.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct YieldSharpness {
+    /// The best trial's ratio.
+    pub simulated: f64,
+    /// Each specimen's, in the target's order (None: too few samples in the window).
+    pub specimens: Vec<Option<f64>>,
+}
+
+impl YieldSharpness {
+    /// Ratio from which the report calls the yield sharp: a metal's curve is nearly
+    /// straight at 0.8 of its yield strength (the 1045 specimens' about 0.95).
+    pub const SHARP: f64 = 0.85;
+
+    /// The report's line.
+    pub fn line(&self) -> String {
+        let (lo, hi) = YIELD_TANGENT_WINDOW;
+        let measured: Vec<f64> = self.specimens.iter().flatten().copied().collect();
+        let specimens = match (
+            measured.iter().copied().reduce(f64::min),
+            measured.iter().copied().reduce(f64::max),
+        ) {
+            (Some(a), Some(b)) => format!(" (the specimens' {a:.2}–{b:.2} E)"),
+            _ => String::new(),
+        };
+        format!(
+            "yield: tangent over {:.0}–{:.0} % of ReL/Rp0.2 {:.2} E{specimens}: {}",
+            100.0 * lo,
+            100.0 * hi,
+            self.simulated,
+            if self.simulated >= Self::SHARP {
+                format!("sharp (≥ {:.2} E)", Self::SHARP)
+            } else {
+                format!("gradual (below {:.2} E)", Self::SHARP)
+            }
+        )
+    }
 }
 
 /// E and ν of a tensile curve in E's window below yield (10–40 % of ReL or Rp0.2) against
@@ -808,6 +854,27 @@ pub async fn build(
         plastic_lateral_ratio: tensile_metrics
             .as_ref()
             .and_then(|m| m.plastic_lateral_ratio),
+        yield_sharpness: tensile_metrics
+            .as_ref()
+            .and_then(|m| m.yield_tangent_ratio)
+            .map(|simulated| YieldSharpness {
+                simulated,
+                specimens: measured.map_or_else(Vec::new, |c| {
+                    c.specimens
+                        .iter()
+                        .map(|s| {
+                            let p = &s.properties;
+                            yield_tangent_ratio(
+                                &s.strain,
+                                &s.stress,
+                                peak_index(&s.stress),
+                                p.lower_yield_pa?,
+                                p.youngs_modulus_pa,
+                            )
+                        })
+                        .collect()
+                }),
+            }),
         elastic_range: tensile_metrics.as_ref().and_then(|m| {
             Some(ElasticRange {
                 modulus_pa: m.youngs_modulus_pa?,
@@ -983,6 +1050,9 @@ impl Report {
         }
         if let Some(r) = &self.elastic_range {
             let _ = writeln!(t, "{}", r.line());
+        }
+        if let Some(y) = &self.yield_sharpness {
+            let _ = writeln!(t, "{}", y.line());
         }
         if let Some(ratio) = self.plastic_lateral_ratio {
             let _ = writeln!(
@@ -1381,6 +1451,30 @@ impl Report {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_report_calls_a_yield_sharp_from_the_threshold_and_gives_the_specimens_range() {
+        let line = |simulated: f64| {
+            YieldSharpness {
+                simulated,
+                specimens: vec![Some(0.97), None, Some(0.93)],
+            }
+            .line()
+        };
+        let sharp = line(0.88);
+        assert!(
+            sharp.contains("0.88 E (the specimens' 0.93–0.97 E): sharp"),
+            "{sharp}"
+        );
+        let gradual = line(0.84);
+        assert!(gradual.contains(": gradual (below 0.85 E)"), "{gradual}");
+        let alone = YieldSharpness {
+            simulated: 0.9,
+            specimens: vec![None],
+        }
+        .line();
+        assert!(alone.ends_with("0.90 E: sharp (≥ 0.85 E)"), "{alone}");
+    }
 
     #[test]
     fn the_report_says_when_a_tensile_curve_bends_below_yield() {

@@ -204,6 +204,36 @@ pub fn modulus_below_yield(strain: &[f64], stress: &[f64], peak: usize) -> Optio
     })
 }
 
+/// Stress window, as fractions of the yield strength (ReL, or Rp0.2 without a yield point),
+/// over which [`yield_tangent_ratio`] takes the tangent: around 0.8 of it, where a metal's
+/// curve is still straight and a bar whose bonds yield one orientation after another has
+/// already bent.
+pub const YIELD_TANGENT_WINDOW: (f64, f64) = (0.75, 0.85);
+
+/// How sharp a curve's yield is: the regression slope of its last ascent through
+/// [`YIELD_TANGENT_WINDOW`] of `yield_pa` (up to `peak`) over the modulus `modulus` (both
+/// Pa). 1 for a curve straight up to yield, less where it bends before. None with fewer than
+/// three samples in the window, or without a finite, positive modulus and yield strength.
+pub fn yield_tangent_ratio(
+    strain: &[f64],
+    stress: &[f64],
+    peak: usize,
+    yield_pa: f64,
+    modulus: f64,
+) -> Option<f64> {
+    let positive = |v: f64| v.is_finite() && v > 0.0;
+    if !(positive(yield_pa) && positive(modulus)) {
+        return None;
+    }
+    let (lo, hi) = YIELD_TANGENT_WINDOW;
+    let (a, b) = ascent_through(stress, peak, (lo * yield_pa, hi * yield_pa))?;
+    if b < a + 2 {
+        return None;
+    }
+    let slope = slope_over((a, b), strain, stress);
+    slope.is_finite().then_some(slope / modulus)
+}
+
 /// Stress window of the initial modulus and Poisson's ratio, as fractions of Rm: above the
 /// first samples of the clamp's start, below where a bonded bar first yields.
 pub const INITIAL_WINDOW: (f64, f64) = (0.02, 0.15);
@@ -262,6 +292,10 @@ pub struct TensileProperties {
     /// constant volume (None: the bar did not pull uniformly that far).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub plastic_lateral_ratio: Option<f64>,
+    /// The tangent around 0.8 of the yield strength over E ([`yield_tangent_ratio`]): how
+    /// sharp the yield is (None: too few samples there).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub yield_tangent_ratio: Option<f64>,
     /// Largest relative difference of the sensors from the gauge sensor at the peak.
     pub sensor_disagreement: f64,
     /// Sensors agreed within 2 % at the peak.
@@ -393,6 +427,38 @@ mod tests {
 
     fn fit_of((strain, stress): &(Vec<f64>, Vec<f64>)) -> ModulusFit {
         modulus_below_yield(strain, stress, peak_index(stress)).expect("a window")
+    }
+
+    #[test]
+    fn the_yield_tangent_is_one_for_a_straight_curve_and_ramberg_osgoods_secant_otherwise() {
+        // Elastic–perfectly plastic: straight to yield, so the ratio is 1.
+        let (strain, stress) = curve(0.01, |x| (2e11 * x).min(400e6));
+        let peak = strain.len() - 1;
+        let ratio = yield_tangent_ratio(&strain, &stress, peak, 400e6, 2e11).unwrap();
+        assert!((ratio - 1.0).abs() < 1e-9, "{ratio}");
+        // Ramberg–Osgood, ε = σ/E + 0.002 (σ/σ0)^5, sampled densely in stress: the slope
+        // over 0.75–0.85 σ0 is the chord's, Δσ/Δε between the two ends (the regression of a
+        // smooth convex arc lies within 1 % of it here), far below E.
+        let (e, s0) = (2e11, 400e6);
+        let eps = |s: f64| s / e + 0.002 * (s / s0).powi(5);
+        let stress: Vec<f64> = (0..=12_000).map(|k| 1e5 * k as f64).collect();
+        let strain: Vec<f64> = stress.iter().map(|&s| eps(s)).collect();
+        let ratio = yield_tangent_ratio(&strain, &stress, stress.len() - 1, s0, e).unwrap();
+        let chord = 0.1 * s0 / (eps(0.85 * s0) - eps(0.75 * s0)) / e;
+        assert!(
+            (ratio / chord - 1.0).abs() < 0.01,
+            "{ratio} against {chord}"
+        );
+        assert!(ratio < 0.5, "{ratio}");
+        // Too few samples in the window, or no modulus: none.
+        assert_eq!(
+            yield_tangent_ratio(&strain[..2], &stress[..2], 1, s0, e),
+            None
+        );
+        assert_eq!(
+            yield_tangent_ratio(&strain, &stress, 100, s0, f64::NAN),
+            None
+        );
     }
 
     #[test]

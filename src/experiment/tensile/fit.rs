@@ -141,6 +141,10 @@ pub struct TensileMetrics {
     /// Ag (0.5 at constant volume).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub plastic_lateral_ratio: Option<f64>,
+    /// The first replica's tangent around 0.8 of its yield strength over its E: how sharp
+    /// its yield is.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub yield_tangent_ratio: Option<f64>,
     /// Share of the target's band strains at which the first replica's curve lies inside
     /// the specimens' band widened by its tolerance (None: the target has no specimens).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -225,6 +229,7 @@ impl TensileMetrics {
             uniform_elongation: mean(Property::UniformElongation),
             reduction_of_area: mean(Property::ReductionOfArea),
             plastic_lateral_ratio: first.and_then(|p| p.plastic_lateral_ratio),
+            yield_tangent_ratio: first.and_then(|p| p.yield_tangent_ratio),
             band_share: None,
             sensor_disagreement: mean(Property::SensorDisagreement),
             quasi_static: first.map(|p| p.quasi_static),

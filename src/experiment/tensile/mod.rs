@@ -340,6 +340,10 @@ pub fn extract(
         &strain, &lateral, &stress, e, nu, peak,
     );
     let strain_at_peak = curve.get(peak).map_or(0.0, |s| s.strain);
+    let lower_yield_pa = yield_pt.map(|(_, low)| low).or(rp02_pa);
+    let yield_tangent = lower_yield_pa.and_then(|y| {
+        crate::experiment::properties::yield_tangent_ratio(&strain, &stress, peak, y, e)
+    });
     TensileProperties {
         youngs_modulus_pa: e,
         modulus_fit,
@@ -358,13 +362,14 @@ pub fn extract(
         fracture_in_gauge: in_gauge,
         rp02_pa,
         upper_yield_pa: yield_pt.map(|(high, _)| high),
-        lower_yield_pa: yield_pt.map(|(_, low)| low).or(rp02_pa),
+        lower_yield_pa,
         uniform_elongation: if e.is_finite() && e > 0.0 {
             strain_at_peak - rm / e
         } else {
             f64::NAN
         },
         plastic_lateral_ratio: plastic_lateral,
+        yield_tangent_ratio: yield_tangent,
         reduction_of_area: at_fracture
             .filter(|_| in_gauge == Some(true))
             .map(|s| 1.0 - s.neck_area_ratio),
