@@ -73,6 +73,10 @@ pub(crate) struct BondLaw {
     pub central: bool,
     /// Elastic–plastic normal spring, if any.
     pub plasticity: Option<BondPlasticity>,
+    /// Whether the kernel tests its elastic–plastic bonds for yield and slip itself: under
+    /// the bond rule; not under the particle rule, whose particles set the bonds' plastic
+    /// stretch and return their shear springs.
+    pub bonds_yield: bool,
     /// Softening of elastic–plastic bonds: the accumulated plastic strain it starts at and
     /// its inverse span (`∞` and 0 without it; [`BondPlasticity::softening`]).
     pub softening_start: f64,
@@ -118,6 +122,7 @@ impl BondLaw {
             envelope_friction: p.strength.map_or(0.0, |s| s.friction),
             check_strength: p.strength.is_some(),
             central: p.shear_ratio == 0.0 && plasticity.is_none(),
+            bonds_yield: p.yield_rule == YieldRule::Bond,
             plasticity,
             volumetric_modulus: p.volumetric_modulus,
             dt,

@@ -1357,20 +1357,16 @@ fn block_kernel(
         return lanes!(false, false, true);
     }
     block.gather::<false>(bonds.pairs, particles);
-    match law.plasticity {
-        None => lanes!(false, false, false),
-        // Under the particle rule the kernel's law never yields (its yield strain is
-        // infinite): it only reads the plastic stretch the particles set, and a block none of
-        // whose bonds a particle has yielded has none, so the elastic lanes give its forces
-        // bit for bit.
-        Some(p) if p.yield_strain == f64::INFINITY => {
-            if bonds.yielded[..bonds.len().min(BLOCK)].iter().any(|&y| y) {
-                lanes!(true, false, false)
-            } else {
-                lanes!(false, false, false)
-            }
+    // Under the particle rule the kernel only reads the plastic stretch the particles set,
+    // and a block none of whose bonds a particle has yielded has none: the elastic lanes
+    // give its forces bit for bit.
+    match (law.plasticity.is_some(), law.bonds_yield) {
+        (false, _) => lanes!(false, false, false),
+        (true, true) => lanes!(true, true, false),
+        (true, false) if bonds.yielded[..bonds.len().min(BLOCK)].iter().any(|&y| y) => {
+            lanes!(true, false, false)
         }
-        Some(_) => lanes!(true, true, false),
+        (true, false) => lanes!(false, false, false),
     }
 }
 

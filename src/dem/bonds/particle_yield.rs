@@ -408,6 +408,14 @@ struct GradientSums {
 /// its bonds broke on that reading). The fourth bond is the first redundant one.
 const MIN_FITTED_BONDS: usize = 4;
 
+/// The outer product `a ⊗ b` (columns `a b_x`, `a b_y`, `a b_z`): every sum of the
+/// deformation gradient's fit takes it in this one form, so the sums kept apart (the shape
+/// tensor per particle, the walks) add the same bits.
+#[inline(always)]
+fn outer(a: glam::DVec3, b: glam::DVec3) -> glam::DMat3 {
+    glam::DMat3::from_cols(a * b.x, a * b.y, a * b.z)
+}
+
 impl GradientSums {
     /// No bonds yet (not `Default`: glam's default matrix is the identity).
     fn empty() -> Self {
@@ -425,8 +433,8 @@ impl GradientSums {
     #[inline]
     fn add(&mut self, l0: f64, n0: glam::DVec3, y: glam::DVec3, length: f64) {
         let x = l0 * n0;
-        self.n += glam::DMat3::from_cols(y * x.x, y * x.y, y * x.z);
-        self.k += glam::DMat3::from_cols(x * x.x, x * x.y, x * x.z);
+        self.n += outer(y, x);
+        self.k += outer(x, x);
         let e = length - l0;
         self.squares += e * e;
         self.weight += l0 * l0;
@@ -676,7 +684,7 @@ fn plastic_walk(
         let y = here - pos[other as usize];
         let d = y.length();
         let x = l0 * n0;
-        walk.current += glam::DMat3::from_cols(y * x.x, y * x.y, y * x.z);
+        walk.current += outer(y, x);
         let stretch = d - l0;
         walk.squares += stretch * stretch;
         walk.count += 1;
@@ -706,7 +714,7 @@ fn reference_shape(bonds: &Bonds, slots: Slots<'_>) -> glam::DMat3 {
     for (s, &b) in slots.bond.iter().enumerate() {
         if bonds.is_intact(b as usize) {
             let x = slots.rest_length[s] * slots.direction[s];
-            k += glam::DMat3::from_cols(x * x.x, x * x.y, x * x.z);
+            k += outer(x, x);
         }
     }
     k
