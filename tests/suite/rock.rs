@@ -83,15 +83,64 @@ fn a_bonded_disc_splits_along_its_loaded_diameter() {
     let p = b.properties;
     assert_eq!(p.failure, DiscFailure::Split, "{p:?}");
     assert!(p.split_share > 0.5, "{p:?}");
-    // Before it cracks the disc carries the elastic solution's tension across the middle of
-    // its loaded diameter (2P/(πDt), Hondros 1959); the platens' contact width lowers it by
-    // a few per cent (measured 0.925 on this disc).
+    // Before it cracks the disc carries about the elastic solution's tension across the
+    // middle of its loaded diameter, 2P/(πDt): measured 0.925 on this disc, whose packing
+    // at 17 spheres across scatters it (elastic, seeds 1-3: 0.920, 0.957, 1.045). The
+    // resolved disc is `an_elastic_disc_carries_the_line_load_tension_across_its_centre`.
     assert!((p.centre_stress_ratio - 1.0).abs() < 0.1, "{p:?}");
     // σ_t = 2P/(πDt) at the peak load.
     let sigma = 2.0 * p.peak_load_n / (std::f64::consts::PI * 0.02 * 0.01);
     assert!(
         (p.tensile_strength_pa - sigma).abs() < 1e-9 * sigma,
         "{p:?}"
+    );
+}
+
+/// An elastic disc (bonds that never break) of 20 mm by 10 mm at r̄ = 0.42 mm, 24 spheres
+/// across, loaded along a diameter between flat platens.
+const ELASTIC_DISC: &str = r#"
+experiment = "brazilian"
+[specimen]
+particles = 10000
+mean_radius_mm = 0.42
+seed = 1
+aspect = [0.55, 1.1, 1.1]
+shape = "rock-disc"
+dims = { diameter_mm = 20.0, thickness_mm = 10.0 }
+[material]
+density_kg_per_m3 = 2650.0
+[bond]
+search_radius = 1.2
+micro_modulus_pa = 7e10
+max_strain = 1.0
+[contact]
+friction = 0.5
+[brazilian]
+speed_m_per_s = 0.05
+ramp_s = 1e-4
+max_strain = 0.0004
+sample_every = 100
+"#;
+
+/// The elastic solution of a disc under two opposed line loads P (Hondros 1959; Timoshenko &
+/// Goodier): across the loaded diameter the stress normal to it is a uniform tension
+/// `2P/(πDt)`, away from the loads. The force plane across the middle half of that diameter
+/// must read it within 5 % from the bonds that cross it. This disc gives 1.002; discs of
+/// 0.42 and 0.3 mm spheres cut from larger modules give 1.009 and 1.012 (flat platens
+/// spread the load over a contact width, which changes it by less than that), where at
+/// 0.6 mm it scatters 0.92-1.05 from packing to packing.
+#[test]
+fn an_elastic_disc_carries_the_line_load_tension_across_its_centre() {
+    let Measured::Brazilian(b) = measured(ELASTIC_DISC).unwrap() else {
+        panic!("not a Brazilian test");
+    };
+    let p = b.properties;
+    assert_eq!(p.failure, DiscFailure::Intact, "{p:?}");
+    assert!(p.peak_load_n > 0.0, "{p:?}");
+    assert!(
+        (p.centre_stress_ratio - 1.0).abs() < 0.05,
+        "centre stress over 2P/(πDt): {}",
+        p.centre_stress_ratio
     );
 }
 
