@@ -61,7 +61,8 @@ fn a_lubricated_cylinder_carries_one_stress_and_the_tensile_modulus() {
     let c = c.properties;
     // Frictionless platens load the cylinder uniformly: the three force planes agree.
     assert!(c.plane_disagreement < 0.02, "{}", c.plane_disagreement);
-    // Linear bonds (k_c = k_t) are as stiff in compression as in tension.
+    // Linear bonds (k_c = k_t) are as stiff in compression as in tension: on this packing
+    // (a cut from 0.35 mm spheres differs by 6.5 %, docs/model.md, "Uniaxial compression").
     let e_t = t.properties.youngs_modulus_pa;
     let off = (c.youngs_modulus_pa - e_t).abs() / e_t;
     assert!(
