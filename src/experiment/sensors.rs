@@ -6,7 +6,7 @@
 //! the load it carries, and one at rest reads zero.
 
 use crate::dem::Simulation;
-use glam::DVec3;
+use glam::{DMat3, DVec3};
 
 /// A plane `x[axis] = position`.
 #[derive(Clone, Debug, PartialEq)]
@@ -127,29 +127,35 @@ impl DisplacementSensor {
         sum / n as f64
     }
 
-    /// Uniform lateral strain of the set about its own axis: as
-    /// [`DisplacementSensor::lateral_strain`], with positions taken from the set's centroid in
-    /// x–y and displacements less their mean, so that a body that drifts sideways (between
-    /// frictionless platens) is not read as one that widens or narrows.
-    pub fn lateral_strain_of_the_set(&self, sim: &Simulation) -> f64 {
+    /// Green–Lagrange strain `E = ½(FᵀF − I)` of the affine map that fits the set's
+    /// displacements best (least squares, `u = ū + (F − I)(X − X̄)` about the set's
+    /// centroid). It does not change when the set turns or moves as a rigid body, which a
+    /// cylinder between frictionless platens does: it tilts as it seats on its rough ends
+    /// (2.6e-3 rad over a platen strain of 0.0015), and a tilt read by layers and a radial fit
+    /// was read as strain. Zero for a set that spans no volume.
+    pub fn strain_of_the_set(&self, sim: &Simulation) -> DMat3 {
         let members: Vec<(usize, DVec3)> = self.members(sim).collect();
         let n = members.len().max(1) as f64;
         let c0 = members.iter().fold(DVec3::ZERO, |s, (_, r)| s + *r) / n;
         let u = members.iter().fold(DVec3::ZERO, |s, &(i, r)| {
             s + (sim.particles.position[i] - r)
         }) / n;
-        let (mut num, mut den) = (0.0, 0.0);
+        // Normal equations of the fit: G S = M with S = Σ x xᵀ, M = Σ d xᵀ.
+        let (mut moment, mut cross) = (DMat3::ZERO, DMat3::ZERO);
         for &(i, r) in &members {
-            let r0 = r - c0;
+            let x = r - c0;
             let d = sim.particles.position[i] - r - u;
-            num += r0.x * d.x + r0.y * d.y;
-            den += r0.x * r0.x + r0.y * r0.y;
+            moment += DMat3::from_cols(x * x.x, x * x.y, x * x.z);
+            cross += DMat3::from_cols(d * x.x, d * x.y, d * x.z);
         }
-        if den > 0.0 {
-            num / den
-        } else {
-            0.0
+        // A flat or tiny set has no strain to fit (its moment matrix is singular).
+        let scale = moment.col(0).x + moment.col(1).y + moment.col(2).z;
+        let det = moment.determinant();
+        if !det.is_finite() || det <= 1e-9 * scale * scale * scale {
+            return DMat3::ZERO;
         }
+        let f = DMat3::IDENTITY + cross * moment.inverse();
+        0.5 * (f.transpose() * f - DMat3::IDENTITY)
     }
 
     /// Uniform lateral strain of the set about the z axis through `centre` (least-squares fit

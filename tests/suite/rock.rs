@@ -46,7 +46,7 @@ fn measured(text: &str) -> Result<Measured, RunError> {
 fn a_lubricated_cylinder_carries_one_stress_and_the_tensile_modulus() {
     let compression = measured(&format!(
         "experiment = \"compression\"\n{CYLINDER}\n[compression]\nspeed_m_per_s = 0.05\n\
-         ramp_s = 1e-4\nplaten_friction = 0.0\nmax_strain = 0.003\nsample_every = 50\n"
+         ramp_s = 1e-4\nplaten_friction = 0.0\nmax_strain = 0.005\nsample_every = 50\n"
     ))
     .unwrap();
     let tensile = measured(&format!(
@@ -61,14 +61,24 @@ fn a_lubricated_cylinder_carries_one_stress_and_the_tensile_modulus() {
     let c = c.properties;
     // Frictionless platens load the cylinder uniformly: the three force planes agree.
     assert!(c.plane_disagreement < 0.02, "{}", c.plane_disagreement);
-    // Linear bonds (k_c = k_t) are as stiff in compression as in tension: on this packing
-    // (a cut from 0.35 mm spheres differs by 6.5 %, docs/model.md, "Uniaxial compression").
+    // Linear bonds (k_c = k_t) are as stiff in compression as in tension, and the body
+    // widens under the one as it narrows under the other. Measured: E -0.4 %, ν 0.1242
+    // against 0.1280. The platens run to a strain of 0.005 so that the window at 50 % of the
+    // last stress lies past their seating on the rough end faces; the strains come from the
+    // middle half's affine fit, which the cylinder's tilt between frictionless platens does
+    // not enter (read by layers and a radial fit, the tilt had made ν 0.056).
     let e_t = t.properties.youngs_modulus_pa;
     let off = (c.youngs_modulus_pa - e_t).abs() / e_t;
     assert!(
         off < 0.02,
         "E {:.4e} in compression, {e_t:.4e} in tension",
         c.youngs_modulus_pa
+    );
+    let nu_t = t.properties.poisson_ratio;
+    assert!(
+        (c.poisson_ratio - nu_t).abs() < 0.01,
+        "ν {} in compression, {nu_t} in tension",
+        c.poisson_ratio
     );
 }
 

@@ -256,6 +256,58 @@ fn the_micro_modulus_is_scale_free() {
     assert!(rel(ef, ec) < 0.05, "E {ec} vs {ef}");
 }
 
+/// A bonded simple-cubic block of spheres of 1 mm, `cells` spheres along each axis, centred
+/// on the origin: its reference positions and its simulation.
+fn simple_cubic_block(cells: [usize; 3]) -> (Vec<DVec3>, demcal::dem::Simulation) {
+    let r = 1e-3;
+    let pos = centred(lattice_positions(LatticeKind::Sc, cells, r));
+    let sim = bonded(
+        &pos,
+        &vec![r; pos.len()],
+        elastic(1e11, 0.5),
+        1.1,
+        None,
+        0.0,
+    );
+    (pos, sim)
+}
+
+#[test]
+fn the_affine_strain_of_a_set_reads_a_stretch_and_not_a_turn() {
+    // A simple-cubic block (positions set, no step) stretched by -1e-3 along z and +2e-4
+    // across, then turned by 5e-3 rad about y and moved: the Green–Lagrange strain of the
+    // fit is the stretch's, ½((1 + ε)² − 1), to round-off, whatever the turn; the radial fit
+    // about the set's axis reads the turn as well.
+    use demcal::experiment::sensors::DisplacementSensor;
+    let (pos, mut sim) = simple_cubic_block([6, 6, 10]);
+    let sensor = DisplacementSensor::new(&sim, (0..pos.len()).collect());
+    let (axial, lateral, turn) = (-1e-3, 2e-4, 5e-3_f64);
+    let rotation = glam::DMat3::from_rotation_y(turn);
+    for (x, x0) in sim.particles.position.iter_mut().zip(&pos) {
+        let stretched = DVec3::new(
+            x0.x * (1.0 + lateral),
+            x0.y * (1.0 + lateral),
+            x0.z * (1.0 + axial),
+        );
+        *x = rotation * stretched + DVec3::new(1e-4, -2e-4, 3e-4);
+    }
+    let e = sensor.strain_of_the_set(&sim);
+    let green = |s: f64| 0.5 * ((1.0 + s) * (1.0 + s) - 1.0);
+    for (got, want) in [
+        (e.col(0).x, green(lateral)),
+        (e.col(1).y, green(lateral)),
+        (e.col(2).z, green(axial)),
+        (e.col(0).z, 0.0),
+        (e.col(1).z, 0.0),
+        (e.col(0).y, 0.0),
+    ] {
+        assert!((got - want).abs() < 1e-12, "{e:?}");
+    }
+    // The turn moves the top of the block sideways by up to 5e-3 × 5 mm.
+    let radial = sensor.lateral_strain(&sim, DVec3::ZERO);
+    assert!((radial - lateral).abs() > 1e-7, "{radial}");
+}
+
 #[test]
 fn a_sphere_that_has_lost_every_bond_is_left_out_of_the_displacement_sensors() {
     // A simple-cubic block stretched laterally by a uniform 1e-3 (positions set, no step):
@@ -264,16 +316,7 @@ fn a_sphere_that_has_lost_every_bond_is_left_out_of_the_displacement_sensors() {
     // 1e-3, and a mean displacement of the order of one sphere's 1e-3 strain share (not the
     // 3.5 mm the debris would add).
     use demcal::experiment::sensors::DisplacementSensor;
-    let r = 1e-3;
-    let pos = centred(lattice_positions(LatticeKind::Sc, [6, 6, 4], r));
-    let mut sim = bonded(
-        &pos,
-        &vec![r; pos.len()],
-        elastic(1e11, 0.5),
-        1.1,
-        None,
-        0.0,
-    );
+    let (pos, mut sim) = simple_cubic_block([6, 6, 4]);
     let all: Vec<usize> = (0..pos.len()).collect();
     let sensor = DisplacementSensor::new(&sim, all);
     for (x, x0) in sim.particles.position.iter_mut().zip(&pos) {

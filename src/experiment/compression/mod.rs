@@ -1,9 +1,9 @@
 //! The uniaxial compression test of rock (ISRM suggested method for the complete stress–strain
 //! curve; ASTM D7012): a cylinder, axis z, between two rigid platens (walls 0 and 1 of the
 //! simulation: the bottom one fixed, the top one moving down at a quasi-static pace through a
-//! smooth ramp). Three force planes across the free length read the axial load, two layer
-//! sensors at ±¼ of the length the axial strain, and the middle half of the specimen its
-//! lateral strain. Properties: the uniaxial compressive strength (the peak stress), E as the
+//! smooth ramp). Three force planes across the free length read the axial load, and the
+//! affine fit of the middle half's displacements its axial and lateral strain (free of the
+//! tilt a cylinder takes between frictionless platens). Properties: the uniaxial compressive strength (the peak stress), E as the
 //! tangent at 50 % of it and ν from the lateral strain there (ISRM), and where the broken
 //! bonds lie (axial splitting, a shear band, or crushing at the platens).
 
@@ -12,7 +12,6 @@ mod settings;
 pub use settings::*;
 
 use crate::dem::{Diverged, Simulation};
-use crate::experiment::clamps::layer_pair;
 use crate::experiment::platens::{approach, drive, Pace, Reading};
 use crate::experiment::properties::{linear_fit, peak_index};
 use crate::experiment::sensors::{DisplacementSensor, ForcePlane};
@@ -40,9 +39,11 @@ pub struct CompressionSample {
     pub platen_displacement_m: f64,
     /// Approach of the platens over the specimen's length.
     pub platen_strain: f64,
-    /// Axial strain between the layer sensors, positive in compression.
+    /// Axial strain of the middle half (Green–Lagrange, of its affine fit), positive in
+    /// compression.
     pub axial_strain: f64,
-    /// Lateral strain of the middle half, positive when it widens.
+    /// Lateral strain of the middle half (the mean of its two lateral Green–Lagrange
+    /// strains), positive when it widens.
     pub lateral_strain: f64,
     /// Axial stress from the middle force plane, Pa, positive in compression.
     pub stress_pa: f64,
@@ -123,17 +124,11 @@ pub fn run_compression(
 ) -> Result<CompressionResult, Diverged> {
     let z: Vec<f64> = sim.particles.position.iter().map(|p| p.z).collect();
     let quarter = 0.25 * spec.length;
-    let (lower, upper, span) = layer_pair(sim, &z, quarter);
-    // The core of the middle half: the spheres of the cut surface, bonded on one side only,
-    // do not follow the body's lateral strain (they dominate a fit weighted by r²).
-    let core =
-        0.5 * (4.0 * spec.area / std::f64::consts::PI).sqrt() - 2.0 * sim.particles.mean_radius();
-    let x0 = &sim.particles.position;
+    // The middle half's strain, axial and lateral, from the affine fit of its displacements:
+    // free of the tilt the cylinder takes between frictionless platens.
     let middle = DisplacementSensor::new(
         sim,
-        (0..z.len())
-            .filter(|&i| z[i].abs() < quarter && x0[i].truncate().length() < core)
-            .collect(),
+        (0..z.len()).filter(|&i| z[i].abs() < quarter).collect(),
     );
     let planes = [-quarter, 0.0, quarter].map(ForcePlane::z);
     let top_start = sim.walls()[1].point.z;
@@ -141,17 +136,14 @@ pub fn run_compression(
     let end = drive(sim, &spec.pace, |sim, broken| {
         let stresses = [0, 1, 2].map(|k| -planes[k].read(sim).z / spec.area);
         let approach = approach(sim, top_start);
-        let axial = if span > 0.0 {
-            -(upper.read(sim).z - lower.read(sim).z) / span
-        } else {
-            0.0
-        };
+        let strain = middle.strain_of_the_set(sim);
+        let axial = -strain.col(2).z;
         let sample = CompressionSample {
             time_s: sim.time(),
             platen_displacement_m: approach,
             platen_strain: approach / spec.length,
             axial_strain: axial,
-            lateral_strain: middle.lateral_strain_of_the_set(sim),
+            lateral_strain: 0.5 * (strain.col(0).x + strain.col(1).y),
             stress_pa: stresses[1],
             plane_stresses_pa: stresses,
             broken_bonds: broken,
