@@ -14,7 +14,7 @@ pub use settings::*;
 
 use crate::dem::{Diverged, Simulation};
 use crate::experiment::platens::{approach, drive, Pace, Reading};
-use crate::experiment::properties::peak_index;
+use crate::experiment::properties::{failure_peak_index, FAILURE_RELEASE};
 use crate::experiment::sensors::ForcePlane;
 use glam::DVec3;
 use serde::Serialize;
@@ -191,7 +191,7 @@ pub fn extract(
     failure: DiscFailure,
 ) -> BrazilianProperties {
     let loads: Vec<f64> = curve.iter().map(|s| s.load_n).collect();
-    let peak = peak_index(&loads);
+    let peak = failure_peak_index(&loads, FAILURE_RELEASE);
     let peak_load = loads.get(peak).copied().unwrap_or(0.0);
     // The rising sample nearest half the peak load.
     let half = curve[..(peak + 1).min(curve.len())].iter().min_by(|a, b| {

@@ -13,7 +13,7 @@ pub use settings::*;
 
 use crate::dem::{Diverged, Simulation};
 use crate::experiment::platens::{approach, drive, Pace, Reading};
-use crate::experiment::properties::{linear_fit, peak_index};
+use crate::experiment::properties::{failure_peak_index, linear_fit, FAILURE_RELEASE};
 use crate::experiment::sensors::{DisplacementSensor, ForcePlane};
 use serde::Serialize;
 
@@ -208,7 +208,7 @@ pub fn extract(
     failure: FailureMode,
 ) -> CompressionProperties {
     let stress: Vec<f64> = curve.iter().map(|s| s.stress_pa).collect();
-    let peak = peak_index(&stress);
+    let peak = failure_peak_index(&stress, FAILURE_RELEASE);
     let strength = stress.get(peak).copied().unwrap_or(0.0);
     let rising = &curve[..(peak + 1).min(curve.len())];
     let window: Vec<&CompressionSample> = rising
