@@ -44,7 +44,7 @@ pub fn peak_index(values: &[f64]) -> usize {
 
 /// Share of its load a brittle specimen must lose for its first peak to be its strength:
 /// once the load has fallen 20 % below its running maximum the specimen has failed, and what
-/// the platens press afterwards is its debris (a granite cylinder that dropped from 93 to 68
+/// the platens press afterwards is its debris (a granite cylinder that dropped from 99.6 to 68
 /// MPa and was pressed on to 112 MPa with three quarters of its bonds broken; discs crushed
 /// after they split).
 pub const FAILURE_RELEASE: f64 = 0.2;
@@ -437,20 +437,20 @@ pub fn rp02(strain: &[f64], stress: &[f64], modulus: f64, peak: usize) -> Option
 
 #[cfg(test)]
 mod tests {
+    use super::*;
+
     #[test]
     fn the_failure_peak_is_the_first_one_the_load_falls_from() {
         // A peak of 100, a fall to 70 (30 %), then debris pressed to 120: the first.
         let failed = [0.0, 50.0, 100.0, 90.0, 70.0, 95.0, 120.0, 60.0];
-        assert_eq!(super::failure_peak_index(&failed, 0.2), 2);
+        assert_eq!(failure_peak_index(&failed, 0.2), 2);
         // A dip of 10 % on the way up is not a failure: the largest value.
         let dip = [0.0, 50.0, 100.0, 90.0, 110.0, 130.0, 40.0];
-        assert_eq!(super::failure_peak_index(&dip, 0.2), 5);
+        assert_eq!(failure_peak_index(&dip, 0.2), 5);
         // Still rising at the end.
-        assert_eq!(super::failure_peak_index(&[0.0, 1.0, 2.0], 0.2), 2);
-        assert_eq!(super::failure_peak_index(&[], 0.2), 0);
+        assert_eq!(failure_peak_index(&[0.0, 1.0, 2.0], 0.2), 2);
+        assert_eq!(failure_peak_index(&[], 0.2), 0);
     }
-
-    use super::*;
 
     /// Strain and stress of `f` sampled every 1e-5 up to `end`.
     fn curve(end: f64, f: impl Fn(f64) -> f64) -> (Vec<f64>, Vec<f64>) {

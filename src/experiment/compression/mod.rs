@@ -3,8 +3,8 @@
 //! simulation: the bottom one fixed, the top one moving down at a quasi-static pace through a
 //! smooth ramp). Three force planes across the free length read the axial load, and the
 //! affine fit of the middle half's displacements its axial and lateral strain (free of the
-//! tilt a cylinder takes between frictionless platens). Properties: the uniaxial compressive strength (the peak stress), E as the
-//! tangent at 50 % of it and ν from the lateral strain there (ISRM), and where the broken
+//! tilt a cylinder takes between frictionless platens). Properties: the uniaxial compressive
+//! strength (the stress at the failure peak), E as the tangent at 50 % of it and ν from the lateral strain there (ISRM), and where the broken
 //! bonds lie (axial splitting, a shear band, or crushing at the platens).
 
 pub mod fit;
